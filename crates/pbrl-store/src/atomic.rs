@@ -1,0 +1,71 @@
+//! Write under a temporary name beside the output, rename at the end, clean up on drop.
+use crate::{Error, Result};
+use std::path::{Path, PathBuf};
+
+/// A temporary output path that is removed unless [`TempOutput::commit`] renames it.
+#[derive(Debug)]
+pub(crate) struct TempOutput {
+    tmp: PathBuf,
+    dest: PathBuf,
+    committed: bool,
+}
+
+impl TempOutput {
+    /// Reserves `dest`: fails if it exists and `force` is false.
+    pub(crate) fn new(dest: &Path, force: bool) -> Result<TempOutput> {
+        if dest.exists() && !force {
+            return Err(Error::OutputExists { path: dest.to_path_buf() });
+        }
+        let name = dest
+            .file_name()
+            .ok_or_else(|| Error::format(dest, "output path has no file name"))?
+            .to_string_lossy()
+            .into_owned();
+        let parent = match dest.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+            _ => PathBuf::from("."),
+        };
+        if !parent.is_dir() {
+            return Err(Error::format(dest, format!("output directory '{}' does not exist", parent.display())));
+        }
+        let tmp = parent.join(format!(".{name}.tmp-{}", std::process::id()));
+        remove_any(&tmp);
+        Ok(TempOutput { tmp, dest: dest.to_path_buf(), committed: false })
+    }
+
+    pub(crate) fn path(&self) -> &Path {
+        &self.tmp
+    }
+
+    pub(crate) fn dest(&self) -> &Path {
+        &self.dest
+    }
+
+    /// Moves the temporary output to its final name, replacing what was there.
+    pub(crate) fn commit(mut self) -> Result<PathBuf> {
+        if self.dest.exists() {
+            let old = self.tmp.with_extension("old");
+            std::fs::rename(&self.dest, &old).map_err(|e| Error::io(&self.dest, e))?;
+            remove_any(&old);
+        }
+        std::fs::rename(&self.tmp, &self.dest).map_err(|e| Error::io(&self.dest, e))?;
+        self.committed = true;
+        Ok(self.dest.clone())
+    }
+}
+
+impl Drop for TempOutput {
+    fn drop(&mut self) {
+        if !self.committed {
+            remove_any(&self.tmp);
+        }
+    }
+}
+
+fn remove_any(p: &Path) {
+    if p.is_dir() {
+        let _ = std::fs::remove_dir_all(p);
+    } else {
+        let _ = std::fs::remove_file(p);
+    }
+}

@@ -1,0 +1,110 @@
+use std::path::{Path, PathBuf};
+
+/// Errors of the trajectory store.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum Error {
+    /// An operating-system I/O error on `path`.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// File involved.
+        path: PathBuf,
+        /// Underlying error.
+        source: std::io::Error,
+    },
+    /// The file is not what it should be (bad magic, missing part, wrong schema...).
+    #[error("{}: {message}", path.display())]
+    Format {
+        /// File involved.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// Parquet or Arrow failed on `path`.
+    #[error("{}: parquet: {message}", path.display())]
+    Parquet {
+        /// File involved.
+        path: PathBuf,
+        /// Library message.
+        message: String,
+    },
+    /// The MCAP library failed on `path`.
+    #[error("{}: mcap: {message}", path.display())]
+    Mcap {
+        /// File involved.
+        path: PathBuf,
+        /// Library message.
+        message: String,
+    },
+    /// The output exists and `force` was not given.
+    #[error("{}: output exists (use --force to overwrite)", path.display())]
+    OutputExists {
+        /// Output path.
+        path: PathBuf,
+    },
+    /// An episode is malformed.
+    #[error("episode {episode_id}: {reason}")]
+    InvalidEpisode {
+        /// Episode id.
+        episode_id: u64,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A NaN or infinity where none is allowed.
+    #[error("episode {episode_id} step {step}: {field} is {value} (non-finite values are rejected; pass --allow-non-finite to keep them)")]
+    NonFinite {
+        /// Episode id.
+        episode_id: u64,
+        /// Step inside the episode.
+        step: u32,
+        /// Field name.
+        field: &'static str,
+        /// The offending value.
+        value: f32,
+    },
+    /// Episode ids must increase.
+    #[error("episode {found} written after episode {previous}: episode ids must increase")]
+    EpisodeOrder {
+        /// Previous id.
+        previous: u64,
+        /// Offending id.
+        found: u64,
+    },
+    /// A widths mismatch.
+    #[error("{what}: expected {expected}, found {found}")]
+    DimMismatch {
+        /// Which width.
+        what: String,
+        /// Expected width.
+        expected: usize,
+        /// Found width.
+        found: usize,
+    },
+    /// No episode with that id.
+    #[error("no episode with id {episode_id} in the store")]
+    NoSuchEpisode {
+        /// The id asked for.
+        episode_id: u64,
+    },
+    /// A writer that failed refuses further writes.
+    #[error("writer already failed; nothing more can be written")]
+    Poisoned,
+}
+
+/// Result alias of this crate.
+pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+impl Error {
+    pub(crate) fn io(path: &Path, source: std::io::Error) -> Error {
+        Error::Io { path: path.to_path_buf(), source }
+    }
+    pub(crate) fn format(path: &Path, message: impl Into<String>) -> Error {
+        Error::Format { path: path.to_path_buf(), message: message.into() }
+    }
+    pub(crate) fn parquet(path: &Path, e: impl std::fmt::Display) -> Error {
+        Error::Parquet { path: path.to_path_buf(), message: e.to_string() }
+    }
+    pub(crate) fn mcap(path: &Path, e: impl std::fmt::Display) -> Error {
+        Error::Mcap { path: path.to_path_buf(), message: e.to_string() }
+    }
+}

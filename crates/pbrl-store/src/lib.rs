@@ -1,0 +1,340 @@
+//! The pbrl trajectory store, version 1.
+//!
+//! A store holds episodes of `(obs, action, reward, next_obs, terminated, truncated,
+//! success)` steps, an episode index and a manifest, in one of two flavours that carry
+//! the same information and convert into each other bit for bit:
+//!
+//! * **Parquet**: a directory with `manifest.json`, `episodes.parquet` and
+//!   `transitions/part-NNNNN.parquet` (row groups hold whole episodes); see [`parquet_store`].
+//! * **MCAP**: one `.mcap` file with protobuf messages on `/pbrl/transition` and
+//!   `/pbrl/episode` and the manifest in a `pbrl.dataset` metadata record; see [`mcap_store`].
+//!
+//! Writers stream (one row group or chunk buffered at a time), write under a temporary
+//! name and rename on [`StoreWriter::finish`], so a failed or interrupted write leaves no
+//! store behind. Readers stream episodes in store order or fetch one episode by id.
+//!
+//! ```no_run
+//! use pbrl_store::{Episode, StoreWriter, StoreWriterOptions, StoreReader};
+//! let mut w = StoreWriter::create("out.mcap".as_ref(), StoreWriterOptions::new(2, 1))?;
+//! let mut ep = Episode::new(0, "demo", 2, 1);
+//! ep.push_step(&[0.0, 1.0], &[0.5], 1.0, &[1.0, 2.0], false, true, None);
+//! w.write_episode(&ep)?;
+//! let summary = w.finish()?;
+//! assert_eq!(summary.transitions, 1);
+//! let r = StoreReader::open("out.mcap".as_ref())?;
+//! for ep in r.episodes()? { let ep = ep?; assert_eq!(ep.len(), 1); }
+//! # Ok::<(), pbrl_store::Error>(())
+//! ```
+#![deny(missing_docs)]
+
+mod atomic;
+mod episode;
+mod error;
+mod manifest;
+pub mod mcap_store;
+pub mod parquet_store;
+mod stats;
+
+pub use episode::{Episode, EpisodeMeta};
+pub use error::{Error, Result};
+pub use manifest::{Manifest, SourceInfo, WriterInfo, FORMAT_NAME, FORMAT_VERSION};
+pub use stats::ObsStats;
+
+use std::path::{Path, PathBuf};
+
+/// Protobuf messages of the MCAP flavour, generated from `schemas/pbrl/v1/trajectory.proto`.
+#[allow(missing_docs)]
+pub mod proto {
+    include!(concat!(env!("OUT_DIR"), "/pbrl.v1.rs"));
+    /// The schema as an encoded `FileDescriptorSet` (the MCAP schema record's data).
+    pub const FILE_DESCRIPTOR_SET: &[u8] =
+        include_bytes!(concat!(env!("OUT_DIR"), "/trajectory_fds.bin"));
+}
+
+/// Which of the two store flavours.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum StoreKind {
+    /// A directory of Parquet files.
+    Parquet,
+    /// One MCAP file.
+    Mcap,
+}
+
+impl StoreKind {
+    /// The flavour a path names when written: `.mcap` is MCAP, anything else a Parquet directory.
+    pub fn for_output(path: &Path) -> StoreKind {
+        match path.extension().and_then(|e| e.to_str()) {
+            Some(e) if e.eq_ignore_ascii_case("mcap") => StoreKind::Mcap,
+            _ => StoreKind::Parquet,
+        }
+    }
+
+    /// The flavour of an existing store, from what is on disk.
+    pub fn detect(path: &Path) -> Result<StoreKind> {
+        let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
+        if meta.is_dir() {
+            if path.join(parquet_store::MANIFEST_FILE).is_file() {
+                return Ok(StoreKind::Parquet);
+            }
+            return Err(Error::format(path, "directory is not a pbrl Parquet store (no manifest.json)"));
+        }
+        let mut magic = [0u8; 8];
+        use std::io::Read;
+        let mut f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+        let n = f.read(&mut magic).map_err(|e| Error::io(path, e))?;
+        if n == 8 && magic[..] == ::mcap::MAGIC[..] {
+            return Ok(StoreKind::Mcap);
+        }
+        Err(Error::format(path, "not a pbrl store (neither a Parquet store directory nor an MCAP file)"))
+    }
+}
+
+/// Default number of transitions buffered before a Parquet row group or an MCAP chunk is
+/// closed (always at an episode end, so groups and chunks hold whole episodes).
+pub const DEFAULT_GROUP_TARGET_ROWS: usize = 8192;
+
+/// Default number of transitions after which a Parquet store starts a new part file.
+pub const DEFAULT_FILE_TARGET_ROWS: u64 = 1 << 20;
+
+/// Options shared by both writers.
+#[derive(Debug, Clone)]
+pub struct StoreWriterOptions {
+    /// Observation width.
+    pub obs_dim: usize,
+    /// Action width.
+    pub action_dim: usize,
+    /// Environment id recorded in the manifest (`metaworld:drawer-open-v3`, `dmc:walker-walk`, ...).
+    pub env: Option<String>,
+    /// Accept NaN and infinite values instead of failing.
+    pub allow_non_finite: bool,
+    /// Overwrite an existing output.
+    pub force: bool,
+    /// Row group / chunk target, in transitions.
+    pub group_target_rows: usize,
+    /// Parquet part-file target, in transitions.
+    pub file_target_rows: u64,
+    /// Inputs the store was made from, recorded in the manifest.
+    pub sources: Vec<SourceInfo>,
+    /// Extra manifest fields (for example the composition of a mixture).
+    pub extra: serde_json::Map<String, serde_json::Value>,
+}
+
+impl StoreWriterOptions {
+    /// Options for a store of the given widths, everything else at its default.
+    pub fn new(obs_dim: usize, action_dim: usize) -> Self {
+        StoreWriterOptions {
+            obs_dim,
+            action_dim,
+            env: None,
+            allow_non_finite: false,
+            force: false,
+            group_target_rows: DEFAULT_GROUP_TARGET_ROWS,
+            file_target_rows: DEFAULT_FILE_TARGET_ROWS,
+            sources: Vec::new(),
+            extra: serde_json::Map::new(),
+        }
+    }
+    /// Sets the environment id.
+    pub fn with_env(mut self, env: Option<String>) -> Self {
+        self.env = env;
+        self
+    }
+    /// Accepts non-finite values.
+    pub fn with_allow_non_finite(mut self, allow: bool) -> Self {
+        self.allow_non_finite = allow;
+        self
+    }
+    /// Overwrites an existing output.
+    pub fn with_force(mut self, force: bool) -> Self {
+        self.force = force;
+        self
+    }
+    /// Sets the row group / chunk target in transitions.
+    pub fn with_group_target_rows(mut self, rows: usize) -> Self {
+        self.group_target_rows = rows.max(1);
+        self
+    }
+    /// Sets the inputs recorded in the manifest.
+    pub fn with_sources(mut self, sources: Vec<SourceInfo>) -> Self {
+        self.sources = sources;
+        self
+    }
+}
+
+/// What a finished writer wrote.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct WriteSummary {
+    /// Final path of the store.
+    pub path: PathBuf,
+    /// Flavour written.
+    pub kind: StoreKind,
+    /// Episodes written.
+    pub episodes: u64,
+    /// Transitions written.
+    pub transitions: u64,
+}
+
+/// Checks an episode against the store's widths and (unless allowed) for non-finite values.
+pub(crate) fn validate_episode(ep: &Episode, opts: &StoreWriterOptions) -> Result<()> {
+    let n = ep.len();
+    if n == 0 {
+        return Err(Error::InvalidEpisode { episode_id: ep.episode_id, reason: "episode has no steps".into() });
+    }
+    let checks = [
+        ("obs", ep.obs.len(), n * opts.obs_dim),
+        ("next_obs", ep.next_obs.len(), n * opts.obs_dim),
+        ("action", ep.action.len(), n * opts.action_dim),
+        ("terminated", ep.terminated.len(), n),
+        ("truncated", ep.truncated.len(), n),
+    ];
+    for (field, found, expected) in checks {
+        if found != expected {
+            return Err(Error::InvalidEpisode {
+                episode_id: ep.episode_id,
+                reason: format!("{field} has {found} values, expected {expected} for {n} steps"),
+            });
+        }
+    }
+    if let Some(s) = &ep.success {
+        if s.len() != n {
+            return Err(Error::InvalidEpisode {
+                episode_id: ep.episode_id,
+                reason: format!("success has {} values, expected {n}", s.len()),
+            });
+        }
+    }
+    if !opts.allow_non_finite {
+        let fields: [(&str, &[f32], usize); 4] = [
+            ("obs", &ep.obs, opts.obs_dim),
+            ("action", &ep.action, opts.action_dim),
+            ("reward", &ep.reward, 1),
+            ("next_obs", &ep.next_obs, opts.obs_dim),
+        ];
+        for (field, values, width) in fields {
+            if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+                return Err(Error::NonFinite {
+                    episode_id: ep.episode_id,
+                    step: (i / width.max(1)) as u32,
+                    field,
+                    value: values[i],
+                });
+            }
+        }
+    }
+    Ok(())
+}
+
+/// A writer of either flavour.
+pub enum StoreWriter {
+    /// Parquet directory writer.
+    Parquet(parquet_store::ParquetStoreWriter),
+    /// MCAP file writer.
+    Mcap(mcap_store::McapStoreWriter),
+}
+
+impl StoreWriter {
+    /// Creates a writer of the flavour `path` names (`.mcap` or a directory).
+    pub fn create(path: &Path, opts: StoreWriterOptions) -> Result<StoreWriter> {
+        Self::create_kind(path, StoreKind::for_output(path), opts)
+    }
+
+    /// Creates a writer of the given flavour.
+    pub fn create_kind(path: &Path, kind: StoreKind, opts: StoreWriterOptions) -> Result<StoreWriter> {
+        Ok(match kind {
+            StoreKind::Parquet => StoreWriter::Parquet(parquet_store::ParquetStoreWriter::try_new(path, opts)?),
+            StoreKind::Mcap => StoreWriter::Mcap(mcap_store::McapStoreWriter::try_new(path, opts)?),
+        })
+    }
+
+    /// Appends one episode. Episode ids must increase.
+    pub fn write_episode(&mut self, ep: &Episode) -> Result<()> {
+        match self {
+            StoreWriter::Parquet(w) => w.write_episode(ep),
+            StoreWriter::Mcap(w) => w.write_episode(ep),
+        }
+    }
+
+    /// Episodes written so far.
+    pub fn episodes_written(&self) -> u64 {
+        match self {
+            StoreWriter::Parquet(w) => w.episodes_written(),
+            StoreWriter::Mcap(w) => w.episodes_written(),
+        }
+    }
+
+    /// Writes the index and manifest and moves the store to its final name.
+    pub fn finish(self) -> Result<WriteSummary> {
+        match self {
+            StoreWriter::Parquet(w) => w.finish(),
+            StoreWriter::Mcap(w) => w.finish(),
+        }
+    }
+}
+
+/// A reader of either flavour.
+pub enum StoreReader {
+    /// Parquet directory reader.
+    Parquet(parquet_store::ParquetStoreReader),
+    /// MCAP file reader.
+    Mcap(mcap_store::McapStoreReader),
+}
+
+impl StoreReader {
+    /// Opens a store, detecting its flavour; reads the manifest and episode index.
+    pub fn open(path: &Path) -> Result<StoreReader> {
+        Ok(match StoreKind::detect(path)? {
+            StoreKind::Parquet => StoreReader::Parquet(parquet_store::ParquetStoreReader::try_new(path)?),
+            StoreKind::Mcap => StoreReader::Mcap(mcap_store::McapStoreReader::try_new(path)?),
+        })
+    }
+
+    /// The flavour.
+    pub fn kind(&self) -> StoreKind {
+        match self {
+            StoreReader::Parquet(_) => StoreKind::Parquet,
+            StoreReader::Mcap(_) => StoreKind::Mcap,
+        }
+    }
+
+    /// The store's manifest.
+    pub fn manifest(&self) -> &Manifest {
+        match self {
+            StoreReader::Parquet(r) => r.manifest(),
+            StoreReader::Mcap(r) => r.manifest(),
+        }
+    }
+
+    /// The episode index, in store order.
+    pub fn index(&self) -> &[EpisodeMeta] {
+        match self {
+            StoreReader::Parquet(r) => r.index(),
+            StoreReader::Mcap(r) => r.index(),
+        }
+    }
+
+    /// Reads one episode by its position in the index (one seek).
+    pub fn read_episode_at(&self, position: usize) -> Result<Episode> {
+        match self {
+            StoreReader::Parquet(r) => r.read_episode_at(position),
+            StoreReader::Mcap(r) => r.read_episode_at(position),
+        }
+    }
+
+    /// Reads one episode by id.
+    pub fn read_episode(&self, episode_id: u64) -> Result<Episode> {
+        let pos = self
+            .index()
+            .binary_search_by_key(&episode_id, |m| m.episode_id)
+            .map_err(|_| Error::NoSuchEpisode { episode_id })?;
+        self.read_episode_at(pos)
+    }
+
+    /// Streams all episodes in store order; memory is one row group / chunk.
+    pub fn episodes(&self) -> Result<Box<dyn Iterator<Item = Result<Episode>> + Send + '_>> {
+        Ok(match self {
+            StoreReader::Parquet(r) => Box::new(r.episodes()?),
+            StoreReader::Mcap(r) => Box::new(r.episodes()?),
+        })
+    }
+}

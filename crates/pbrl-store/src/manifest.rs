@@ -1,0 +1,97 @@
+//! `manifest.json` (Parquet flavour) / the `pbrl.dataset` metadata record (MCAP flavour).
+use crate::{Error, Result};
+use std::path::Path;
+
+/// Value of the manifest's `format` field.
+pub const FORMAT_NAME: &str = "pbrl-trajectory";
+/// Store contract version this crate writes and reads.
+pub const FORMAT_VERSION: u32 = 1;
+
+/// What a store holds and where it came from.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Manifest {
+    /// Always [`FORMAT_NAME`].
+    pub format: String,
+    /// Always [`FORMAT_VERSION`].
+    pub version: u32,
+    /// Observation width.
+    pub obs_dim: usize,
+    /// Action width.
+    pub action_dim: usize,
+    /// Environment id, where known.
+    pub env: Option<String>,
+    /// Number of episodes.
+    pub episodes: u64,
+    /// Number of transitions.
+    pub transitions: u64,
+    /// Per-dimension mean of `obs` over all transitions.
+    pub obs_mean: Vec<f64>,
+    /// Per-dimension population standard deviation of `obs`.
+    pub obs_std: Vec<f64>,
+    /// The inputs, in the order they were read.
+    pub sources: Vec<SourceInfo>,
+    /// The tool that wrote the store.
+    pub writer: WriterInfo,
+    /// Fields added by later tools (mixture composition, collection recipe, ...).
+    #[serde(flatten)]
+    pub extra: serde_json::Map<String, serde_json::Value>,
+}
+
+/// One input of a store.
+#[derive(Debug, Clone, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+pub struct SourceInfo {
+    /// Path as given.
+    pub path: String,
+    /// SHA-256 of the input bytes (for a directory input, of its main file).
+    pub sha256: String,
+    /// Detected or given format (`lire-pickle`, `ipl-npz`, ...).
+    pub format: String,
+    /// How episode boundaries were found, where that had to be decided.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub boundaries: Option<String>,
+    /// Episodes taken from it.
+    pub episodes: u64,
+    /// Transitions taken from it.
+    pub transitions: u64,
+    /// Episodes or steps left out, with the reason.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub notes: Vec<String>,
+}
+
+/// Writer name and version.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct WriterInfo {
+    /// Tool name.
+    pub tool: String,
+    /// Tool version.
+    pub version: String,
+}
+
+impl Default for WriterInfo {
+    fn default() -> Self {
+        WriterInfo { tool: "pbrl-store".into(), version: env!("CARGO_PKG_VERSION").into() }
+    }
+}
+
+impl Manifest {
+    /// Parses and checks a manifest read from `path`.
+    pub fn from_json(path: &Path, text: &str) -> Result<Manifest> {
+        let m: Manifest = serde_json::from_str(text)
+            .map_err(|e| Error::format(path, format!("invalid manifest: {e}")))?;
+        if m.format != FORMAT_NAME {
+            return Err(Error::format(path, format!("manifest format is '{}', expected '{FORMAT_NAME}'", m.format)));
+        }
+        if m.version != FORMAT_VERSION {
+            return Err(Error::format(path, format!("store version {} is not supported (this build reads version {FORMAT_VERSION})", m.version)));
+        }
+        if m.obs_mean.len() != m.obs_dim || m.obs_std.len() != m.obs_dim {
+            return Err(Error::format(path, "manifest obs_mean/obs_std do not match obs_dim"));
+        }
+        Ok(m)
+    }
+
+    /// Pretty JSON.
+    pub fn to_json(&self) -> String {
+        serde_json::to_string_pretty(self).expect("manifest serialises")
+    }
+}

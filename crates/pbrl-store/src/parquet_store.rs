@@ -1,0 +1,611 @@
+//! The Parquet flavour: a directory with `manifest.json`, `episodes.parquet` and
+//! `transitions/part-NNNNN.parquet`.
+//!
+//! Transitions are sorted by `(episode_id, step)`; an episode never straddles two part
+//! files and row groups hold whole episodes, so reading one episode reads one row group's
+//! column chunks. The writer buffers at most one row group (about
+//! [`StoreWriterOptions::group_target_rows`] transitions plus one episode); the reader
+//! decodes one row group at a time.
+use crate::atomic::TempOutput;
+use crate::stats::ObsStats;
+use crate::{
+    validate_episode, Episode, EpisodeMeta, Error, Manifest, Result, StoreKind, StoreWriterOptions,
+    WriteSummary, WriterInfo, FORMAT_NAME, FORMAT_VERSION,
+};
+use arrow_array::{
+    Array, ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, Float64Array, RecordBatch,
+    StringArray, UInt32Array, UInt64Array,
+};
+use arrow_schema::{DataType, Field, Schema, SchemaRef};
+use parquet::arrow::arrow_reader::{
+    ArrowReaderMetadata, ArrowReaderOptions, ParquetRecordBatchReaderBuilder, RowSelection, RowSelector,
+};
+use parquet::arrow::ArrowWriter;
+use parquet::basic::{Compression, ZstdLevel};
+use parquet::file::properties::{EnabledStatistics, WriterProperties};
+use parquet::schema::types::ColumnPath;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// Name of the manifest file inside a Parquet store.
+pub const MANIFEST_FILE: &str = "manifest.json";
+/// Name of the episode index file inside a Parquet store.
+pub const EPISODES_FILE: &str = "episodes.parquet";
+/// Folder of the transition part files.
+pub const TRANSITIONS_DIR: &str = "transitions";
+
+/// Arrow schema of `transitions/*.parquet` for the given widths.
+pub fn transition_schema(obs_dim: usize, action_dim: usize) -> SchemaRef {
+    let list = |n: usize| DataType::FixedSizeList(Arc::new(Field::new("item", DataType::Float32, false)), n as i32);
+    Arc::new(Schema::new(vec![
+        Field::new("episode_id", DataType::UInt64, false),
+        Field::new("step", DataType::UInt32, false),
+        Field::new("obs", list(obs_dim), false),
+        Field::new("action", list(action_dim), false),
+        Field::new("reward", DataType::Float32, false),
+        Field::new("next_obs", list(obs_dim), false),
+        Field::new("terminated", DataType::Boolean, false),
+        Field::new("truncated", DataType::Boolean, false),
+        Field::new("success", DataType::Boolean, true),
+    ]))
+}
+
+/// Arrow schema of `episodes.parquet`.
+pub fn episode_schema() -> SchemaRef {
+    Arc::new(Schema::new(vec![
+        Field::new("episode_id", DataType::UInt64, false),
+        Field::new("source", DataType::Utf8, false),
+        Field::new("length", DataType::UInt32, false),
+        Field::new("return", DataType::Float64, false),
+        Field::new("success", DataType::Boolean, true),
+        Field::new("terminated", DataType::Boolean, false),
+        Field::new("truncated", DataType::Boolean, false),
+        Field::new("file", DataType::Utf8, false),
+        Field::new("row_group", DataType::UInt32, false),
+        Field::new("file_row", DataType::UInt64, false),
+        Field::new("first_row", DataType::UInt64, false),
+    ]))
+}
+
+fn writer_properties() -> WriterProperties {
+    // Float observations neither dictionary-encode nor benefit from page statistics;
+    // both cost time on every row. episode_id and step keep chunk statistics so other
+    // engines can prune row groups by episode.
+    let mut b = WriterProperties::builder()
+        .set_compression(Compression::ZSTD(ZstdLevel::try_new(1).expect("zstd level 1")))
+        .set_dictionary_enabled(false)
+        .set_statistics_enabled(EnabledStatistics::None)
+        .set_max_row_group_row_count(None)
+        .set_max_row_group_bytes(None)
+        .set_created_by(format!("pbrl-store {}", env!("CARGO_PKG_VERSION")));
+    for col in ["episode_id", "step"] {
+        b = b.set_column_statistics_enabled(ColumnPath::from(col), EnabledStatistics::Chunk);
+    }
+    b.build()
+}
+
+/// Columns of one row group being assembled.
+#[derive(Default)]
+struct GroupBuffer {
+    episode_id: Vec<u64>,
+    step: Vec<u32>,
+    obs: Vec<f32>,
+    action: Vec<f32>,
+    reward: Vec<f32>,
+    next_obs: Vec<f32>,
+    terminated: Vec<bool>,
+    truncated: Vec<bool>,
+    success: Vec<Option<bool>>,
+}
+
+impl GroupBuffer {
+    fn rows(&self) -> usize {
+        self.reward.len()
+    }
+
+    fn push(&mut self, ep: &Episode) {
+        let n = ep.len();
+        self.episode_id.extend(std::iter::repeat_n(ep.episode_id, n));
+        self.step.extend(0..n as u32);
+        self.obs.extend_from_slice(&ep.obs);
+        self.action.extend_from_slice(&ep.action);
+        self.reward.extend_from_slice(&ep.reward);
+        self.next_obs.extend_from_slice(&ep.next_obs);
+        self.terminated.extend_from_slice(&ep.terminated);
+        self.truncated.extend_from_slice(&ep.truncated);
+        match &ep.success {
+            Some(s) => self.success.extend(s.iter().map(|&b| Some(b))),
+            None => self.success.extend(std::iter::repeat_n(None, n)),
+        }
+    }
+
+    fn take_batch(&mut self, schema: &SchemaRef, obs_dim: usize, action_dim: usize) -> RecordBatch {
+        let b = std::mem::take(self);
+        let list = |values: Vec<f32>, n: usize| -> ArrayRef {
+            let item = Arc::new(Field::new("item", DataType::Float32, false));
+            Arc::new(FixedSizeListArray::new(item, n as i32, Arc::new(Float32Array::from(values)), None))
+        };
+        let columns: Vec<ArrayRef> = vec![
+            Arc::new(UInt64Array::from(b.episode_id)),
+            Arc::new(UInt32Array::from(b.step)),
+            list(b.obs, obs_dim),
+            list(b.action, action_dim),
+            Arc::new(Float32Array::from(b.reward)),
+            list(b.next_obs, obs_dim),
+            Arc::new(BooleanArray::from(b.terminated)),
+            Arc::new(BooleanArray::from(b.truncated)),
+            Arc::new(BooleanArray::from(b.success)),
+        ];
+        RecordBatch::try_new(schema.clone(), columns).expect("columns match the transition schema")
+    }
+}
+
+struct PartWriter {
+    writer: ArrowWriter<BufWriter<File>>,
+    path: PathBuf,
+    rows: u64,
+    row_groups: u32,
+}
+
+struct IndexRow {
+    meta: EpisodeMeta,
+    file: String,
+    row_group: u32,
+    file_row: u64,
+}
+
+/// Streaming writer of a Parquet store directory.
+pub struct ParquetStoreWriter {
+    opts: StoreWriterOptions,
+    out: TempOutput,
+    schema: SchemaRef,
+    props: WriterProperties,
+    part: Option<PartWriter>,
+    parts_closed: usize,
+    buf: GroupBuffer,
+    index: Vec<IndexRow>,
+    stats: ObsStats,
+    transitions: u64,
+    poisoned: bool,
+}
+
+impl ParquetStoreWriter {
+    /// Starts a store at `path` (written under a temporary name until `finish`).
+    pub fn try_new(path: &Path, opts: StoreWriterOptions) -> Result<Self> {
+        let out = TempOutput::new(path, opts.force)?;
+        std::fs::create_dir_all(out.path().join(TRANSITIONS_DIR)).map_err(|e| Error::io(out.path(), e))?;
+        Ok(ParquetStoreWriter {
+            schema: transition_schema(opts.obs_dim, opts.action_dim),
+            props: writer_properties(),
+            stats: ObsStats::new(opts.obs_dim),
+            opts,
+            out,
+            part: None,
+            parts_closed: 0,
+            buf: GroupBuffer::default(),
+            index: Vec::new(),
+            transitions: 0,
+            poisoned: false,
+        })
+    }
+
+    /// Episodes accepted so far.
+    pub fn episodes_written(&self) -> u64 {
+        self.index.len() as u64
+    }
+
+    /// Appends one episode; ids must increase.
+    pub fn write_episode(&mut self, ep: &Episode) -> Result<()> {
+        if self.poisoned {
+            return Err(Error::Poisoned);
+        }
+        let r = self.write_inner(ep);
+        self.poisoned = r.is_err();
+        r
+    }
+
+    fn write_inner(&mut self, ep: &Episode) -> Result<()> {
+        validate_episode(ep, &self.opts)?;
+        if let Some(prev) = self.index.last() {
+            if ep.episode_id <= prev.meta.episode_id {
+                return Err(Error::EpisodeOrder { previous: prev.meta.episode_id, found: ep.episode_id });
+            }
+        }
+        let (file_row, row_group) = match &self.part {
+            Some(p) => (p.rows + self.buf.rows() as u64, p.row_groups),
+            None => (self.buf.rows() as u64, 0),
+        };
+        self.index.push(IndexRow {
+            meta: ep.meta(self.transitions),
+            file: part_name(self.parts_closed),
+            row_group,
+            file_row,
+        });
+        self.stats.add_rows(&ep.obs);
+        self.transitions += ep.len() as u64;
+        self.buf.push(ep);
+        if self.buf.rows() >= self.opts.group_target_rows {
+            self.flush_group()?;
+        }
+        Ok(())
+    }
+
+    fn flush_group(&mut self) -> Result<()> {
+        if self.buf.rows() == 0 {
+            return Ok(());
+        }
+        if self.part.is_none() {
+            let path = self.out.path().join(part_name(self.parts_closed));
+            let file = File::create(&path).map_err(|e| Error::io(&path, e))?;
+            let writer = ArrowWriter::try_new(BufWriter::with_capacity(1 << 20, file), self.schema.clone(), Some(self.props.clone()))
+                .map_err(|e| Error::parquet(&path, e))?;
+            self.part = Some(PartWriter { writer, path, rows: 0, row_groups: 0 });
+        }
+        let batch = self.buf.take_batch(&self.schema, self.opts.obs_dim, self.opts.action_dim);
+        let part = self.part.as_mut().expect("part opened above");
+        part.writer.write(&batch).map_err(|e| Error::parquet(&part.path, e))?;
+        part.writer.flush().map_err(|e| Error::parquet(&part.path, e))?;
+        part.rows += batch.num_rows() as u64;
+        part.row_groups += 1;
+        if part.rows >= self.opts.file_target_rows {
+            self.close_part()?;
+        }
+        Ok(())
+    }
+
+    fn close_part(&mut self) -> Result<()> {
+        if let Some(part) = self.part.take() {
+            let path = part.path.clone();
+            let inner = part.writer.into_inner().map_err(|e| Error::parquet(&path, e))?;
+            let file = inner.into_inner().map_err(|e| Error::io(&path, e.into_error()))?;
+            file.sync_all().map_err(|e| Error::io(&path, e))?;
+            self.parts_closed += 1;
+        }
+        Ok(())
+    }
+
+    /// Writes the last row group, `episodes.parquet` and `manifest.json`, then renames the
+    /// directory to its final name.
+    pub fn finish(mut self) -> Result<WriteSummary> {
+        if self.poisoned {
+            return Err(Error::Poisoned);
+        }
+        self.flush_group()?;
+        self.close_part()?;
+        let root = self.out.path().to_path_buf();
+        write_episode_index(&root.join(EPISODES_FILE), &self.index)?;
+        let (obs_mean, obs_std) = self.stats.mean_std();
+        let manifest = Manifest {
+            format: FORMAT_NAME.into(),
+            version: FORMAT_VERSION,
+            obs_dim: self.opts.obs_dim,
+            action_dim: self.opts.action_dim,
+            env: self.opts.env.clone(),
+            episodes: self.index.len() as u64,
+            transitions: self.transitions,
+            obs_mean,
+            obs_std,
+            sources: self.opts.sources.clone(),
+            writer: WriterInfo::default(),
+            extra: self.opts.extra.clone(),
+        };
+        let mpath = root.join(MANIFEST_FILE);
+        std::fs::write(&mpath, manifest.to_json()).map_err(|e| Error::io(&mpath, e))?;
+        let episodes = self.index.len() as u64;
+        let path = self.out.commit()?;
+        Ok(WriteSummary { path, kind: StoreKind::Parquet, episodes, transitions: self.transitions })
+    }
+}
+
+fn part_name(i: usize) -> String {
+    format!("{TRANSITIONS_DIR}/part-{i:05}.parquet")
+}
+
+fn write_episode_index(path: &Path, rows: &[IndexRow]) -> Result<()> {
+    let schema = episode_schema();
+    let columns: Vec<ArrayRef> = vec![
+        Arc::new(UInt64Array::from_iter_values(rows.iter().map(|r| r.meta.episode_id))),
+        Arc::new(StringArray::from_iter_values(rows.iter().map(|r| r.meta.source.as_str()))),
+        Arc::new(UInt32Array::from_iter_values(rows.iter().map(|r| r.meta.length))),
+        Arc::new(Float64Array::from_iter_values(rows.iter().map(|r| r.meta.episode_return))),
+        Arc::new(BooleanArray::from(rows.iter().map(|r| r.meta.success).collect::<Vec<_>>())),
+        Arc::new(BooleanArray::from(rows.iter().map(|r| r.meta.terminated).collect::<Vec<_>>())),
+        Arc::new(BooleanArray::from(rows.iter().map(|r| r.meta.truncated).collect::<Vec<_>>())),
+        Arc::new(StringArray::from_iter_values(rows.iter().map(|r| r.file.as_str()))),
+        Arc::new(UInt32Array::from_iter_values(rows.iter().map(|r| r.row_group))),
+        Arc::new(UInt64Array::from_iter_values(rows.iter().map(|r| r.file_row))),
+        Arc::new(UInt64Array::from_iter_values(rows.iter().map(|r| r.meta.first_row))),
+    ];
+    let batch = RecordBatch::try_new(schema.clone(), columns).map_err(|e| Error::parquet(path, e))?;
+    let file = File::create(path).map_err(|e| Error::io(path, e))?;
+    let props = WriterProperties::builder()
+        .set_compression(Compression::ZSTD(ZstdLevel::try_new(1).expect("zstd level 1")))
+        .build();
+    let mut w = ArrowWriter::try_new(file, schema, Some(props)).map_err(|e| Error::parquet(path, e))?;
+    w.write(&batch).map_err(|e| Error::parquet(path, e))?;
+    w.close().map_err(|e| Error::parquet(path, e))?;
+    Ok(())
+}
+
+struct Location {
+    file: usize,
+    row_group: usize,
+    group_row: usize,
+}
+
+struct PartFile {
+    path: PathBuf,
+    meta: ArrowReaderMetadata,
+}
+
+/// Reader of a Parquet store directory. Opening reads the manifest, the episode index and
+/// each part file's footer; episodes are decoded on demand.
+pub struct ParquetStoreReader {
+    root: PathBuf,
+    manifest: Manifest,
+    index: Vec<EpisodeMeta>,
+    locations: Vec<Location>,
+    files: Vec<PartFile>,
+}
+
+fn column<'a, T: 'static>(batch: &'a RecordBatch, name: &str, path: &Path) -> Result<&'a T> {
+    batch
+        .column_by_name(name)
+        .and_then(|c| c.as_any().downcast_ref::<T>())
+        .ok_or_else(|| Error::format(path, format!("column '{name}' is missing or has the wrong type")))
+}
+
+fn list_values<'a>(batch: &'a RecordBatch, name: &str, width: usize, path: &Path) -> Result<&'a [f32]> {
+    let list: &FixedSizeListArray = column(batch, name, path)?;
+    if list.value_length() as usize != width {
+        return Err(Error::DimMismatch { what: format!("{}: column '{name}' width", path.display()), expected: width, found: list.value_length() as usize });
+    }
+    let values = list
+        .values()
+        .as_any()
+        .downcast_ref::<Float32Array>()
+        .ok_or_else(|| Error::format(path, format!("column '{name}' is not a list of float32")))?;
+    let offset = list.offset() * width;
+    Ok(&values.values()[offset..offset + list.len() * width])
+}
+
+impl ParquetStoreReader {
+    /// Opens the store at `root`.
+    pub fn try_new(root: &Path) -> Result<Self> {
+        let mpath = root.join(MANIFEST_FILE);
+        let text = std::fs::read_to_string(&mpath).map_err(|e| Error::io(&mpath, e))?;
+        let manifest = Manifest::from_json(&mpath, &text)?;
+        let ipath = root.join(EPISODES_FILE);
+        let file = File::open(&ipath).map_err(|e| Error::io(&ipath, e))?;
+        let reader = ParquetRecordBatchReaderBuilder::try_new(file)
+            .map_err(|e| Error::parquet(&ipath, e))?
+            .build()
+            .map_err(|e| Error::parquet(&ipath, e))?;
+        let mut index = Vec::new();
+        let mut raw_locations: Vec<(String, u32, u64)> = Vec::new();
+        for batch in reader {
+            let b = batch.map_err(|e| Error::parquet(&ipath, e))?;
+            let id: &UInt64Array = column(&b, "episode_id", &ipath)?;
+            let source: &StringArray = column(&b, "source", &ipath)?;
+            let length: &UInt32Array = column(&b, "length", &ipath)?;
+            let ret: &Float64Array = column(&b, "return", &ipath)?;
+            let success: &BooleanArray = column(&b, "success", &ipath)?;
+            let term: &BooleanArray = column(&b, "terminated", &ipath)?;
+            let trunc: &BooleanArray = column(&b, "truncated", &ipath)?;
+            let fname: &StringArray = column(&b, "file", &ipath)?;
+            let rg: &UInt32Array = column(&b, "row_group", &ipath)?;
+            let frow: &UInt64Array = column(&b, "file_row", &ipath)?;
+            let first: &UInt64Array = column(&b, "first_row", &ipath)?;
+            for i in 0..b.num_rows() {
+                index.push(EpisodeMeta {
+                    episode_id: id.value(i),
+                    source: source.value(i).to_string(),
+                    length: length.value(i),
+                    episode_return: ret.value(i),
+                    success: success.is_valid(i).then(|| success.value(i)),
+                    terminated: term.value(i),
+                    truncated: trunc.value(i),
+                    first_row: first.value(i),
+                });
+                raw_locations.push((fname.value(i).to_string(), rg.value(i), frow.value(i)));
+            }
+        }
+        if index.len() as u64 != manifest.episodes {
+            return Err(Error::format(&ipath, format!("{} episodes in the index, the manifest says {}", index.len(), manifest.episodes)));
+        }
+        let total: u64 = index.iter().map(|m| m.length as u64).sum();
+        if total != manifest.transitions {
+            return Err(Error::format(&ipath, format!("episode lengths add up to {total}, the manifest says {} transitions", manifest.transitions)));
+        }
+        let mut files: Vec<PartFile> = Vec::new();
+        let mut names: Vec<String> = Vec::new();
+        let mut locations = Vec::with_capacity(index.len());
+        for (pos, (name, rg, frow)) in raw_locations.into_iter().enumerate() {
+            if names.last() != Some(&name) {
+                if names.contains(&name) || name.contains("..") {
+                    return Err(Error::format(&ipath, format!("episode index names part file '{name}' out of order")));
+                }
+                let path = root.join(&name);
+                let f = File::open(&path).map_err(|e| Error::io(&path, e))?;
+                let meta = ArrowReaderMetadata::load(&f, ArrowReaderOptions::new()).map_err(|e| Error::parquet(&path, e))?;
+                let expected = transition_schema(manifest.obs_dim, manifest.action_dim);
+                if meta.schema().fields() != expected.fields() {
+                    return Err(Error::format(&path, format!("schema does not match the manifest (obs_dim {}, action_dim {})", manifest.obs_dim, manifest.action_dim)));
+                }
+                files.push(PartFile { path, meta });
+                names.push(name);
+            }
+            let part = files.last().expect("pushed above");
+            let groups = part.meta.metadata().row_groups();
+            let rg = rg as usize;
+            let Some(group) = groups.get(rg) else {
+                return Err(Error::format(&part.path, format!("episode {} is in row group {rg}, the file has {}", index[pos].episode_id, groups.len())));
+            };
+            let group_first: u64 = groups[..rg].iter().map(|g| g.num_rows() as u64).sum();
+            let len = index[pos].length as u64;
+            if frow < group_first || frow + len > group_first + group.num_rows() as u64 {
+                return Err(Error::format(&part.path, format!("episode {} does not lie inside row group {rg}", index[pos].episode_id)));
+            }
+            locations.push(Location { file: files.len() - 1, row_group: rg, group_row: (frow - group_first) as usize });
+        }
+        Ok(ParquetStoreReader { root: root.to_path_buf(), manifest, index, locations, files })
+    }
+
+    /// Store directory.
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+
+    /// The manifest.
+    pub fn manifest(&self) -> &Manifest {
+        &self.manifest
+    }
+
+    /// The episode index in store order.
+    pub fn index(&self) -> &[EpisodeMeta] {
+        &self.index
+    }
+
+    /// Reads the episode at `position` of the index: one row group, only its rows decoded
+    /// into the episode.
+    pub fn read_episode_at(&self, position: usize) -> Result<Episode> {
+        let meta = self.index.get(position).ok_or(Error::NoSuchEpisode { episode_id: position as u64 })?;
+        let loc = &self.locations[position];
+        let part = &self.files[loc.file];
+        let f = File::open(&part.path).map_err(|e| Error::io(&part.path, e))?;
+        let len = meta.length as usize;
+        let selection = RowSelection::from(vec![RowSelector::skip(loc.group_row), RowSelector::select(len)]);
+        let reader = ParquetRecordBatchReaderBuilder::new_with_metadata(f, part.meta.clone())
+            .with_row_groups(vec![loc.row_group])
+            .with_row_selection(selection)
+            .with_batch_size(len.max(1))
+            .build()
+            .map_err(|e| Error::parquet(&part.path, e))?;
+        let mut ep = self.empty_episode(meta);
+        for batch in reader {
+            let b = batch.map_err(|e| Error::parquet(&part.path, e))?;
+            let n = b.num_rows();
+            self.append_rows(&mut ep, &b, 0, n, &part.path)?;
+        }
+        self.check_complete(&ep, meta, &part.path)?;
+        Ok(ep)
+    }
+
+    fn empty_episode(&self, meta: &EpisodeMeta) -> Episode {
+        let mut ep = Episode::new(meta.episode_id, meta.source.clone(), self.manifest.obs_dim, self.manifest.action_dim);
+        let n = meta.length as usize;
+        ep.obs.reserve_exact(n * ep.obs_dim);
+        ep.next_obs.reserve_exact(n * ep.obs_dim);
+        ep.action.reserve_exact(n * ep.action_dim);
+        ep
+    }
+
+    fn check_complete(&self, ep: &Episode, meta: &EpisodeMeta, path: &Path) -> Result<()> {
+        if ep.len() != meta.length as usize {
+            return Err(Error::format(path, format!("episode {} has {} rows, the index says {}", meta.episode_id, ep.len(), meta.length)));
+        }
+        Ok(())
+    }
+
+    /// Appends rows `[start, start+n)` of `b` to `ep`, checking ids and steps.
+    fn append_rows(&self, ep: &mut Episode, b: &RecordBatch, start: usize, n: usize, path: &Path) -> Result<()> {
+        let (od, ad) = (self.manifest.obs_dim, self.manifest.action_dim);
+        let ids: &UInt64Array = column(b, "episode_id", path)?;
+        let steps: &UInt32Array = column(b, "step", path)?;
+        let first_step = ep.len();
+        for i in 0..n {
+            if ids.value(start + i) != ep.episode_id || steps.value(start + i) as usize != first_step + i {
+                return Err(Error::format(path, format!("rows of episode {} are out of place (found episode {} step {})", ep.episode_id, ids.value(start + i), steps.value(start + i))));
+            }
+        }
+        let obs = list_values(b, "obs", od, path)?;
+        let act = list_values(b, "action", ad, path)?;
+        let next = list_values(b, "next_obs", od, path)?;
+        let reward: &Float32Array = column(b, "reward", path)?;
+        let term: &BooleanArray = column(b, "terminated", path)?;
+        let trunc: &BooleanArray = column(b, "truncated", path)?;
+        let success: &BooleanArray = column(b, "success", path)?;
+        ep.obs.extend_from_slice(&obs[start * od..(start + n) * od]);
+        ep.action.extend_from_slice(&act[start * ad..(start + n) * ad]);
+        ep.next_obs.extend_from_slice(&next[start * od..(start + n) * od]);
+        ep.reward.extend_from_slice(&reward.values()[start..start + n]);
+        ep.terminated.extend((start..start + n).map(|i| term.value(i)));
+        ep.truncated.extend((start..start + n).map(|i| trunc.value(i)));
+        let has_success = (start..start + n).all(|i| success.is_valid(i));
+        if has_success && (first_step == 0 || ep.success.is_some()) {
+            ep.success.get_or_insert_with(Vec::new).extend((start..start + n).map(|i| success.value(i)));
+        } else {
+            ep.success = None;
+        }
+        Ok(())
+    }
+
+    /// Streams all episodes in store order, decoding one row group at a time.
+    pub fn episodes(&self) -> Result<ParquetEpisodes<'_>> {
+        Ok(ParquetEpisodes { reader: self, next: 0, group: None })
+    }
+}
+
+/// Iterator over a Parquet store's episodes; see [`ParquetStoreReader::episodes`].
+pub struct ParquetEpisodes<'a> {
+    reader: &'a ParquetStoreReader,
+    next: usize,
+    group: Option<(usize, usize, Vec<RecordBatch>)>,
+}
+
+impl ParquetEpisodes<'_> {
+    fn load_group(&mut self, file: usize, row_group: usize) -> Result<()> {
+        let part = &self.reader.files[file];
+        let f = File::open(&part.path).map_err(|e| Error::io(&part.path, e))?;
+        let rows = part.meta.metadata().row_group(row_group).num_rows() as usize;
+        let reader = ParquetRecordBatchReaderBuilder::new_with_metadata(f, part.meta.clone())
+            .with_row_groups(vec![row_group])
+            .with_batch_size(rows.max(1))
+            .build()
+            .map_err(|e| Error::parquet(&part.path, e))?;
+        let batches = reader.collect::<std::result::Result<Vec<_>, _>>().map_err(|e| Error::parquet(&part.path, e))?;
+        self.group = Some((file, row_group, batches));
+        Ok(())
+    }
+
+    fn next_episode(&mut self) -> Result<Episode> {
+        let pos = self.next;
+        let r = self.reader;
+        let loc = &r.locations[pos];
+        let meta = &r.index[pos];
+        if !matches!(&self.group, Some((f, g, _)) if *f == loc.file && *g == loc.row_group) {
+            self.load_group(loc.file, loc.row_group)?;
+        }
+        let path = &r.files[loc.file].path;
+        let (_, _, batches) = self.group.as_ref().expect("loaded above");
+        let mut ep = r.empty_episode(meta);
+        // Batches are whole row groups unless a reader split them; walk them by row offset.
+        let mut batch_start = 0usize;
+        let (mut want, end) = (loc.group_row, loc.group_row + meta.length as usize);
+        for b in batches {
+            let batch_end = batch_start + b.num_rows();
+            if want < batch_end && want < end {
+                let take = end.min(batch_end) - want;
+                r.append_rows(&mut ep, b, want - batch_start, take, path)?;
+                want += take;
+            }
+            batch_start = batch_end;
+        }
+        r.check_complete(&ep, meta, path)?;
+        Ok(ep)
+    }
+}
+
+impl Iterator for ParquetEpisodes<'_> {
+    type Item = Result<Episode>;
+    fn next(&mut self) -> Option<Result<Episode>> {
+        if self.next >= self.reader.index.len() {
+            return None;
+        }
+        let r = self.next_episode();
+        self.next = if r.is_ok() { self.next + 1 } else { usize::MAX };
+        Some(r)
+    }
+}
