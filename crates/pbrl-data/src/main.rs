@@ -1,1 +1,69 @@
-fn main(){}
+//! `pbrl-data`: convert, inspect, mix and sample offline preference-RL datasets.
+//!
+//! Thin on purpose: flags are parsed here and handed to the library crates; only this
+//! binary prints, shows progress and maps errors to exit codes (0 ok, 1 error, 2 usage).
+mod convert;
+mod inspect;
+mod progress;
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+/// Offline preference-based RL data tooling: convert upstream logs into pbrl trajectory
+/// stores (Parquet or MCAP) and inspect them.
+#[derive(Parser)]
+#[command(name = "pbrl-data", version, about, long_about = None, propagate_version = true)]
+struct Cli {
+    /// Print less (no progress bars).
+    #[arg(short, long, global = true)]
+    quiet: bool,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Convert LiRE pickles, IPL npz logs, D4RL/Minari HDF5 or pbrl stores into one store.
+    ///
+    /// OUT ending in .mcap is written as an MCAP store, anything else as a Parquet store
+    /// directory. Several INPUTs (for example LiRE's three seed files) go into one store,
+    /// with episode ids continuing across them. The output appears only when complete.
+    Convert(convert::ConvertArgs),
+    /// Summarise a store (or any convertible input): episodes, lengths, returns, success,
+    /// sources and the episode-boundary semantics found.
+    Inspect(inspect::InspectArgs),
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            let code = if e.use_stderr() { 2 } else { 0 };
+            let _ = e.print();
+            return ExitCode::from(code);
+        }
+    };
+    let _ = ctrlc::set_handler(|| {
+        pbrl_store::remove_pending_outputs();
+        eprintln!("pbrl-data: interrupted; partial output removed");
+        std::process::exit(130);
+    });
+    let result = match cli.command {
+        Command::Convert(args) => convert::run(args, cli.quiet),
+        Command::Inspect(args) => inspect::run(args, cli.quiet),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            if is_broken_pipe(&e) {
+                return ExitCode::SUCCESS;
+            }
+            eprintln!("pbrl-data: error: {e:#}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+fn is_broken_pipe(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| c.downcast_ref::<std::io::Error>().is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe))
+}

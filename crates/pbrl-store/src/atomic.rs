@@ -1,6 +1,23 @@
 //! Write under a temporary name beside the output, rename at the end, clean up on drop.
 use crate::{Error, Result};
 use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+/// Temporary outputs not yet committed or dropped, for [`remove_pending_outputs`].
+static PENDING: Mutex<Vec<PathBuf>> = Mutex::new(Vec::new());
+
+/// Removes every temporary output still being written. For a binary's interrupt handler:
+/// destructors do not run when a process is killed by a signal.
+pub fn remove_pending_outputs() {
+    let pending = std::mem::take(&mut *PENDING.lock().unwrap_or_else(|e| e.into_inner()));
+    for p in pending {
+        remove_any(&p);
+    }
+}
+
+fn forget(p: &Path) {
+    PENDING.lock().unwrap_or_else(|e| e.into_inner()).retain(|q| q != p);
+}
 
 /// A temporary output path that is removed unless [`TempOutput::commit`] renames it.
 #[derive(Debug)]
@@ -30,6 +47,7 @@ impl TempOutput {
         }
         let tmp = parent.join(format!(".{name}.tmp-{}", std::process::id()));
         remove_any(&tmp);
+        PENDING.lock().unwrap_or_else(|e| e.into_inner()).push(tmp.clone());
         Ok(TempOutput { tmp, dest: dest.to_path_buf(), committed: false })
     }
 
@@ -50,6 +68,7 @@ impl TempOutput {
         }
         std::fs::rename(&self.tmp, &self.dest).map_err(|e| Error::io(&self.dest, e))?;
         self.committed = true;
+        forget(&self.tmp);
         Ok(self.dest.clone())
     }
 }
@@ -58,6 +77,7 @@ impl Drop for TempOutput {
     fn drop(&mut self) {
         if !self.committed {
             remove_any(&self.tmp);
+            forget(&self.tmp);
         }
     }
 }

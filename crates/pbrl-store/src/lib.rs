@@ -35,6 +35,7 @@ pub mod mcap_store;
 pub mod parquet_store;
 mod stats;
 
+pub use atomic::remove_pending_outputs;
 pub use episode::{Episode, EpisodeMeta};
 pub use error::{Error, Result};
 pub use manifest::{Manifest, SourceInfo, WriterInfo, FORMAT_NAME, FORMAT_VERSION};
@@ -252,6 +253,14 @@ impl StoreWriter {
         match self {
             StoreWriter::Parquet(w) => w.write_episode(ep),
             StoreWriter::Mcap(w) => w.write_episode(ep),
+        }
+    }
+
+    /// Replaces the inputs recorded in the manifest (known only once they were read).
+    pub fn set_sources(&mut self, sources: Vec<SourceInfo>) {
+        match self {
+            StoreWriter::Parquet(w) => w.options_mut().sources = sources,
+            StoreWriter::Mcap(w) => w.options_mut().sources = sources,
         }
     }
 

@@ -95,6 +95,11 @@ impl McapStoreWriter {
         })
     }
 
+    /// The options, for manifest fields known only at the end (the sources).
+    pub fn options_mut(&mut self) -> &mut StoreWriterOptions {
+        &mut self.opts
+    }
+
     /// Episodes accepted so far.
     pub fn episodes_written(&self) -> u64 {
         self.episodes.len() as u64

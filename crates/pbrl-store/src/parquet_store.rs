@@ -191,6 +191,11 @@ impl ParquetStoreWriter {
         })
     }
 
+    /// The options, for manifest fields known only at the end (the sources).
+    pub fn options_mut(&mut self) -> &mut StoreWriterOptions {
+        &mut self.opts
+    }
+
     /// Episodes accepted so far.
     pub fn episodes_written(&self) -> u64 {
         self.index.len() as u64

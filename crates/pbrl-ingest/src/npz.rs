@@ -1,0 +1,286 @@
+//! IPL-style flat `.npz` logs (`np.savez` / `np.savez_compressed`).
+//!
+//! Arrays `obs`, `action`, `reward`, `done`, optional `discount` and `success`, plus any
+//! other keys (ignored and listed). Each episode of T steps occupies T+1 consecutive
+//! entries: the first holds the reset observation with a dummy action and reward, and
+//! `done` marks the last. Step t of the episode is built from entries k−1 and k:
+//! `obs = obs[k-1]`, `action = action[k]`, `reward = reward[k]`, `next_obs = obs[k]`;
+//! the episode ends in a true terminal when `discount` is 0 at its last entry, else it is
+//! truncated (Meta-World's time limit).
+//!
+//! Every array is streamed from its own zip entry (one file handle and one inflater
+//! each, read in lockstep), so memory is one episode plus the read buffers, whatever the
+//! size of the log.
+use crate::pickle::{decode_f32, element_at, Dtype};
+use crate::{end_flags, Error, Format, IngestOptions, Result, Sink, Source, SourceInfo};
+use pbrl_store::Episode;
+use std::fs::File;
+use std::io::{BufReader, Read, Seek, SeekFrom};
+use std::path::{Path, PathBuf};
+
+/// Header of one `.npy` member.
+#[derive(Debug, Clone)]
+pub struct NpyHeader {
+    /// Element type.
+    pub dtype: Dtype,
+    /// Shape.
+    pub shape: Vec<usize>,
+}
+
+impl NpyHeader {
+    /// Rows (first dimension).
+    pub fn rows(&self) -> usize {
+        self.shape.first().copied().unwrap_or(1)
+    }
+    /// Elements per row.
+    pub fn width(&self) -> usize {
+        self.shape.iter().skip(1).product()
+    }
+}
+
+/// Parses the `.npy` preamble from `r`, leaving it at the first data byte.
+pub fn read_npy_header(r: &mut dyn Read) -> std::result::Result<NpyHeader, String> {
+    let mut pre = [0u8; 8];
+    r.read_exact(&mut pre).map_err(|e| format!("cannot read the .npy header: {e}"))?;
+    if &pre[..6] != b"\x93NUMPY" {
+        return Err("member is not a .npy array (bad magic)".into());
+    }
+    let len = match pre[6] {
+        1 => {
+            let mut b = [0u8; 2];
+            r.read_exact(&mut b).map_err(|e| format!("truncated .npy header: {e}"))?;
+            u16::from_le_bytes(b) as usize
+        }
+        2 | 3 => {
+            let mut b = [0u8; 4];
+            r.read_exact(&mut b).map_err(|e| format!("truncated .npy header: {e}"))?;
+            u32::from_le_bytes(b) as usize
+        }
+        v => return Err(format!(".npy format version {v} is not supported")),
+    };
+    if len > 1 << 20 {
+        return Err("implausibly long .npy header".into());
+    }
+    let mut h = vec![0u8; len];
+    r.read_exact(&mut h).map_err(|e| format!("truncated .npy header: {e}"))?;
+    let h = String::from_utf8_lossy(&h);
+    let field = |name: &str| -> Option<&str> {
+        let i = h.find(&format!("'{name}'"))?;
+        Some(h[i + name.len() + 2..].trim_start().strip_prefix(':')?.trim_start())
+    };
+    let descr = field("descr").and_then(|v| {
+        let q = v.chars().next()?;
+        let rest = &v[1..];
+        Some(&rest[..rest.find(q)?])
+    });
+    let descr = descr.ok_or("'.npy header has no descr")?;
+    let dtype = Dtype::parse(descr).ok_or_else(|| format!("array dtype '{descr}' is not supported (float, int, uint or bool expected)"))?;
+    if field("fortran_order").is_some_and(|v| v.starts_with("True")) {
+        return Err("Fortran-ordered arrays are not supported".into());
+    }
+    let shape_text = field("shape").ok_or(".npy header has no shape")?;
+    let inner = shape_text.strip_prefix('(').and_then(|s| s.split(')').next()).ok_or("bad shape in .npy header")?;
+    let shape = inner
+        .split(',')
+        .map(str::trim)
+        .filter(|s| !s.is_empty())
+        .map(|s| s.trim_end_matches('L').parse::<usize>().map_err(|_| format!("bad shape '{inner}' in .npy header")))
+        .collect::<std::result::Result<Vec<_>, _>>()?;
+    Ok(NpyHeader { dtype, shape })
+}
+
+/// One array streamed out of the zip, row by row.
+struct MemberReader {
+    name: String,
+    header: NpyHeader,
+    reader: Box<dyn Read>,
+    rows_read: usize,
+    scratch: Vec<u8>,
+}
+
+impl MemberReader {
+    fn open(path: &Path, archive: &mut zip::ZipArchive<File>, name: &str) -> Result<Option<MemberReader>> {
+        let Some(index) = archive.index_for_name(&format!("{name}.npy")) else {
+            return Ok(None);
+        };
+        let (start, size, method) = {
+            let entry = archive
+                .by_index_raw(index)
+                .map_err(|e| Error::format(path, format!("zip member {name}.npy: {e}")))?;
+            (entry.data_start(), entry.compressed_size(), entry.compression())
+        };
+        let mut file = File::open(path).map_err(|e| Error::io(path, e))?;
+        file.seek(SeekFrom::Start(start)).map_err(|e| Error::io(path, e))?;
+        let raw = BufReader::with_capacity(1 << 16, file.take(size));
+        let mut reader: Box<dyn Read> = match method {
+            zip::CompressionMethod::Stored => Box::new(raw),
+            zip::CompressionMethod::Deflated => Box::new(BufReader::with_capacity(1 << 16, flate2::read::DeflateDecoder::new(raw))),
+            other => return Err(Error::format(path, format!("zip member {name}.npy uses unsupported compression {other:?}"))),
+        };
+        let header = read_npy_header(&mut reader).map_err(|e| Error::format(path, format!("{name}: {e}")))?;
+        let row_bytes = header.width() * header.dtype.size;
+        Ok(Some(MemberReader { name: name.into(), header, reader, rows_read: 0, scratch: vec![0; row_bytes] }))
+    }
+
+    fn next_row(&mut self, path: &Path) -> Result<&[u8]> {
+        self.reader.read_exact(&mut self.scratch).map_err(|e| {
+            Error::format(path, format!("'{}' ends after {} of {} rows (truncated or corrupt file: {e})", self.name, self.rows_read, self.header.rows()))
+        })?;
+        self.rows_read += 1;
+        Ok(&self.scratch)
+    }
+
+    fn next_f32(&mut self, path: &Path, out: &mut Vec<f32>) -> Result<()> {
+        let d = self.header.dtype;
+        let row = self.next_row(path)?;
+        decode_f32(d, row, out);
+        Ok(())
+    }
+
+    fn next_value(&mut self, path: &Path) -> Result<f64> {
+        let d = self.header.dtype;
+        let row = self.next_row(path)?;
+        Ok(element_at(d, row, 0))
+    }
+}
+
+/// An opened IPL `.npz` log.
+pub struct IplNpzSource {
+    path: PathBuf,
+    obs: MemberReader,
+    action: MemberReader,
+    reward: MemberReader,
+    done: MemberReader,
+    discount: Option<MemberReader>,
+    success: Option<MemberReader>,
+    ignored: Vec<String>,
+    label: String,
+}
+
+impl IplNpzSource {
+    /// Opens the zip and the headers of its arrays; checks lengths and shapes.
+    pub fn open(path: &Path, opts: &IngestOptions) -> Result<Self> {
+        let file = File::open(path).map_err(|e| Error::io(path, e))?;
+        let mut archive = zip::ZipArchive::new(file).map_err(|e| Error::format(path, format!("not a readable npz (zip) file: {e}")))?;
+        let names: Vec<String> = archive.file_names().map(|n| n.trim_end_matches(".npy").to_string()).collect();
+        let mut need = |name: &str| -> Result<MemberReader> {
+            MemberReader::open(path, &mut archive, name)?
+                .ok_or_else(|| Error::format(path, format!("missing array '{name}' (arrays present: {})", names.join(", "))))
+        };
+        let obs = need("obs")?;
+        let action = need("action")?;
+        let reward = need("reward")?;
+        let done = need("done")?;
+        let discount = MemberReader::open(path, &mut archive, "discount")?;
+        let success = MemberReader::open(path, &mut archive, "success")?;
+        let known = ["obs", "action", "reward", "done", "discount", "success"];
+        let ignored = names.iter().filter(|n| !known.contains(&n.as_str())).cloned().collect();
+        let n = obs.header.rows();
+        if obs.header.shape.len() != 2 {
+            return Err(Error::format(path, format!("'obs' has shape {:?}, expected (N, obs_dim)", obs.header.shape)));
+        }
+        for m in [Some(&action), Some(&reward), Some(&done), discount.as_ref(), success.as_ref()].into_iter().flatten() {
+            if m.header.rows() != n {
+                return Err(Error::format(path, format!("arrays of mismatched length: obs has {n} entries, {} has {}", m.name, m.header.rows())));
+            }
+        }
+        for m in [Some(&reward), Some(&done), discount.as_ref(), success.as_ref()].into_iter().flatten() {
+            if m.header.width() != 1 {
+                return Err(Error::format(path, format!("'{}' has shape {:?}, expected ({n},)", m.name, m.header.shape)));
+            }
+        }
+        if n == 0 {
+            return Err(Error::format(path, "the log is empty"));
+        }
+        Ok(IplNpzSource { path: path.to_path_buf(), obs, action, reward, done, discount, success, ignored, label: opts.label_for(path) })
+    }
+}
+
+impl Source for IplNpzSource {
+    fn dims(&self) -> (usize, usize) {
+        (self.obs.header.width(), self.action.header.width().max(1))
+    }
+
+    fn format(&self) -> Format {
+        Format::IplNpz
+    }
+
+    fn stream(&mut self, first_episode_id: u64, sink: &mut Sink<'_>) -> Result<SourceInfo> {
+        let (od, ad) = self.dims();
+        let n = self.obs.header.rows();
+        let path = self.path.clone();
+        let mut notes = Vec::new();
+        if !self.ignored.is_empty() {
+            notes.push(format!("arrays not used: {}", self.ignored.join(", ")));
+        }
+        let mut next_id = first_episode_id;
+        let mut transitions = 0u64;
+        let mut empty = 0usize;
+        let mut prev_obs: Vec<f32> = Vec::with_capacity(od);
+        let mut k = 0usize;
+        let mut scratch = Vec::with_capacity(ad.max(od));
+        while k < n {
+            // The leading entry of an episode: its observation is s_0; the rest is a dummy.
+            prev_obs.clear();
+            self.obs.next_f32(&path, &mut prev_obs)?;
+            scratch.clear();
+            self.action.next_f32(&path, &mut scratch)?;
+            self.reward.next_value(&path)?;
+            let done0 = self.done.next_value(&path)? != 0.0;
+            if let Some(d) = &mut self.discount {
+                d.next_value(&path)?;
+            }
+            if let Some(s) = &mut self.success {
+                s.next_value(&path)?;
+            }
+            k += 1;
+            if done0 {
+                empty += 1;
+                continue;
+            }
+            let mut ep = Episode::new(next_id, self.label.clone(), od, ad);
+            let mut ended = false;
+            let mut terminal = false;
+            let mut success = self.success.as_ref().map(|_| Vec::new());
+            while k < n && !ended {
+                ep.obs.extend_from_slice(&prev_obs);
+                let start = ep.next_obs.len();
+                self.obs.next_f32(&path, &mut ep.next_obs)?;
+                prev_obs.clear();
+                prev_obs.extend_from_slice(&ep.next_obs[start..]);
+                self.action.next_f32(&path, &mut ep.action)?;
+                ep.reward.push(self.reward.next_value(&path)? as f32);
+                ended = self.done.next_value(&path)? != 0.0;
+                let discount = match &mut self.discount {
+                    Some(d) => d.next_value(&path)?,
+                    None => 1.0,
+                };
+                if let (Some(s), Some(v)) = (&mut self.success, &mut success) {
+                    v.push(s.next_value(&path)? != 0.0);
+                }
+                terminal = ended && discount == 0.0;
+                k += 1;
+            }
+            if !ended {
+                notes.push(format!("the last episode ({} steps) has no done flag; kept as truncated", ep.len()));
+            }
+            (ep.terminated, ep.truncated) = end_flags(ep.len(), terminal, !terminal);
+            ep.success = success;
+            transitions += ep.len() as u64;
+            next_id += 1;
+            sink(ep)?;
+        }
+        if empty > 0 {
+            notes.push(format!("{empty} episodes with no steps skipped"));
+        }
+        Ok(SourceInfo {
+            path: self.path.display().to_string(),
+            sha256: String::new(),
+            format: Format::IplNpz.name().into(),
+            boundaries: Some("done-marks-last-entry (one leading dummy entry per episode)".into()),
+            episodes: next_id - first_episode_id,
+            transitions,
+            notes,
+        })
+    }
+}
