@@ -11,7 +11,8 @@
 //! Rows are read in blocks of [`IngestOptions::chunk_rows`], so memory is one block plus
 //! one episode.
 //!
-//! **Minari**: a directory with `metadata.json` and `data/main_data.hdf5`, holding groups
+//! **Minari**: a dataset directory with `data/metadata.json` (minari 0.5; `metadata.json`
+//! at the top is accepted too) and `data/main_data.hdf5`, holding groups
 //! `episode_{id}` with `observations (T+1, obs_dim)`, `actions (T, action_dim)`,
 //! `rewards`, `terminations`, `truncations (T,)` and optionally `infos/success`
 //! (T or T+1 entries; with T+1 the reset entry is dropped). One episode is read at a time.
@@ -223,7 +224,11 @@ pub struct MinariSource {
 impl MinariSource {
     /// Reads `metadata.json`, lists the episode groups and checks the first one's shapes.
     pub fn open(dir: &Path, opts: &IngestOptions) -> Result<Self> {
-        let meta_path = dir.join("metadata.json");
+        // minari 0.5 writes <dataset>/data/metadata.json; older layouts keep it at the top.
+        let meta_path = [dir.join("data").join("metadata.json"), dir.join("metadata.json")]
+            .into_iter()
+            .find(|p| p.is_file())
+            .unwrap_or_else(|| dir.join("data").join("metadata.json"));
         let text = std::fs::read_to_string(&meta_path).map_err(|e| Error::io(&meta_path, e))?;
         let meta: serde_json::Value = serde_json::from_str(&text).map_err(|e| Error::format(&meta_path, format!("invalid JSON: {e}")))?;
         let env = meta

@@ -163,6 +163,12 @@ impl IngestOptions {
         })
     }
 
+    /// Whether the environment family never ends an episode in a true terminal state
+    /// (Meta-World: `terminated` is always false, episodes end at the 500-step limit).
+    pub fn env_never_terminates(&self) -> bool {
+        self.env.as_deref().is_some_and(|e| e.starts_with("metaworld:"))
+    }
+
     /// The environment's fixed episode length, where the environment family has one.
     pub fn env_episode_len(&self) -> Option<usize> {
         let env = self.env.as_deref()?;

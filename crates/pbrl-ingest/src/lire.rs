@@ -15,6 +15,9 @@
 //! | `dones-unvalidated` | no breaks at all but dones present | dones | as for episode ends |
 //! | `fixed-length-L` | no breaks, no dones | blocks of L (`--episode-len`, the env's length, or the one of 500/1000 that divides N) | never |
 //!
+//! With a `metaworld:` environment no episode is marked terminated (Meta-World never
+//! terminates; every episode ends at its time limit).
+//!
 //! The file is memory-mapped and arrays are read in place, so converting needs about one
 //! copy of the arrays (the mapping) plus one episode.
 use crate::pickle::{self, NdArray, Value};
@@ -187,6 +190,7 @@ impl LireSource {
             self.notes.push(format!("{inside} dones fall inside continuous runs and were not used as boundaries"));
             ("dones-not-boundaries".into(), ranges(&breaks), Termination::Never)
         };
+        let termination = if self.opts.env_never_terminates() { Termination::Never } else { termination };
         let longest = spans.iter().map(|(s, e)| e - s).max().unwrap_or(0);
         let full = self.opts.env_episode_len().unwrap_or(longest);
         self.episodes = spans

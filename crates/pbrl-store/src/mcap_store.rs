@@ -435,6 +435,13 @@ impl McapStoreReader {
         if let Some(ep) = current.take() {
             finish(ep, ep_first_row, (first_time, last_time), &mut index, &mut times);
         }
+        // Episode messages, where the writer left them, still name each episode's source.
+        let labels: std::collections::HashMap<u64, String> = self.index.drain(..).map(|e| (e.episode_id, e.source)).collect();
+        for e in &mut index {
+            if let Some(l) = labels.get(&e.episode_id) {
+                e.source = l.clone();
+            }
+        }
         let (od, ad) = dims.ok_or_else(|| Error::format(&self.path, "MCAP file has no transitions"))?;
         let (obs_mean, obs_std) = stats.mean_std();
         let mut m = manifest.unwrap_or_else(placeholder_manifest);
