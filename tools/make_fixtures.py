@@ -124,8 +124,8 @@ def lire_np2():
     dump(bad / "lire_missing_actions.pkl", {k: v for k, v in d.items() if k != "actions"}, 4)
     dump(bad / "lire_mismatched.pkl", dict(d, actions=d["actions"][:-3]), 4)
     nan = dict(d)
-    nan["observations"] = d["observations"].copy()
-    nan["observations"][7, 2] = np.nan
+    nan["rewards"] = d["rewards"].copy()
+    nan["rewards"][7] = np.nan  # in the reward, so that continuity (and boundaries) stay intact
     dump(bad / "lire_nan.pkl", nan, 4)
     dump(bad / "lire_not_dict.pkl", [d["observations"]], 4)
     dump(bad / "lire_dims.pkl", dict(d, next_observations=d["next_observations"][:, :4]), 4)

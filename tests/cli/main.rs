@@ -1,1 +1,11 @@
-// placeholder
+//! End-to-end tests of the `pbrl-data` binary over the committed fixtures.
+//!
+//! Expectations come from a second implementation: `tools/check_store.py` recomputes each
+//! format's episodes with numpy / h5py / the official mcap reader and reads our stores with
+//! pyarrow, polars, duckdb and mcap. The Python venv is made by `tools/setup.sh`
+//! (`PBRL_PYTHON` overrides the interpreter).
+mod bad_input;
+mod convert;
+mod memory;
+mod roundtrip;
+mod util;

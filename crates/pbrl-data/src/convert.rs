@@ -161,7 +161,7 @@ pub fn run(args: ConvertArgs, quiet: bool) -> Result<()> {
     writer.set_sources(if all_stores && !upstream.is_empty() { upstream } else { infos.clone() });
     let summary = writer.finish().with_context(|| format!("failed to finish '{}'", args.output.display()))?;
     if args.json {
-        let out = serde_json::json!({ "output": summary, "inputs": infos });
+        let out = serde_json::json!({ "output": summary, "inputs": infos, "peak_rss_bytes": crate::peak_rss_bytes() });
         println!("{}", serde_json::to_string_pretty(&out)?);
     } else {
         for i in &infos {

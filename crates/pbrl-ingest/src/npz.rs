@@ -89,11 +89,26 @@ pub fn read_npy_header(r: &mut dyn Read) -> std::result::Result<NpyHeader, Strin
     Ok(NpyHeader { dtype, shape })
 }
 
+/// Computes the CRC-32 of what passes through, for the zip member's check value.
+struct CrcReader<R> {
+    inner: R,
+    hasher: crc32fast::Hasher,
+}
+
+impl<R: Read> Read for CrcReader<R> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let n = self.inner.read(buf)?;
+        self.hasher.update(&buf[..n]);
+        Ok(n)
+    }
+}
+
 /// One array streamed out of the zip, row by row.
 struct MemberReader {
     name: String,
     header: NpyHeader,
-    reader: Box<dyn Read>,
+    reader: BufReader<CrcReader<Box<dyn Read>>>,
+    crc32: u32,
     rows_read: usize,
     scratch: Vec<u8>,
 }
@@ -103,23 +118,24 @@ impl MemberReader {
         let Some(index) = archive.index_for_name(&format!("{name}.npy")) else {
             return Ok(None);
         };
-        let (start, size, method) = {
+        let (start, size, method, crc32) = {
             let entry = archive
                 .by_index_raw(index)
                 .map_err(|e| Error::format(path, format!("zip member {name}.npy: {e}")))?;
-            (entry.data_start(), entry.compressed_size(), entry.compression())
+            (entry.data_start(), entry.compressed_size(), entry.compression(), entry.crc32())
         };
         let mut file = File::open(path).map_err(|e| Error::io(path, e))?;
         file.seek(SeekFrom::Start(start)).map_err(|e| Error::io(path, e))?;
         let raw = BufReader::with_capacity(1 << 16, file.take(size));
-        let mut reader: Box<dyn Read> = match method {
+        let inner: Box<dyn Read> = match method {
             zip::CompressionMethod::Stored => Box::new(raw),
-            zip::CompressionMethod::Deflated => Box::new(BufReader::with_capacity(1 << 16, flate2::read::DeflateDecoder::new(raw))),
+            zip::CompressionMethod::Deflated => Box::new(flate2::read::DeflateDecoder::new(raw)),
             other => return Err(Error::format(path, format!("zip member {name}.npy uses unsupported compression {other:?}"))),
         };
+        let mut reader = BufReader::with_capacity(1 << 16, CrcReader { inner, hasher: crc32fast::Hasher::new() });
         let header = read_npy_header(&mut reader).map_err(|e| Error::format(path, format!("{name}: {e}")))?;
         let row_bytes = header.width() * header.dtype.size;
-        Ok(Some(MemberReader { name: name.into(), header, reader, rows_read: 0, scratch: vec![0; row_bytes] }))
+        Ok(Some(MemberReader { name: name.into(), header, reader, crc32, rows_read: 0, scratch: vec![0; row_bytes] }))
     }
 
     fn next_row(&mut self, path: &Path) -> Result<&[u8]> {
@@ -128,6 +144,17 @@ impl MemberReader {
         })?;
         self.rows_read += 1;
         Ok(&self.scratch)
+    }
+
+    /// Reads what is left of the member and checks the zip's CRC-32 of the whole of it.
+    fn finish(&mut self, path: &Path) -> Result<()> {
+        std::io::copy(&mut self.reader, &mut std::io::sink())
+            .map_err(|e| Error::format(path, format!("'{}': cannot read to the end of the member: {e}", self.name)))?;
+        let crc = self.reader.get_ref().hasher.clone().finalize();
+        if crc != self.crc32 {
+            return Err(Error::format(path, format!("'{}' is corrupt: CRC-32 {crc:08x} does not match the zip's {:08x}", self.name, self.crc32)));
+        }
+        Ok(())
     }
 
     fn next_f32(&mut self, path: &Path, out: &mut Vec<f32>) -> Result<()> {
@@ -272,6 +299,9 @@ impl Source for IplNpzSource {
         }
         if empty > 0 {
             notes.push(format!("{empty} episodes with no steps skipped"));
+        }
+        for m in [Some(&mut self.obs), Some(&mut self.action), Some(&mut self.reward), Some(&mut self.done), self.discount.as_mut(), self.success.as_mut()].into_iter().flatten() {
+            m.finish(&path)?;
         }
         Ok(SourceInfo {
             path: self.path.display().to_string(),

@@ -217,6 +217,16 @@ impl McapStoreWriter {
 
 /// Reads the summary section of an MCAP file.
 fn read_summary(path: &Path, file: &mut File) -> Result<Summary> {
+    let len = file.metadata().map_err(|e| Error::io(path, e))?.len();
+    let magic = ::mcap::MAGIC.len() as u64;
+    let head = read_exact_at(path, file, 0, magic.min(len) as usize)?;
+    if head != ::mcap::MAGIC {
+        return Err(Error::format(path, "not an MCAP file (bad start magic)"));
+    }
+    if len < 2 * magic || read_exact_at(path, file, len - magic, magic as usize)? != ::mcap::MAGIC {
+        return Err(Error::format(path, "MCAP file is truncated or was not finished (no end magic)"));
+    }
+    file.seek(SeekFrom::Start(0)).map_err(|e| Error::io(path, e))?;
     let mut reader = SummaryReader::new();
     while let Some(event) = reader.next_event() {
         match event.map_err(|e| Error::mcap(path, e))? {

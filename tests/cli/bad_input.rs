@@ -1,0 +1,186 @@
+//! Bad input: a one-line error naming the file and the problem, exit code 1 (2 for usage),
+//! no panic, and nothing left behind in the output directory.
+use crate::util::*;
+use std::path::Path;
+
+/// Runs a conversion expected to fail; returns its one-line error.
+fn fails(input: &Path, extra: &[&str], expect: &[&str]) -> String {
+    let dir = tmp();
+    let out = dir.path().join("out.mcap");
+    let out_dir = dir.path().join("out_store");
+    let mut msg = String::new();
+    for o in [&out, &out_dir] {
+        let mut args: Vec<&dyn AsRef<std::ffi::OsStr>> = vec![&"convert", &input, &"-o", o];
+        for e in extra {
+            args.push(e);
+        }
+        let r = pbrl_data(&args);
+        let stderr = String::from_utf8_lossy(&r.stderr).into_owned();
+        assert_eq!(r.status.code(), Some(1), "expected exit 1 for {}: {stderr}", input.display());
+        assert!(!stderr.contains("panicked"), "panic: {stderr}");
+        let lines: Vec<&str> = stderr.lines().filter(|l| !l.trim().is_empty()).collect();
+        assert_eq!(lines.len(), 1, "expected one line, got: {stderr}");
+        let line = lines[0];
+        assert!(line.starts_with("pbrl-data: error: "), "{line}");
+        let name = input.file_name().unwrap().to_string_lossy();
+        assert!(line.contains(&*name), "error does not name the file {name}: {line}");
+        for e in expect {
+            assert!(line.to_lowercase().contains(&e.to_lowercase()), "error lacks '{e}': {line}");
+        }
+        let left: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).filter(|n| n != "input").collect();
+        assert!(left.is_empty(), "left behind: {left:?}");
+        msg = line.to_string();
+    }
+    msg
+}
+
+/// A copy of `src` in a fresh temp dir (named "input"), mutated by `f`.
+fn mutated(src: &Path, f: impl FnOnce(&mut Vec<u8>)) -> (tempfile::TempDir, std::path::PathBuf) {
+    let dir = tmp();
+    let p = dir.path().join(src.file_name().unwrap());
+    let mut bytes = std::fs::read(src).unwrap();
+    f(&mut bytes);
+    std::fs::write(&p, bytes).unwrap();
+    (dir, p)
+}
+
+#[test]
+fn missing_file() {
+    fails(Path::new("fixtures/does-not-exist.pkl"), &[], &["no such file"]);
+}
+
+#[test]
+fn truncated_and_corrupt_pickles() {
+    let src = fixture("lire/np2_p4_ends_seed0.pkl");
+    let (_d, p) = mutated(&src, |b| b.truncate(b.len() * 6 / 10));
+    fails(&p, &[], &["truncated"]);
+    let (_d, p) = mutated(&src, |b| b[2..40].fill(0xfe));
+    fails(&p, &["--from", "lire-pickle"], &["pickle"]);
+    let (_d, p) = mutated(&src, |b| b.truncate(1));
+    fails(&p, &["--from", "lire-pickle"], &["pickle"]);
+}
+
+#[test]
+fn truncated_and_corrupt_npz_hdf5_mcap() {
+    for (rel, cut) in [("ipl/mw_drawer_open.npz", "zip"), ("d4rl/hopper_like.hdf5", "hdf5"), ("mcap/foreign_python.mcap", "summary")] {
+        let src = fixture(rel);
+        let (_d, p) = mutated(&src, |b| b.truncate(b.len() / 2));
+        let line = fails(&p, &[], &[]);
+        assert!(line.to_lowercase().contains(cut) || line.contains("truncated"), "{line}");
+    }
+    // Damaged structure: the HDF5 superblock, the MCAP footer / summary offsets.
+    let (_d, p) = mutated(&fixture("d4rl/hopper_like.hdf5"), |b| b[8..72].fill(0x5a));
+    fails(&p, &[], &[]);
+    let (_d, p) = mutated(&fixture("mcap/foreign_python.mcap"), |b| {
+        let n = b.len();
+        b[n - 40..n - 12].fill(0xee);
+    });
+    fails(&p, &[], &[]);
+    // An MCAP chunk damaged in place: its CRC no longer matches.
+    let (_d, p) = mutated(&fixture("mcap/foreign_python.mcap"), |b| {
+        let n = b.len();
+        b[n / 3..n / 3 + 32].fill(0x00);
+    });
+    fails(&p, &[], &[]);
+    // Stored (uncompressed) npz data damaged in place: only the zip CRC-32 can tell.
+    let (_d, p) = mutated(&fixture("ipl/plain_cut.npz"), |b| {
+        let n = b.len();
+        b[n / 2..n / 2 + 16].fill(0x41); // 0x41414141 is a finite float
+    });
+    fails(&p, &[], &["crc"]);
+    // A deflate stream damaged in the middle: the zip directory is intact, the data is not.
+    let (_d, p) = mutated(&fixture("ipl/mw_drawer_open.npz"), |b| {
+        let n = b.len();
+        b[n / 2..n / 2 + 200].fill(0x11);
+    });
+    fails(&p, &[], &[]);
+}
+
+#[test]
+fn missing_keys() {
+    fails(&fixture("bad/lire_missing_actions.pkl"), &[], &["missing key 'actions'"]);
+    fails(&fixture("bad/ipl_missing_done.npz"), &[], &["missing array 'done'"]);
+    fails(&fixture("bad/d4rl_missing_rewards.hdf5"), &[], &["missing dataset 'rewards'"]);
+    fails(&fixture("bad/lire_not_dict.pkl"), &[], &["dict"]);
+}
+
+#[test]
+fn mismatched_lengths_and_dims() {
+    fails(&fixture("bad/lire_mismatched.pkl"), &[], &["mismatched length"]);
+    fails(&fixture("bad/ipl_mismatched.npz"), &[], &["mismatched length"]);
+    fails(&fixture("bad/d4rl_mismatched.hdf5"), &[], &["mismatched length"]);
+    fails(&fixture("bad/lire_dims.pkl"), &[], &["next_observations"]);
+    // two inputs whose widths disagree
+    let dir = tmp();
+    let r = pbrl_data(&[&"convert", &fixture("lire/np2_p4_ends_seed0.pkl"), &fixture("lire/np2_p5_terminations.pkl"), &"-o", &dir.path().join("x")]);
+    assert_eq!(r.status.code(), Some(1));
+    let e = String::from_utf8_lossy(&r.stderr);
+    assert!(e.contains("np2_p5_terminations.pkl") && e.contains("differ"), "{e}");
+    assert!(std::fs::read_dir(dir.path()).unwrap().next().is_none());
+}
+
+#[test]
+fn non_finite_values_rejected_unless_allowed() {
+    let line = fails(&fixture("bad/lire_nan.pkl"), &[], &["NaN", "episode 0 step 7", "reward", "--allow-non-finite"]);
+    assert!(line.contains("lire_nan.pkl"), "{line}");
+    let dir = tmp();
+    let out = dir.path().join("s");
+    ok(&[&"convert", &fixture("bad/lire_nan.pkl"), &"-o", &out, &"--allow-non-finite"]);
+    let v = py("import pyarrow.parquet as pq,sys,numpy as np\nt=pq.read_table(sys.argv[1]+'/transitions')\nr=t.column('reward').to_numpy()\nprint(int(np.isnan(r).sum()), np.flatnonzero(np.isnan(r)).tolist())", &[&out]);
+    assert_eq!(v.trim(), "1 [7]");
+}
+
+#[test]
+fn unknown_format_and_bad_flags() {
+    let dir = tmp();
+    let p = dir.path().join("notes.txt");
+    std::fs::write(&p, "hello, not a dataset\n").unwrap();
+    let line = fails(&p, &[], &["unknown format"]);
+    assert!(line.contains("--from"), "{line}");
+    let r = pbrl_data(&[&"convert", &p, &"-o", &dir.path().join("x"), &"--from", &"csv"]);
+    assert_eq!(r.status.code(), Some(2), "usage errors exit 2");
+    let r = pbrl_data(&[&"convert", &fixture("lire/np2_p4_ends_seed0.pkl")]);
+    assert_eq!(r.status.code(), Some(2), "missing -o is a usage error");
+    let r = pbrl_data(&[&"convert", &fixture("lire/np2_p4_ends_seed0.pkl"), &"-o", &dir.path().join("y"), &"--chunk-rows", &"0"]);
+    assert_eq!(r.status.code(), Some(1));
+    // a format given that does not match the file
+    fails(&fixture("lire/np2_p4_ends_seed0.pkl"), &["--from", "d4rl-hdf5"], &["hdf5"]);
+    // fixed-length fallback asked for a length that does not divide the buffer
+    fails(&fixture("lire/np1_p4_fixed_length.pkl"), &["--episode-len", "7"], &["multiple of the episode length 7"]);
+}
+
+#[test]
+fn existing_output_refused_unless_force() {
+    let dir = tmp();
+    for name in ["s", "s.mcap"] {
+        let out = dir.path().join(name);
+        ok(&[&"convert", &fixture("ipl/plain_cut.npz"), &"-o", &out]);
+        let before = tree_or_file(&out);
+        let r = pbrl_data(&[&"convert", &fixture("ipl/mw_drawer_open.npz"), &"-o", &out]);
+        assert_eq!(r.status.code(), Some(1));
+        assert!(String::from_utf8_lossy(&r.stderr).contains("output exists"));
+        assert_eq!(tree_or_file(&out), before, "refused conversion changed the output");
+        ok(&[&"convert", &fixture("ipl/mw_drawer_open.npz"), &"-o", &out, &"--force"]);
+        assert_ne!(tree_or_file(&out), before);
+        check_store(&[&"compare", &"--store", &out, &"--format", &"ipl-npz", &fixture("ipl/mw_drawer_open.npz")]);
+    }
+    let left: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    assert!(left.iter().all(|n| n == "s" || n == "s.mcap"), "{left:?}");
+}
+
+fn tree_or_file(p: &Path) -> Vec<(String, Vec<u8>)> {
+    if p.is_dir() { tree_bytes(p) } else { vec![(String::new(), std::fs::read(p).unwrap())] }
+}
+
+#[test]
+fn failure_midway_leaves_nothing() {
+    // Same widths (5, 2); the NaN sits in the second input, after the first was written.
+    let dir = tmp();
+    for name in ["s", "s.mcap"] {
+        let r = pbrl_data(&[&"convert", &fixture("d4rl/no_next_obs.hdf5"), &fixture("bad/lire_nan.pkl"), &"-o", &dir.path().join(name)]);
+        assert_eq!(r.status.code(), Some(1));
+        let e = String::from_utf8_lossy(&r.stderr);
+        assert!(e.contains("lire_nan.pkl") && e.contains("NaN"), "{e}");
+    }
+    assert!(std::fs::read_dir(dir.path()).unwrap().next().is_none(), "something was left behind");
+}

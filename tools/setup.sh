@@ -1,0 +1,43 @@
+#!/usr/bin/env bash
+# Idempotent set-up for building and testing pbrl on a fresh Debian machine:
+#   * Debian packages the Rust crates link (libhdf5-dev for hdf5-metno, pkg-config);
+#   * the Python venv tools/.venv with the pinned tools/requirements.txt
+#     (PBRL_VENV points elsewhere; FIXTURES=1 also installs what regenerating fixtures needs);
+#   * the release build of the workspace.
+# Re-running it does only what is missing.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+log() { printf '[setup] %s\n' "$*" >&2; }
+
+missing=()
+for pkg in libhdf5-dev pkg-config; do
+  dpkg -s "$pkg" >/dev/null 2>&1 || missing+=("$pkg")
+done
+if ((${#missing[@]})); then
+  log "installing Debian packages: ${missing[*]}"
+  SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${missing[@]}" >/dev/null
+fi
+
+venv="${PBRL_VENV:-tools/.venv}"
+install_reqs() { # venv requirements-file
+  local v="$1" req="$2" stamp="$1/.installed-$(basename "$2")"
+  if [ -x "$v/bin/python" ] && cmp -s "$req" "$stamp"; then return; fi
+  log "installing $req into $v"
+  [ -x "$v/bin/python" ] || python3 -m venv "$v"
+  "$v/bin/pip" install -q --disable-pip-version-check -r "$req"
+  cp "$req" "$stamp"
+}
+install_reqs "$venv" tools/requirements.txt
+if [ "${FIXTURES:-0}" = 1 ]; then
+  install_reqs "$venv" tools/requirements-fixtures.txt
+  install_reqs tools/.venv-np1 tools/requirements-np1.txt
+fi
+
+if ! command -v cargo >/dev/null; then
+  log "cargo not found: install a Rust toolchain (rustup) first"; exit 1
+fi
+log "building (release)"
+cargo build --release --workspace --quiet
