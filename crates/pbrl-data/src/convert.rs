@@ -178,9 +178,9 @@ pub fn run(args: ConvertArgs, quiet: bool) -> Result<()> {
             }
         }
         println!(
-            "wrote {} ({:?} store): {} episodes, {} transitions",
+            "wrote {} ({} store): {} episodes, {} transitions",
             summary.path.display(),
-            summary.kind,
+            match summary.kind { StoreKind::Parquet => "Parquet", StoreKind::Mcap => "MCAP" },
             summary.episodes,
             summary.transitions
         );

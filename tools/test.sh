@@ -1,0 +1,7 @@
+#!/usr/bin/env bash
+# The whole test suite, from a fresh clone: set-up (idempotent), then every Rust unit,
+# doc and end-to-end test (the end-to-end tests call tools/check_store.py in tools/.venv).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash tools/setup.sh
+cargo test --release --workspace
