@@ -156,6 +156,11 @@ impl StoreWriterOptions {
         self.group_target_rows = rows.max(1);
         self
     }
+    /// Sets the Parquet part-file target in transitions.
+    pub fn with_file_target_rows(mut self, rows: u64) -> Self {
+        self.file_target_rows = rows.max(1);
+        self
+    }
     /// Sets the inputs recorded in the manifest.
     pub fn with_sources(mut self, sources: Vec<SourceInfo>) -> Self {
         self.sources = sources;

@@ -1,0 +1,121 @@
+//! Write → read → equal, for both flavours, across many row groups, chunks and part files.
+use pbrl_store::{Episode, Error, StoreKind, StoreReader, StoreWriter, StoreWriterOptions};
+
+fn episodes(n: usize, obs_dim: usize, action_dim: usize) -> Vec<Episode> {
+    // A small deterministic generator (splitmix64) keeps the test free of extra crates.
+    let mut state = 0x9e3779b97f4a7c15u64;
+    let mut next = move || {
+        state = state.wrapping_add(0x9e3779b97f4a7c15);
+        let mut z = state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58476d1ce4e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d049bb133111eb);
+        ((z ^ (z >> 31)) >> 40) as f32 / (1u64 << 24) as f32 - 0.5
+    };
+    (0..n)
+        .map(|i| {
+            let len = 1 + (i * 37) % 90;
+            let mut ep = Episode::new(3 * i as u64 + 1, format!("src{}", i % 3), obs_dim, action_dim);
+            for t in 0..len {
+                let o: Vec<f32> = (0..obs_dim).map(|_| next()).collect();
+                let a: Vec<f32> = (0..action_dim).map(|_| next()).collect();
+                let no: Vec<f32> = (0..obs_dim).map(|_| next()).collect();
+                let last = t + 1 == len;
+                let success = (i % 2 == 0).then_some(t % 5 == 0);
+                ep.push_step(&o, &a, next(), &no, last && i % 4 == 0, last && i % 4 != 0, success);
+            }
+            ep
+        })
+        .collect()
+}
+
+fn write(path: &std::path::Path, kind: StoreKind, eps: &[Episode]) {
+    let opts = StoreWriterOptions::new(5, 2).with_group_target_rows(100).with_file_target_rows(400);
+    let mut w = StoreWriter::create_kind(path, kind, opts).unwrap();
+    for e in eps {
+        w.write_episode(e).unwrap();
+    }
+    let s = w.finish().unwrap();
+    assert_eq!(s.episodes, eps.len() as u64);
+    assert_eq!(s.transitions, eps.iter().map(|e| e.len() as u64).sum::<u64>());
+}
+
+#[test]
+fn write_read_equal_both_flavours() {
+    let dir = tempfile::tempdir().unwrap();
+    let eps = episodes(60, 5, 2);
+    for (name, kind) in [("p", StoreKind::Parquet), ("m.mcap", StoreKind::Mcap)] {
+        let path = dir.path().join(name);
+        write(&path, kind, &eps);
+        let r = StoreReader::open(&path).unwrap();
+        assert_eq!(r.kind(), kind);
+        assert_eq!(r.index().len(), eps.len());
+        let streamed: Vec<Episode> = r.episodes().unwrap().map(|e| e.unwrap()).collect();
+        assert_eq!(streamed, eps, "{name}: streamed episodes differ");
+        // random access by id, out of order
+        for i in (0..eps.len()).rev().step_by(7) {
+            assert_eq!(r.read_episode(eps[i].episode_id).unwrap(), eps[i], "{name}: episode {i}");
+        }
+        assert!(matches!(r.read_episode(2), Err(Error::NoSuchEpisode { episode_id: 2 })));
+        let m = r.manifest();
+        let rows = eps.iter().map(|e| e.len()).sum::<usize>() as f64;
+        for j in 0..5 {
+            let mean: f64 = eps.iter().flat_map(|e| e.obs.chunks(5).map(move |o| o[j] as f64)).sum::<f64>() / rows;
+            assert!((m.obs_mean[j] - mean).abs() < 1e-12);
+        }
+        for (meta, e) in r.index().iter().zip(&eps) {
+            assert_eq!(meta.success, e.success.as_ref().map(|s| s.iter().any(|&b| b)));
+            assert_eq!(meta.terminated, *e.terminated.last().unwrap());
+        }
+    }
+    // The Parquet store really spans several part files.
+    let parts = std::fs::read_dir(dir.path().join("p/transitions")).unwrap().count();
+    assert!(parts >= 3, "{parts} part files");
+}
+
+#[test]
+fn writer_rejects_bad_episodes_and_poisons_itself() {
+    let dir = tempfile::tempdir().unwrap();
+    for (name, kind) in [("p", StoreKind::Parquet), ("m.mcap", StoreKind::Mcap)] {
+        let path = dir.path().join(name);
+        let eps = episodes(3, 5, 2);
+        let mut w = StoreWriter::create_kind(&path, kind, StoreWriterOptions::new(5, 2)).unwrap();
+        w.write_episode(&eps[1]).unwrap();
+        assert!(matches!(w.write_episode(&eps[0]), Err(Error::EpisodeOrder { .. })));
+        assert!(matches!(w.write_episode(&eps[2]), Err(Error::Poisoned)), "a failed writer refuses more");
+        assert!(w.finish().is_err());
+        assert!(!path.exists(), "{name}: failed writer left an output");
+
+        let mut w = StoreWriter::create_kind(&path, kind, StoreWriterOptions::new(4, 2)).unwrap();
+        assert!(matches!(w.write_episode(&eps[0]), Err(Error::InvalidEpisode { .. })), "widths checked");
+        drop(w);
+        let mut nan = eps[1].clone();
+        nan.action[3] = f32::INFINITY;
+        let mut w = StoreWriter::create_kind(&path, kind, StoreWriterOptions::new(5, 2)).unwrap();
+        match w.write_episode(&nan) {
+            Err(Error::NonFinite { field: "action", step: 1, .. }) => {}
+            other => panic!("{other:?}"),
+        }
+        drop(w);
+        // Dropped without finish: nothing, not even the temporary, remains.
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
+    }
+}
+
+#[test]
+fn reader_rejects_inconsistent_stores() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("p");
+    write(&path, StoreKind::Parquet, &episodes(5, 5, 2));
+    let mpath = path.join("manifest.json");
+    let text = std::fs::read_to_string(&mpath).unwrap();
+    std::fs::write(&mpath, text.replace("\"episodes\": 5", "\"episodes\": 6")).unwrap();
+    let e = StoreReader::open(&path).err().unwrap().to_string();
+    assert!(e.contains("episodes.parquet") && e.contains("manifest says 6"), "{e}");
+    std::fs::write(&mpath, text.replace("\"version\": 1", "\"version\": 9")).unwrap();
+    let e = StoreReader::open(&path).err().unwrap().to_string();
+    assert!(e.contains("version 9"), "{e}");
+    std::fs::write(&mpath, text).unwrap();
+    std::fs::remove_file(path.join("transitions/part-00000.parquet")).unwrap();
+    let e = StoreReader::open(&path).err().unwrap().to_string();
+    assert!(e.contains("part-00000.parquet"), "{e}");
+}
