@@ -42,6 +42,14 @@ pub enum ToFormat {
     Mcap,
 }
 
+#[derive(Clone, Copy, ValueEnum)]
+pub enum CompressionArg {
+    /// zstd level 1.
+    Zstd,
+    /// Uncompressed.
+    None,
+}
+
 /// Flags of `pbrl-data convert`.
 #[derive(Args)]
 pub struct ConvertArgs {
@@ -72,6 +80,9 @@ pub struct ConvertArgs {
     /// Transitions per Parquet row group / MCAP chunk (closed at episode ends).
     #[arg(long, default_value_t = pbrl_store::DEFAULT_GROUP_TARGET_ROWS)]
     pub group_rows: usize,
+    /// Compression of Parquet pages / MCAP chunks.
+    #[arg(long, value_enum, default_value_t = CompressionArg::Zstd)]
+    pub compression: CompressionArg,
     /// Keep NaN and infinite values instead of failing.
     #[arg(long)]
     pub allow_non_finite: bool,
@@ -129,7 +140,11 @@ pub fn run(args: ConvertArgs, quiet: bool) -> Result<()> {
         .with_env(env)
         .with_allow_non_finite(args.allow_non_finite)
         .with_force(args.force)
-        .with_group_target_rows(args.group_rows);
+        .with_group_target_rows(args.group_rows)
+        .with_compression(match args.compression {
+            CompressionArg::Zstd => pbrl_store::Compression::Zstd,
+            CompressionArg::None => pbrl_store::Compression::None,
+        });
     let mut writer = StoreWriter::create_kind(&args.output, kind, wopts)
         .with_context(|| format!("failed to create '{}'", args.output.display()))?;
 

@@ -58,7 +58,9 @@ impl LireSource {
         let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
         // SAFETY: the mapping is read-only and private to this process; a concurrent
         // writer truncating the file is outside what a converter can defend against.
-        let map = unsafe { memmap2::Mmap::map(&file) }.map_err(|e| Error::io(path, e))?;
+        // populate: fault the whole mapping in at once (with read-ahead) instead of page by
+        // page while converting; every byte is read anyway.
+        let map = unsafe { memmap2::MmapOptions::new().populate().map(&file) }.map_err(|e| Error::io(path, e))?;
         let root = pickle::load(&map).map_err(|e| Error::format(path, format!("not a readable pickle: {e}")))?;
         let Value::Dict(items) = root else {
             return Err(Error::format(path, "the pickle does not hold a dict of arrays"));

@@ -98,6 +98,18 @@ pub const DEFAULT_GROUP_TARGET_ROWS: usize = 8192;
 /// Default number of transitions after which a Parquet store starts a new part file.
 pub const DEFAULT_FILE_TARGET_ROWS: u64 = 1 << 20;
 
+/// Compression of Parquet pages and MCAP chunks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Compression {
+    /// zstd level 1: fast, and real observations (constant goal and padding dimensions)
+    /// compress well.
+    #[default]
+    Zstd,
+    /// Uncompressed: fastest to write and read, largest.
+    None,
+}
+
 /// Options shared by both writers.
 #[derive(Debug, Clone)]
 pub struct StoreWriterOptions {
@@ -115,6 +127,8 @@ pub struct StoreWriterOptions {
     pub group_target_rows: usize,
     /// Parquet part-file target, in transitions.
     pub file_target_rows: u64,
+    /// Page / chunk compression.
+    pub compression: Compression,
     /// Inputs the store was made from, recorded in the manifest.
     pub sources: Vec<SourceInfo>,
     /// Extra manifest fields (for example the composition of a mixture).
@@ -132,6 +146,7 @@ impl StoreWriterOptions {
             force: false,
             group_target_rows: DEFAULT_GROUP_TARGET_ROWS,
             file_target_rows: DEFAULT_FILE_TARGET_ROWS,
+            compression: Compression::default(),
             sources: Vec::new(),
             extra: serde_json::Map::new(),
         }
@@ -159,6 +174,11 @@ impl StoreWriterOptions {
     /// Sets the Parquet part-file target in transitions.
     pub fn with_file_target_rows(mut self, rows: u64) -> Self {
         self.file_target_rows = rows.max(1);
+        self
+    }
+    /// Sets the page / chunk compression.
+    pub fn with_compression(mut self, compression: Compression) -> Self {
+        self.compression = compression;
         self
     }
     /// Sets the inputs recorded in the manifest.

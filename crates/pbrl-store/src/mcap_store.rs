@@ -66,7 +66,10 @@ impl McapStoreWriter {
         let mcap_err = |e| Error::mcap(path, e);
         // Chunks are closed by hand at episode ends, so the writer's own size trigger is off.
         let options = WriteOptions::new()
-            .compression(Some(::mcap::Compression::Zstd))
+            .compression(match opts.compression {
+                crate::Compression::Zstd => Some(::mcap::Compression::Zstd),
+                crate::Compression::None => None,
+            })
             .compression_level(1)
             .chunk_size(None)
             .library(format!("pbrl-store {}", env!("CARGO_PKG_VERSION")))

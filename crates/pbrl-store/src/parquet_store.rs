@@ -20,7 +20,9 @@ use arrow_schema::{DataType, Field, Schema, SchemaRef};
 use parquet::arrow::arrow_reader::{
     ArrowReaderMetadata, ArrowReaderOptions, ParquetRecordBatchReaderBuilder, RowSelection, RowSelector,
 };
+use parquet::arrow::arrow_writer::{compute_leaves, ArrowColumnChunk, ArrowColumnWriter, ArrowRowGroupWriterFactory};
 use parquet::arrow::ArrowWriter;
+use parquet::file::writer::SerializedFileWriter;
 use parquet::basic::{Compression, ZstdLevel};
 use parquet::file::properties::{EnabledStatistics, WriterProperties};
 use parquet::schema::types::ColumnPath;
@@ -69,12 +71,16 @@ pub fn episode_schema() -> SchemaRef {
     ]))
 }
 
-fn writer_properties() -> WriterProperties {
+fn writer_properties(compression: crate::Compression) -> WriterProperties {
     // Float observations neither dictionary-encode nor benefit from page statistics;
     // both cost time on every row. episode_id and step keep chunk statistics so other
     // engines can prune row groups by episode.
+    let comp = match compression {
+        crate::Compression::Zstd => Compression::ZSTD(ZstdLevel::try_new(1).expect("zstd level 1")),
+        crate::Compression::None => Compression::UNCOMPRESSED,
+    };
     let mut b = WriterProperties::builder()
-        .set_compression(Compression::ZSTD(ZstdLevel::try_new(1).expect("zstd level 1")))
+        .set_compression(comp)
         .set_dictionary_enabled(false)
         .set_statistics_enabled(EnabledStatistics::None)
         .set_max_row_group_row_count(None)
@@ -143,10 +149,53 @@ impl GroupBuffer {
 }
 
 struct PartWriter {
-    writer: ArrowWriter<BufWriter<File>>,
+    writer: SerializedFileWriter<BufWriter<File>>,
+    factory: ArrowRowGroupWriterFactory,
     path: PathBuf,
     rows: u64,
     row_groups: u32,
+}
+
+impl PartWriter {
+    /// Encodes one row group with its columns split over two threads: `obs` with the
+    /// scalar columns on one, `next_obs` and `action` on the other (about half the values
+    /// each), then appends the chunks in schema order.
+    fn write_group(&mut self, batch: &RecordBatch) -> parquet::errors::Result<()> {
+        let writers = self.factory.create_column_writers(self.row_groups as usize)?;
+        let schema = batch.schema();
+        let mut jobs: Vec<(usize, ArrowColumnWriter, Vec<parquet::arrow::arrow_writer::ArrowLeafColumn>)> = Vec::new();
+        let mut writers = writers.into_iter();
+        for (i, (field, column)) in schema.fields().iter().zip(batch.columns()).enumerate() {
+            for leaf in compute_leaves(field, column)? {
+                let w = writers.next().expect("one writer per leaf column");
+                jobs.push((i, w, vec![leaf]));
+            }
+        }
+        let (heavy, light): (Vec<_>, Vec<_>) = jobs.into_iter().partition(|(i, _, _)| matches!(schema.field(*i).name().as_str(), "next_obs" | "action"));
+        let encode = |set: Vec<(usize, ArrowColumnWriter, Vec<parquet::arrow::arrow_writer::ArrowLeafColumn>)>| -> parquet::errors::Result<Vec<(usize, ArrowColumnChunk)>> {
+            set.into_iter()
+                .map(|(i, mut w, leaves)| {
+                    for l in &leaves {
+                        w.write(l)?;
+                    }
+                    Ok((i, w.close()?))
+                })
+                .collect()
+        };
+        let (a, b) = std::thread::scope(|s| {
+            let other = s.spawn(|| encode(heavy));
+            let mine = encode(light);
+            (mine, other.join().expect("column encoder thread panicked"))
+        });
+        let mut chunks: Vec<(usize, ArrowColumnChunk)> = a?.into_iter().chain(b?).collect();
+        chunks.sort_by_key(|(i, _)| *i);
+        let mut rg = self.writer.next_row_group()?;
+        for (_, chunk) in chunks {
+            chunk.append_to_row_group(&mut rg)?;
+        }
+        rg.close()?;
+        Ok(())
+    }
 }
 
 struct IndexRow {
@@ -178,7 +227,7 @@ impl ParquetStoreWriter {
         std::fs::create_dir_all(out.path().join(TRANSITIONS_DIR)).map_err(|e| Error::io(out.path(), e))?;
         Ok(ParquetStoreWriter {
             schema: transition_schema(opts.obs_dim, opts.action_dim),
-            props: writer_properties(),
+            props: writer_properties(opts.compression),
             stats: ObsStats::new(opts.obs_dim),
             opts,
             out,
@@ -244,14 +293,16 @@ impl ParquetStoreWriter {
         if self.part.is_none() {
             let path = self.out.path().join(part_name(self.parts_closed));
             let file = File::create(&path).map_err(|e| Error::io(&path, e))?;
-            let writer = ArrowWriter::try_new(BufWriter::with_capacity(1 << 20, file), self.schema.clone(), Some(self.props.clone()))
+            // ArrowWriter embeds the Arrow schema in the footer; its serialized writer and
+            // factory then let each row group's columns be encoded in parallel.
+            let (writer, factory) = ArrowWriter::try_new(BufWriter::with_capacity(1 << 20, file), self.schema.clone(), Some(self.props.clone()))
+                .and_then(|w| w.into_serialized_writer())
                 .map_err(|e| Error::parquet(&path, e))?;
-            self.part = Some(PartWriter { writer, path, rows: 0, row_groups: 0 });
+            self.part = Some(PartWriter { writer, factory, path, rows: 0, row_groups: 0 });
         }
         let batch = self.buf.take_batch(&self.schema, self.opts.obs_dim, self.opts.action_dim);
         let part = self.part.as_mut().expect("part opened above");
-        part.writer.write(&batch).map_err(|e| Error::parquet(&part.path, e))?;
-        part.writer.flush().map_err(|e| Error::parquet(&part.path, e))?;
+        part.write_group(&batch).map_err(|e| Error::parquet(&part.path, e))?;
         part.rows += batch.num_rows() as u64;
         part.row_groups += 1;
         if part.rows >= self.opts.file_target_rows {
