@@ -7,11 +7,6 @@ mod inspect;
 mod progress;
 
 use clap::{Parser, Subcommand};
-
-// Row groups are built in fresh buffers that Arrow takes over without copying; mimalloc
-// reuses those pages instead of returning them to the OS and faulting them in again.
-#[global_allocator]
-static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 use std::process::ExitCode;
 
 /// Offline preference-based RL data tooling: convert upstream logs into pbrl trajectory

@@ -156,39 +156,83 @@ struct PartWriter {
     row_groups: u32,
 }
 
+type LeafJob = (usize, ArrowColumnWriter, parquet::arrow::arrow_writer::ArrowLeafColumn);
+type EncodedChunks = parquet::errors::Result<Vec<(usize, ArrowColumnChunk)>>;
+
+fn encode_leaves(jobs: Vec<LeafJob>) -> EncodedChunks {
+    jobs.into_iter()
+        .map(|(i, mut w, leaf)| {
+            w.write(&leaf)?;
+            Ok((i, w.close()?))
+        })
+        .collect()
+}
+
+/// A long-lived second thread that encodes part of each row group's columns (one thread
+/// for the whole write, not one per row group, so its allocations are reused).
+struct ColumnEncoder {
+    jobs: Option<std::sync::mpsc::SyncSender<Vec<LeafJob>>>,
+    done: std::sync::mpsc::Receiver<EncodedChunks>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl ColumnEncoder {
+    fn new() -> Self {
+        let (jobs, rx) = std::sync::mpsc::sync_channel::<Vec<LeafJob>>(1);
+        let (tx, done) = std::sync::mpsc::sync_channel(1);
+        let thread = std::thread::Builder::new()
+            .name("pbrl-parquet-encoder".into())
+            .spawn(move || {
+                for set in rx {
+                    if tx.send(encode_leaves(set)).is_err() {
+                        break;
+                    }
+                }
+            })
+            .expect("spawn the column encoder thread");
+        ColumnEncoder { jobs: Some(jobs), done, thread: Some(thread) }
+    }
+
+    /// Encodes `theirs` on the encoder thread and `mine` on this one.
+    fn encode(&self, mine: Vec<LeafJob>, theirs: Vec<LeafJob>) -> EncodedChunks {
+        let lost = || parquet::errors::ParquetError::General("column encoder thread stopped".into());
+        self.jobs.as_ref().ok_or_else(lost)?.send(theirs).map_err(|_| lost())?;
+        let a = encode_leaves(mine);
+        let b = self.done.recv().map_err(|_| lost())?;
+        let mut all = a?;
+        all.extend(b?);
+        all.sort_by_key(|(i, _)| *i);
+        Ok(all)
+    }
+}
+
+impl Drop for ColumnEncoder {
+    fn drop(&mut self) {
+        self.jobs.take();
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
 impl PartWriter {
     /// Encodes one row group with its columns split over two threads: `obs` with the
-    /// scalar columns on one, `next_obs` and `action` on the other (about half the values
-    /// each), then appends the chunks in schema order.
-    fn write_group(&mut self, batch: &RecordBatch) -> parquet::errors::Result<()> {
-        let writers = self.factory.create_column_writers(self.row_groups as usize)?;
+    /// scalar columns here, `next_obs` and `action` on the encoder thread (about half the
+    /// values each), then appends the chunks in schema order.
+    fn write_group(&mut self, batch: &RecordBatch, encoder: &ColumnEncoder) -> parquet::errors::Result<()> {
         let schema = batch.schema();
-        let mut jobs: Vec<(usize, ArrowColumnWriter, Vec<parquet::arrow::arrow_writer::ArrowLeafColumn>)> = Vec::new();
-        let mut writers = writers.into_iter();
+        let mut writers = self.factory.create_column_writers(self.row_groups as usize)?.into_iter();
+        let (mut mine, mut theirs) = (Vec::new(), Vec::new());
         for (i, (field, column)) in schema.fields().iter().zip(batch.columns()).enumerate() {
             for leaf in compute_leaves(field, column)? {
                 let w = writers.next().expect("one writer per leaf column");
-                jobs.push((i, w, vec![leaf]));
+                match field.name().as_str() {
+                    "next_obs" | "action" => theirs.push((i, w, leaf)),
+                    _ => mine.push((i, w, leaf)),
+                }
             }
         }
-        let (heavy, light): (Vec<_>, Vec<_>) = jobs.into_iter().partition(|(i, _, _)| matches!(schema.field(*i).name().as_str(), "next_obs" | "action"));
-        let encode = |set: Vec<(usize, ArrowColumnWriter, Vec<parquet::arrow::arrow_writer::ArrowLeafColumn>)>| -> parquet::errors::Result<Vec<(usize, ArrowColumnChunk)>> {
-            set.into_iter()
-                .map(|(i, mut w, leaves)| {
-                    for l in &leaves {
-                        w.write(l)?;
-                    }
-                    Ok((i, w.close()?))
-                })
-                .collect()
-        };
-        let (a, b) = std::thread::scope(|s| {
-            let other = s.spawn(|| encode(heavy));
-            let mine = encode(light);
-            (mine, other.join().expect("column encoder thread panicked"))
-        });
-        let mut chunks: Vec<(usize, ArrowColumnChunk)> = a?.into_iter().chain(b?).collect();
-        chunks.sort_by_key(|(i, _)| *i);
+        let chunks = encoder.encode(mine, theirs)?;
         let mut rg = self.writer.next_row_group()?;
         for (_, chunk) in chunks {
             chunk.append_to_row_group(&mut rg)?;
@@ -212,6 +256,7 @@ pub struct ParquetStoreWriter {
     schema: SchemaRef,
     props: WriterProperties,
     part: Option<PartWriter>,
+    encoder: ColumnEncoder,
     parts_closed: usize,
     buf: GroupBuffer,
     index: Vec<IndexRow>,
@@ -232,6 +277,7 @@ impl ParquetStoreWriter {
             opts,
             out,
             part: None,
+            encoder: ColumnEncoder::new(),
             parts_closed: 0,
             buf: GroupBuffer::default(),
             index: Vec::new(),
@@ -302,7 +348,7 @@ impl ParquetStoreWriter {
         }
         let batch = self.buf.take_batch(&self.schema, self.opts.obs_dim, self.opts.action_dim);
         let part = self.part.as_mut().expect("part opened above");
-        part.write_group(&batch).map_err(|e| Error::parquet(&part.path, e))?;
+        part.write_group(&batch, &self.encoder).map_err(|e| Error::parquet(&part.path, e))?;
         part.rows += batch.num_rows() as u64;
         part.row_groups += 1;
         if part.rows >= self.opts.file_target_rows {
