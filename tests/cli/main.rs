@@ -7,5 +7,6 @@
 mod bad_input;
 mod convert;
 mod memory;
+mod pairs;
 mod roundtrip;
 mod util;

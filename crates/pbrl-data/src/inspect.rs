@@ -10,7 +10,8 @@ use std::path::PathBuf;
 /// Flags of `pbrl-data inspect`.
 #[derive(Args)]
 pub struct InspectArgs {
-    /// A pbrl store, or any input `convert` reads (summarised without writing anything).
+    /// A pbrl store, a preference set, or any input `convert` reads (summarised without
+    /// writing anything).
     pub path: PathBuf,
     /// Print the summary as JSON on stdout.
     #[arg(long)]
@@ -122,8 +123,92 @@ fn summarise(path: String, kind: String, env: Option<String>, dims: (usize, usiz
     }
 }
 
+#[derive(Serialize)]
+struct Quantiles {
+    min: f64,
+    p25: f64,
+    median: f64,
+    mean: f64,
+    p75: f64,
+    max: f64,
+}
+
+#[derive(Serialize)]
+struct PrefsSummary {
+    path: String,
+    meta: pbrl_pairs::prefs::PrefsMeta,
+    pairs: usize,
+    /// Fraction labelled 1.0 (segment 1 preferred), 0.0 and 0.5.
+    label_1: f64,
+    label_0: f64,
+    ties: f64,
+    /// Fractions of labels strictly between 0 and 1 other than 0.5 (soft outside labels).
+    soft: f64,
+    /// Of the pairs with a strict label and different returns, the share that prefers the
+    /// higher return.
+    agrees_with_returns: Option<f64>,
+    return_gap: Option<Quantiles>,
+}
+
+fn quantiles(mut v: Vec<f64>) -> Option<Quantiles> {
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(|a, b| a.total_cmp(b));
+    let q = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
+    Some(Quantiles { min: v[0], p25: q(0.25), median: q(0.5), mean: v.iter().sum::<f64>() / v.len() as f64, p75: q(0.75), max: v[v.len() - 1] })
+}
+
+fn inspect_prefs(args: &InspectArgs) -> Result<()> {
+    let p = &args.path;
+    let (meta, rows) = pbrl_pairs::prefs::read_prefs(p).with_context(|| format!("failed to read preference set '{}'", p.display()))?;
+    let n = rows.len().max(1) as f64;
+    let frac = |f: &dyn Fn(f32) -> bool| rows.iter().filter(|r| f(r.label)).count() as f64 / n;
+    let strict: Vec<_> = rows.iter().filter(|r| (r.label == 0.0 || r.label == 1.0) && r.return_0 != r.return_1).collect();
+    let agree = (!strict.is_empty()).then(|| strict.iter().filter(|r| (r.label == 1.0) == (r.return_1 > r.return_0)).count() as f64 / strict.len() as f64);
+    let s = PrefsSummary {
+        path: p.display().to_string(),
+        pairs: rows.len(),
+        label_1: frac(&|l| l == 1.0),
+        label_0: frac(&|l| l == 0.0),
+        ties: frac(&|l| l == 0.5),
+        soft: frac(&|l| l > 0.0 && l < 1.0 && l != 0.5),
+        agrees_with_returns: agree,
+        return_gap: quantiles(rows.iter().map(|r| (r.return_0 - r.return_1).abs()).collect()),
+        meta,
+    };
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&s)?);
+        return Ok(());
+    }
+    let m = &s.meta;
+    println!("{}  (pbrl preference set)", s.path);
+    println!("  store        {}  (manifest sha256 {})", m.store, &m.store_manifest_sha256[..12.min(m.store_manifest_sha256.len())]);
+    println!("  env          {}", m.env.as_deref().unwrap_or("(not recorded)"));
+    match (&m.teacher, &m.labels_file) {
+        (Some(t), _) => println!("  teacher      {}  seed {}", serde_json::to_string(t)?, m.seed),
+        (None, Some(f)) => println!("  labels       from {f}"),
+        _ => {}
+    }
+    println!("  pairs        {}  of {} steps ({:?} starts{}{})", s.pairs, m.segment_len, m.start_mode, if m.distinct { ", distinct segments" } else { "" }, if m.embedded { ", segments embedded" } else { "" });
+    println!("  labels       1.0: {:.3}  0.0: {:.3}  tie: {:.3}{}", s.label_1, s.label_0, s.ties, if s.soft > 0.0 { format!("  soft: {:.3}", s.soft) } else { String::new() });
+    if let Some(a) = s.agrees_with_returns {
+        println!("  agreement    {a:.3} of strict labels prefer the higher return");
+    }
+    if let Some(q) = &s.return_gap {
+        println!("  |R0 - R1|    min {:.3}  p25 {:.3}  median {:.3}  mean {:.3}  p75 {:.3}  max {:.3}", q.min, q.p25, q.median, q.mean, q.p75, q.max);
+    }
+    if m.skipped_by_teacher > 0 {
+        println!("  skipped      {} pairs dropped by the teacher", m.skipped_by_teacher);
+    }
+    Ok(())
+}
+
 pub fn run(args: InspectArgs, quiet: bool) -> Result<()> {
     let p = &args.path;
+    if p.is_file() && pbrl_pairs::prefs::is_prefs_file(p) {
+        return inspect_prefs(&args);
+    }
     let shown = p.display().to_string();
     let format = Format::detect(p).with_context(|| format!("failed to inspect '{shown}'"))?;
     let summary = match format {

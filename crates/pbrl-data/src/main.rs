@@ -4,6 +4,7 @@
 //! binary prints, shows progress and maps errors to exit codes (0 ok, 1 error, 2 usage).
 mod convert;
 mod inspect;
+mod pairs;
 mod progress;
 
 use clap::{Parser, Subcommand};
@@ -32,6 +33,9 @@ enum Command {
     /// Summarise a store (or any convertible input): episodes, lengths, returns, success,
     /// sources and the episode-boundary semantics found.
     Inspect(inspect::InspectArgs),
+    /// Sample pairs of length-L segments from a store and label them with a scripted
+    /// teacher (or take labels from a file), writing a preference set (Parquet).
+    Pairs(pairs::PairsArgs),
 }
 
 fn main() -> ExitCode {
@@ -51,6 +55,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Convert(args) => convert::run(args, cli.quiet),
         Command::Inspect(args) => inspect::run(args, cli.quiet),
+        Command::Pairs(args) => pairs::run(args, cli.quiet),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

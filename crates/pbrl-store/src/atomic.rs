@@ -21,7 +21,7 @@ fn forget(p: &Path) {
 
 /// A temporary output path that is removed unless [`TempOutput::commit`] renames it.
 #[derive(Debug)]
-pub(crate) struct TempOutput {
+pub struct TempOutput {
     tmp: PathBuf,
     dest: PathBuf,
     committed: bool,
@@ -29,7 +29,7 @@ pub(crate) struct TempOutput {
 
 impl TempOutput {
     /// Reserves `dest`: fails if it exists and `force` is false.
-    pub(crate) fn new(dest: &Path, force: bool) -> Result<TempOutput> {
+    pub fn new(dest: &Path, force: bool) -> Result<TempOutput> {
         if dest.exists() && !force {
             return Err(Error::OutputExists { path: dest.to_path_buf() });
         }
@@ -51,16 +51,18 @@ impl TempOutput {
         Ok(TempOutput { tmp, dest: dest.to_path_buf(), committed: false })
     }
 
-    pub(crate) fn path(&self) -> &Path {
+    /// The temporary path to write to.
+    pub fn path(&self) -> &Path {
         &self.tmp
     }
 
-    pub(crate) fn dest(&self) -> &Path {
+    /// The final path.
+    pub fn dest(&self) -> &Path {
         &self.dest
     }
 
     /// Moves the temporary output to its final name, replacing what was there.
-    pub(crate) fn commit(mut self) -> Result<PathBuf> {
+    pub fn commit(mut self) -> Result<PathBuf> {
         if self.dest.exists() {
             let old = self.tmp.with_extension("old");
             std::fs::rename(&self.dest, &old).map_err(|e| Error::io(&self.dest, e))?;

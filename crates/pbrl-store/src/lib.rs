@@ -27,7 +27,7 @@
 //! ```
 #![deny(missing_docs)]
 
-mod atomic;
+pub mod atomic;
 mod episode;
 mod error;
 mod manifest;
@@ -35,7 +35,7 @@ pub mod mcap_store;
 pub mod parquet_store;
 mod stats;
 
-pub use atomic::remove_pending_outputs;
+pub use atomic::{remove_pending_outputs, TempOutput};
 pub use episode::{Episode, EpisodeMeta};
 pub use error::{Error, Result};
 pub use manifest::{Manifest, SourceInfo, WriterInfo, FORMAT_NAME, FORMAT_VERSION};
