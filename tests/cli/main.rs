@@ -5,6 +5,7 @@
 //! pyarrow, polars, duckdb and mcap. The Python venv is made by `tools/setup.sh`
 //! (`PBRL_PYTHON` overrides the interpreter).
 mod bad_input;
+mod collect_mix;
 mod convert;
 mod memory;
 mod pairs;

@@ -1,9 +1,11 @@
-//! `pbrl-data`: convert, inspect, mix and sample offline preference-RL datasets.
+//! `pbrl-data`: convert, inspect, collect, mix and sample offline preference-RL datasets.
 //!
 //! Thin on purpose: flags are parsed here and handed to the library crates; only this
 //! binary prints, shows progress and maps errors to exit codes (0 ok, 1 error, 2 usage).
+mod collect;
 mod convert;
 mod inspect;
+mod mix;
 mod pairs;
 mod progress;
 
@@ -36,6 +38,11 @@ enum Command {
     /// Sample pairs of length-L segments from a store and label them with a scripted
     /// teacher (or take labels from a file), writing a preference set (Parquet).
     Pairs(pairs::PairsArgs),
+    /// Collect a dataset in the real simulator (Meta-World) with a recipe of scripted
+    /// experts, random and eps-greedy policies.
+    Collect(collect::CollectArgs),
+    /// Mix expert and random trajectories in an exact ratio into a new store.
+    Mix(mix::MixArgs),
 }
 
 fn main() -> ExitCode {
@@ -56,6 +63,8 @@ fn main() -> ExitCode {
         Command::Convert(args) => convert::run(args, cli.quiet),
         Command::Inspect(args) => inspect::run(args, cli.quiet),
         Command::Pairs(args) => pairs::run(args, cli.quiet),
+        Command::Collect(args) => collect::run(args, cli.quiet),
+        Command::Mix(args) => mix::run(args, cli.quiet),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -7,6 +7,7 @@
 //!   teachers.
 //! * [`prefs`]: preference sets (Parquet), sampled with a teacher or brought in from a
 //!   labels file, tied to their store by the manifest's SHA-256.
+//! * [`mix`]: mixture datasets (exact composition, episodes copied intact).
 //! * [`rng`]: the seeded generator that makes all of it reproducible bit for bit.
 //!
 //! ```no_run
@@ -22,6 +23,7 @@
 #![deny(missing_docs)]
 
 pub mod batch;
+pub mod mix;
 pub mod prefs;
 pub mod rng;
 pub mod segments;

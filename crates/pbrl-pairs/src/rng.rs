@@ -62,6 +62,14 @@ impl Rng {
         (m >> 64) as u64
     }
 
+    /// Standard normal draw (Box–Muller on two uniforms; the second value is discarded so
+    /// that every call consumes exactly two words).
+    pub fn normal(&mut self) -> f64 {
+        let u1 = 1.0 - self.unit(); // (0, 1]
+        let u2 = self.unit();
+        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    }
+
     /// Uniform f64 in [0, 1) from the top 53 bits.
     pub fn unit(&mut self) -> f64 {
         (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)

@@ -1,0 +1,222 @@
+//! Client of `tools/sim_bridge.py`: one Python process owning one environment, spoken to
+//! over its stdin/stdout (the frame layout is documented in the script).
+use crate::{Error, Result};
+use std::io::{BufReader, BufWriter, Read, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
+use std::sync::{Arc, Mutex};
+
+const OP_MAKE: u8 = 1;
+const OP_RESET: u8 = 2;
+const OP_STEP: u8 = 3;
+const OP_EXPERT: u8 = 4;
+const OP_QUIT: u8 = 5;
+
+/// Where the bridge script and its Python interpreter are.
+#[derive(Debug, Clone)]
+pub struct BridgeLocation {
+    /// Python interpreter (a venv with metaworld).
+    pub python: PathBuf,
+    /// `sim_bridge.py`.
+    pub script: PathBuf,
+}
+
+impl BridgeLocation {
+    /// `PBRL_PYTHON` / `PBRL_TOOLS` when set; otherwise the `tools/` folder found upwards
+    /// from the current directory or from the executable (a checkout's `target/release`),
+    /// with its `tools/.venv/bin/python`.
+    pub fn find() -> Result<BridgeLocation> {
+        let tools = match std::env::var_os("PBRL_TOOLS") {
+            Some(t) => PathBuf::from(t),
+            None => {
+                let mut starts = vec![std::env::current_dir().unwrap_or_default()];
+                if let Ok(exe) = std::env::current_exe() {
+                    starts.push(exe);
+                }
+                starts
+                    .iter()
+                    .flat_map(|s| s.ancestors().map(|a| a.join("tools")).collect::<Vec<_>>())
+                    .find(|t| t.join("sim_bridge.py").is_file())
+                    .ok_or_else(|| Error::Bridge("cannot find tools/sim_bridge.py; run from the pbrl checkout or set PBRL_TOOLS".into()))?
+            }
+        };
+        let script = tools.join("sim_bridge.py");
+        if !script.is_file() {
+            return Err(Error::Bridge(format!("{} not found (PBRL_TOOLS={})", script.display(), tools.display())));
+        }
+        let python = match std::env::var_os("PBRL_PYTHON") {
+            Some(p) => PathBuf::from(p),
+            None => {
+                let venv = tools.join(".venv/bin/python");
+                if venv.exists() { venv } else { PathBuf::from("python3") }
+            }
+        };
+        Ok(BridgeLocation { python, script })
+    }
+}
+
+/// What the environment reports when made.
+#[derive(Debug, Clone, serde::Deserialize)]
+pub struct EnvInfo {
+    /// Observation width.
+    pub obs_dim: usize,
+    /// Action width.
+    pub action_dim: usize,
+    /// Time limit.
+    pub max_steps: usize,
+    /// Tasks with a scripted expert.
+    pub tasks: Vec<String>,
+}
+
+/// One step's outcome.
+#[derive(Debug, Clone)]
+pub struct StepResult {
+    /// s_{t+1}.
+    pub obs: Vec<f32>,
+    /// r_t.
+    pub reward: f32,
+    /// `info["success"]`.
+    pub success: bool,
+    /// True terminal.
+    pub terminated: bool,
+    /// Time limit reached.
+    pub truncated: bool,
+}
+
+/// A running bridge process with one environment.
+pub struct Bridge {
+    child: Child,
+    stdin: BufWriter<ChildStdin>,
+    stdout: BufReader<ChildStdout>,
+    stderr: Arc<Mutex<String>>,
+    /// The environment's widths, time limit and expert tasks.
+    pub info: EnvInfo,
+    buf: Vec<u8>,
+}
+
+impl Bridge {
+    /// Starts the bridge and makes `env` (e.g. `metaworld:drawer-open-v3`) with `seed`.
+    pub fn spawn(loc: &BridgeLocation, env: &str, seed: u64) -> Result<Bridge> {
+        let mut child = Command::new(&loc.python)
+            .arg(&loc.script)
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .map_err(|e| Error::Bridge(format!("cannot start {} {}: {e}", loc.python.display(), loc.script.display())))?;
+        let stderr = Arc::new(Mutex::new(String::new()));
+        if let Some(mut err) = child.stderr.take() {
+            let sink = stderr.clone();
+            std::thread::spawn(move || {
+                let mut chunk = [0u8; 4096];
+                while let Ok(n) = err.read(&mut chunk) {
+                    if n == 0 {
+                        break;
+                    }
+                    let mut s = sink.lock().unwrap_or_else(|e| e.into_inner());
+                    s.push_str(&String::from_utf8_lossy(&chunk[..n]));
+                    if s.len() > 8192 {
+                        let cut = s.len() - 4096;
+                        let cut = (cut..s.len()).find(|&i| s.is_char_boundary(i)).unwrap_or(s.len());
+                        s.drain(..cut);
+                    }
+                }
+            });
+        }
+        let stdin = BufWriter::new(child.stdin.take().expect("piped stdin"));
+        let stdout = BufReader::new(child.stdout.take().expect("piped stdout"));
+        let mut b = Bridge { child, stdin, stdout, stderr, info: EnvInfo { obs_dim: 0, action_dim: 0, max_steps: 0, tasks: vec![] }, buf: Vec::new() };
+        let spec = serde_json::json!({ "env": env, "seed": seed }).to_string();
+        let reply = b.call(OP_MAKE, spec.as_bytes())?;
+        b.info = serde_json::from_slice(&reply).map_err(|e| Error::Bridge(format!("bad MAKE reply: {e}")))?;
+        Ok(b)
+    }
+
+    fn died(&mut self, what: &str) -> Error {
+        let status = self.child.try_wait().ok().flatten();
+        let tail = self.stderr.lock().map(|s| s.trim().lines().last().unwrap_or("").to_string()).unwrap_or_default();
+        Error::Bridge(format!(
+            "simulator bridge {what}{}{}",
+            status.map(|s| format!(" ({s})")).unwrap_or_default(),
+            if tail.is_empty() { String::new() } else { format!(": {tail}") }
+        ))
+    }
+
+    fn call(&mut self, op: u8, payload: &[u8]) -> Result<Vec<u8>> {
+        let sent = self
+            .stdin
+            .write_all(&[op])
+            .and_then(|_| self.stdin.write_all(&(payload.len() as u32).to_le_bytes()))
+            .and_then(|_| self.stdin.write_all(payload))
+            .and_then(|_| self.stdin.flush());
+        if sent.is_err() {
+            return Err(self.died("stopped"));
+        }
+        let mut head = [0u8; 5];
+        if self.stdout.read_exact(&mut head).is_err() {
+            return Err(self.died("exited"));
+        }
+        let n = u32::from_le_bytes(head[1..5].try_into().unwrap()) as usize;
+        self.buf.resize(n, 0);
+        if self.stdout.read_exact(&mut self.buf).is_err() {
+            return Err(self.died("exited mid-reply"));
+        }
+        if head[0] != 0 {
+            return Err(Error::Bridge(String::from_utf8_lossy(&self.buf).into_owned()));
+        }
+        Ok(std::mem::take(&mut self.buf))
+    }
+
+    fn floats(bytes: &[u8], n: usize, what: &str) -> Result<Vec<f32>> {
+        if bytes.len() < 4 * n {
+            return Err(Error::Bridge(format!("{what}: reply of {} bytes, expected {}", bytes.len(), 4 * n)));
+        }
+        Ok(bytes[..4 * n].chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect())
+    }
+
+    /// Starts an episode: the fixed layout, or one drawn from `seed` when `randomize`.
+    pub fn reset(&mut self, seed: u64, randomize: bool) -> Result<Vec<f32>> {
+        let mut p = seed.to_le_bytes().to_vec();
+        p.push(randomize as u8);
+        let r = self.call(OP_RESET, &p)?;
+        Self::floats(&r, self.info.obs_dim, "reset")
+    }
+
+    /// Steps the environment.
+    pub fn step(&mut self, action: &[f32]) -> Result<StepResult> {
+        let p: Vec<u8> = action.iter().flat_map(|a| a.to_le_bytes()).collect();
+        let r = self.call(OP_STEP, &p)?;
+        let od = self.info.obs_dim;
+        let obs = Self::floats(&r, od, "step")?;
+        let tail = &r[4 * od..];
+        if tail.len() < 7 {
+            return Err(Error::Bridge("step: short reply".into()));
+        }
+        Ok(StepResult {
+            obs,
+            reward: f32::from_le_bytes(tail[..4].try_into().unwrap()),
+            success: tail[4] != 0,
+            terminated: tail[5] != 0,
+            truncated: tail[6] != 0,
+        })
+    }
+
+    /// The scripted expert of `task` acting on the current observation.
+    pub fn expert_action(&mut self, task: &str) -> Result<Vec<f32>> {
+        let r = self.call(OP_EXPERT, task.as_bytes())?;
+        Self::floats(&r, self.info.action_dim, "expert")
+    }
+}
+
+impl Drop for Bridge {
+    fn drop(&mut self) {
+        let _ = self.call(OP_QUIT, &[]);
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Whether a path looks like the bridge (for error messages).
+pub fn describe(loc: &BridgeLocation) -> String {
+    format!("{} {}", loc.python.display(), Path::new(&loc.script).display())
+}
