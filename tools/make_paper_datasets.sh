@@ -1,0 +1,34 @@
+#!/usr/bin/env bash
+# Regenerates the paper's Meta-World datasets (appendix G.1) into data/ (not committed):
+#   * medium-expert for the 8 tasks: 600 episodes (1800 for box-close and sweep) of
+#     50 expert + 50 goal-expert + 100 cross-expert + 200 random + 200 eps-greedy per 600,
+#     N(0, 1) action noise, full 500-step episodes;
+#   * dial-turn mixtures: 600 expert-pool + 600 random episodes, mixed at
+#     R in {0, 0.25, 0.5, 0.75, 1} into 600-episode stores.
+# Resumable: a dataset that exists is skipped (outputs appear only when complete).
+# Prints the wall time of each step; usage: bash tools/make_paper_datasets.sh [OUT_DIR]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash tools/setup.sh
+bin=target/release/pbrl-data
+out="${1:-data}"
+mkdir -p "$out"
+step() { # name command...
+  local name="$1"; shift
+  if [ -e "$out/$name" ]; then echo "skip  $name (exists)"; return; fi
+  local t0=$SECONDS
+  "$@" -o "$out/$name" -q
+  echo "done  $name in $((SECONDS - t0)) s"
+}
+for task in box-close dial-turn drawer-open lever-pull sweep-into sweep button-press-topdown button-press-topdown-wall; do
+  n=600; case "$task" in box-close|sweep) n=1800;; esac
+  step "$task-medium-expert" "$bin" collect --env "metaworld:$task-v3" --recipe medium-expert --episodes "$n" --seed 0
+done
+# The paper's expert pool is a policy trained on many tasks and goals; here it is the
+# task's scripted expert on randomised layouts and goals (goal-expert), noise-free.
+step dial-turn-expert-pool "$bin" collect --env metaworld:dial-turn-v3 --recipe goal-expert --episodes 600 --seed 1
+step dial-turn-random "$bin" collect --env metaworld:dial-turn-v3 --recipe random --episodes 600 --seed 2
+for r in 0 0.25 0.5 0.75 1; do
+  step "dial-turn-mix-r$r" "$bin" mix --expert "$out/dial-turn-expert-pool" --random "$out/dial-turn-random" \
+    --random-ratio "$r" --trajectories 600 --seed 0
+done
