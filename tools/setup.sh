@@ -3,6 +3,7 @@
 #   * Debian packages the Rust crates link (libhdf5-dev for hdf5-metno, pkg-config);
 #   * the Python venv tools/.venv with the pinned tools/requirements.txt
 #     (PBRL_VENV points elsewhere; FIXTURES=1 also installs what regenerating fixtures needs);
+#   * libtorch from the PyPI torch wheel in tools/.venv-libtorch (for pbrl-learn / pbrl);
 #   * the release build of the workspace.
 # Re-running it does only what is missing.
 set -euo pipefail
@@ -22,15 +23,19 @@ if ((${#missing[@]})); then
 fi
 
 venv="${PBRL_VENV:-tools/.venv}"
-install_reqs() { # venv requirements-file
+install_reqs() { # venv requirements-file [pip flags...]
   local v="$1" req="$2" stamp="$1/.installed-$(basename "$2")"
+  shift 2
   if [ -x "$v/bin/python" ] && cmp -s "$req" "$stamp"; then return; fi
   log "installing $req into $v"
   [ -x "$v/bin/python" ] || python3 -m venv "$v"
-  "$v/bin/pip" install -q --disable-pip-version-check -r "$req"
+  "$v/bin/pip" install -q --disable-pip-version-check "$@" -r "$req"
   cp "$req" "$stamp"
 }
 install_reqs "$venv" tools/requirements.txt
+# libtorch (≈1.25 GB): the shared libraries of the PyPI torch wheel, found by the build
+# through LIBTORCH in .cargo/config.toml; binaries get an rpath to it (crates/*/build.rs).
+install_reqs tools/.venv-libtorch tools/requirements-libtorch.txt --no-deps
 if [ "${FIXTURES:-0}" = 1 ]; then
   install_reqs "$venv" tools/requirements-fixtures.txt
   install_reqs tools/.venv-np1 tools/requirements-np1.txt

@@ -184,3 +184,36 @@ fn failure_midway_leaves_nothing() {
     }
     assert!(std::fs::read_dir(dir.path()).unwrap().next().is_none(), "something was left behind");
 }
+
+#[test]
+fn interrupted_run_leaves_nothing() {
+    // A collection long enough to be interrupted mid-way; SIGINT goes to pbrl-data (whose
+    // handler removes the partial output) and its bridge processes.
+    let dir = tmp();
+    let out = dir.path().join("long.mcap");
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_pbrl-data"))
+        .current_dir(root())
+        .args(["-q", "collect", "--env", "metaworld:drawer-open-v3", "--recipe", "random", "--episodes", "400", "-o"])
+        .arg(&out)
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Wait until the writer has started (its temporary file exists), then interrupt.
+    let started = std::time::Instant::now();
+    while std::fs::read_dir(dir.path()).unwrap().next().is_none() {
+        assert!(started.elapsed().as_secs() < 60, "collection never started");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    std::thread::sleep(std::time::Duration::from_millis(500));
+    let pid = child.id() as i32;
+    assert_eq!(send_sigint(pid), 0);
+    let status = child.wait().unwrap();
+    assert!(!status.success(), "an interrupted run must not report success");
+    let left: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert!(left.is_empty(), "left behind after SIGINT: {left:?}");
+}
+
+/// SIGINT through the `kill` command (no libc crate needed in the tests).
+fn send_sigint(pid: i32) -> i32 {
+    std::process::Command::new("kill").args(["-INT", &pid.to_string()]).status().map(|s| s.code().unwrap_or(1)).unwrap_or(1)
+}

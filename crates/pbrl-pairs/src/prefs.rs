@@ -76,6 +76,34 @@ pub fn manifest_sha256(m: &Manifest) -> String {
     sha2::Sha256::digest(text.as_bytes()).iter().map(|b| format!("{b:02x}")).collect()
 }
 
+impl PrefsMeta {
+    /// Provenance of a set of `pairs` pairs of `segment_len` steps drawn from `reader`'s
+    /// store; the sampling fields are filled in by the caller.
+    fn for_store(reader: &StoreReader, store_name: &str, segment_len: u32, pairs: u64) -> PrefsMeta {
+        let m = reader.manifest();
+        PrefsMeta {
+            format: PREFS_FORMAT.into(),
+            version: 1,
+            store_manifest_sha256: manifest_sha256(m),
+            store: store_name.into(),
+            env: m.env.clone(),
+            obs_dim: m.obs_dim,
+            action_dim: m.action_dim,
+            segment_len,
+            start_mode: StartMode::Uniform,
+            teacher: None,
+            labels_file: None,
+            seed: 0,
+            requested: pairs,
+            pairs,
+            skipped_by_teacher: 0,
+            distinct: false,
+            embedded: false,
+            short_episodes: 0,
+        }
+    }
+}
+
 /// One labelled pair.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PrefRow {
@@ -239,26 +267,16 @@ pub fn sample_preferences(reader: &StoreReader, store_name: &str, opts: &PairsOp
             }
         }
     }
-    let m = reader.manifest();
     let meta = PrefsMeta {
-        format: PREFS_FORMAT.into(),
-        version: 1,
-        store_manifest_sha256: manifest_sha256(m),
-        store: store_name.into(),
-        env: m.env.clone(),
-        obs_dim: m.obs_dim,
-        action_dim: m.action_dim,
-        segment_len: l,
         start_mode: opts.start_mode,
         teacher: Some(opts.teacher),
-        labels_file: None,
         seed: opts.seed,
         requested: opts.pairs,
-        pairs: rows.len() as u64,
         skipped_by_teacher: draws - kept,
         distinct: opts.distinct,
         embedded: opts.embed,
         short_episodes: sampler.skipped_episodes() as u64,
+        ..PrefsMeta::for_store(reader, store_name, l, rows.len() as u64)
     };
     Ok(PrefSet { rows, meta, embedded, teacher_name: opts.teacher.name().into() })
 }
@@ -344,26 +362,10 @@ pub fn preferences_from_labels(reader: &StoreReader, store_name: &str, labels_pa
             e.push([d0.obs, d0.action, d1.obs, d1.action]);
         }
     }
-    let m = reader.manifest();
     let meta = PrefsMeta {
-        format: PREFS_FORMAT.into(),
-        version: 1,
-        store_manifest_sha256: manifest_sha256(m),
-        store: store_name.into(),
-        env: m.env.clone(),
-        obs_dim: m.obs_dim,
-        action_dim: m.action_dim,
-        segment_len: length.unwrap_or(0),
-        start_mode: StartMode::Uniform,
-        teacher: None,
         labels_file: Some(labels_path.display().to_string()),
-        seed: 0,
-        requested: rows.len() as u64,
-        pairs: rows.len() as u64,
-        skipped_by_teacher: 0,
-        distinct: false,
         embedded: embed,
-        short_episodes: 0,
+        ..PrefsMeta::for_store(reader, store_name, length.unwrap_or(0), rows.len() as u64)
     };
     Ok(PrefSet { rows, meta, embedded, teacher_name: "external".into() })
 }
@@ -492,4 +494,28 @@ pub fn rows_from_batch(b: &RecordBatch, path: &Path, with_returns: bool) -> Resu
             return_1: r1.map_or(0.0, |c| c.value(i)),
         })
         .collect())
+}
+
+/// The observations and actions of both segments of each row, read from the store (each
+/// episode once, in store order): `[(obs_0, action_0), (obs_1, action_1)]` per row, flat.
+pub fn segments_of(reader: &StoreReader, rows: &[PrefRow]) -> Result<Vec<[(Vec<f32>, Vec<f32>); 2]>> {
+    let index = reader.index();
+    let mut segs = Vec::with_capacity(rows.len());
+    let l = rows.first().map(|r| r.length).unwrap_or(0);
+    for r in rows {
+        if r.length != l {
+            return Err(Error::Invalid(format!("pair {} has segments of {} steps, the first pair {}", r.pair_id, r.length, l)));
+        }
+        let seg = |ep: u64, start: u32| -> Result<Segment> {
+            let pos = index
+                .binary_search_by_key(&ep, |m| m.episode_id)
+                .map_err(|_| Error::Invalid(format!("pair {}: episode {ep} is not in the store", r.pair_id)))?;
+            if start as u64 + l as u64 > index[pos].length as u64 {
+                return Err(Error::Invalid(format!("pair {}: segment {start}..{} runs past episode {ep}", r.pair_id, start + l)));
+            }
+            Ok(Segment { episode: pos, start })
+        };
+        segs.push((seg(r.episode_0, r.start_0)?, seg(r.episode_1, r.start_1)?));
+    }
+    Ok(gather(reader, &segs, l, true)?.into_iter().map(|[a, b]| [(a.obs, a.action), (b.obs, b.action)]).collect())
 }

@@ -1,0 +1,61 @@
+//! Learning on libtorch through tch.
+//!
+//! * [`nets`]: the `mlp` helper shared by every network.
+//! * [`reward`]: the reward-model ensemble of the paper's Table 7, trained by Bradley-Terry
+//!   maximum likelihood with soft labels on a preference set and its store.
+//!
+//! Only this crate (and the `pbrl` binary) links libtorch; `pbrl-data` builds without it.
+#![deny(missing_docs)]
+
+pub mod nets;
+pub mod reward;
+
+use std::path::PathBuf;
+
+/// Errors of this crate.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum Error {
+    /// libtorch failed (shapes, devices, files).
+    #[error("torch: {0}")]
+    Torch(#[from] tch::TchError),
+    /// The store failed.
+    #[error(transparent)]
+    Store(#[from] pbrl_store::Error),
+    /// The preference set failed.
+    #[error(transparent)]
+    Pairs(#[from] pbrl_pairs::Error),
+    /// Inputs that do not fit together.
+    #[error("{0}")]
+    Invalid(String),
+    /// An I/O error on `path`.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// File involved.
+        path: PathBuf,
+        /// Underlying error.
+        source: std::io::Error,
+    },
+}
+
+/// Result alias of this crate.
+pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+/// Parses `cpu`, `cuda` or `cuda:N`.
+pub fn parse_device(s: &str) -> Result<tch::Device> {
+    match s {
+        "cpu" => Ok(tch::Device::Cpu),
+        "cuda" => {
+            if tch::Cuda::is_available() {
+                Ok(tch::Device::Cuda(0))
+            } else {
+                Err(Error::Invalid("--device cuda: libtorch sees no CUDA device".into()))
+            }
+        }
+        other => match other.strip_prefix("cuda:").and_then(|n| n.parse().ok()) {
+            Some(n) if tch::Cuda::is_available() && (n as i64) < tch::Cuda::device_count() => Ok(tch::Device::Cuda(n)),
+            Some(_) => Err(Error::Invalid(format!("--device {other}: no such CUDA device"))),
+            None => Err(Error::Invalid(format!("unknown device '{other}' (cpu, cuda, cuda:N)"))),
+        },
+    }
+}

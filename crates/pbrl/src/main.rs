@@ -1,0 +1,181 @@
+//! `pbrl`: training on pbrl stores. Thin: flags here, the work in `pbrl-learn`.
+use anyhow::{bail, Context, Result};
+use clap::{Args, Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use pbrl_learn::reward::{self, RewardConfig, RewardEnsemble, RewardModelFile};
+use pbrl_store::StoreReader;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// Offline preference-based RL: learn a reward model from preference labels (PVO and the
+/// baselines of the paper to follow).
+#[derive(Parser)]
+#[command(name = "pbrl", version, about, long_about = None, propagate_version = true)]
+struct Cli {
+    /// Print less (no progress bars).
+    #[arg(short, long, global = true)]
+    quiet: bool,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Train a model.
+    #[command(subcommand)]
+    Train(Train),
+}
+
+#[derive(Subcommand)]
+enum Train {
+    /// Reward-model ensemble by Bradley-Terry MLE on a preference set (paper Table 7).
+    Reward(RewardArgs),
+}
+
+/// Flags of `pbrl train reward`.
+#[derive(Args)]
+struct RewardArgs {
+    /// Trajectory store the preference set was sampled from.
+    #[arg(long)]
+    store: PathBuf,
+    /// Preference set (from `pbrl-data pairs`).
+    #[arg(long)]
+    prefs: PathBuf,
+    /// Output weights (NAME.safetensors); NAME.json beside it holds the configuration.
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Passes over the training pairs.
+    #[arg(long, default_value_t = 300)]
+    epochs: usize,
+    /// Ensemble members.
+    #[arg(long, default_value_t = 3)]
+    ensemble: usize,
+    /// Pairs per gradient step.
+    #[arg(long, default_value_t = 512)]
+    batch: usize,
+    /// Adam learning rate.
+    #[arg(long, default_value_t = 1e-3)]
+    lr: f64,
+    /// Hidden layer widths.
+    #[arg(long, value_delimiter = ',', default_values_t = vec![128i64, 128, 128])]
+    hidden: Vec<i64>,
+    /// Fraction of pairs held out for the accuracy report.
+    #[arg(long, default_value_t = 0.1)]
+    holdout: f64,
+    /// Seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Torch threads (1 when another process shares the cores).
+    #[arg(long, default_value_t = 2)]
+    threads: i32,
+    /// cpu, cuda or cuda:N.
+    #[arg(long, default_value = "cpu")]
+    device: String,
+    /// Overwrite OUTPUT if it exists.
+    #[arg(long)]
+    force: bool,
+    /// Print the result as JSON on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+fn train_reward(a: RewardArgs, quiet: bool) -> Result<()> {
+    if a.output.extension().and_then(|e| e.to_str()) != Some("safetensors") {
+        bail!("{}: the output must end in .safetensors", a.output.display());
+    }
+    let json_path = a.output.with_extension("json");
+    if (a.output.exists() || json_path.exists()) && !a.force {
+        bail!("{}: output exists (use --force to overwrite)", a.output.display());
+    }
+    if !(0.0..1.0).contains(&a.holdout) {
+        bail!("--holdout must be in [0, 1), got {}", a.holdout);
+    }
+    if a.ensemble == 0 || a.hidden.iter().any(|&h| h <= 0) {
+        bail!("--ensemble and every --hidden width must be at least 1");
+    }
+    tch::set_num_threads(a.threads.max(1));
+    let device = pbrl_learn::parse_device(&a.device)?;
+    let reader = StoreReader::open(&a.store).with_context(|| format!("failed to open store '{}'", a.store.display()))?;
+    let (meta, rows) = reward::load_prefs(&reader, &a.prefs).with_context(|| format!("failed to read preference set '{}'", a.prefs.display()))?;
+    let m = reader.manifest();
+    let cfg = RewardConfig { ensemble: a.ensemble, hidden: a.hidden.clone(), epochs: a.epochs, batch: a.batch, lr: a.lr, seed: a.seed, holdout: a.holdout };
+    let ens = RewardEnsemble::new(m.obs_dim, m.action_dim, m.obs_mean.clone(), m.obs_std.clone(), &cfg, device);
+    let pairs = ens.pair_tensors(&reader, &rows).with_context(|| format!("failed to read the segments of '{}' from '{}'", a.prefs.display(), a.store.display()))?;
+    let bar = ProgressBar::new((a.epochs * a.ensemble) as u64).with_style(
+        ProgressStyle::with_template("{spinner} reward model [{bar:30}] {pos}/{len} epochs ({per_sec}, {eta}) {msg}").expect("template").progress_chars("=> "),
+    );
+    bar.set_draw_target(if quiet || a.json { ProgressDrawTarget::hidden() } else { ProgressDrawTarget::stderr_with_hz(5) });
+    let t = std::time::Instant::now();
+    let report = reward::train(&ens, &pairs, &cfg, &mut |k, _, loss| {
+        bar.set_message(format!("member {k} loss {loss:.4}"));
+        bar.inc(1);
+    })?;
+    bar.finish_and_clear();
+    // Write both files under temporary names, then rename: never a half-written model.
+    let tmp_w = a.output.with_extension("safetensors.tmp");
+    let tmp_j = json_path.with_extension("json.tmp");
+    let file = RewardModelFile {
+        format: "pbrl-reward-model".into(),
+        input: "concat((obs - obs_mean) / (obs_std + obs_std_eps), action)".into(),
+        hidden: cfg.hidden.clone(),
+        ensemble: cfg.ensemble,
+        obs_dim: m.obs_dim,
+        action_dim: m.action_dim,
+        obs_mean: m.obs_mean.clone(),
+        obs_std: m.obs_std.clone(),
+        obs_std_eps: reward::OBS_STD_EPS,
+        config: cfg,
+        report: report.clone(),
+        prefs: meta,
+    };
+    let result = (|| -> Result<()> {
+        ens.save_weights(&tmp_w)?;
+        std::fs::write(&tmp_j, serde_json::to_string_pretty(&file)?)?;
+        std::fs::rename(&tmp_w, &a.output)?;
+        std::fs::rename(&tmp_j, &json_path)?;
+        Ok(())
+    })();
+    if let Err(e) = result {
+        let _ = std::fs::remove_file(&tmp_w);
+        let _ = std::fs::remove_file(&tmp_j);
+        return Err(e).with_context(|| format!("failed to write '{}'", a.output.display()));
+    }
+    let secs = t.elapsed().as_secs_f64();
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "output": a.output, "report": report, "seconds": secs }))?);
+    } else {
+        let pct = |v: Option<f64>| v.map(|x| format!("{:.1}%", 100.0 * x)).unwrap_or_else(|| "n/a".into());
+        println!(
+            "wrote {}: {} members, accuracy train {} ({} pairs), held-out {} ({} pairs), {:.1} s",
+            a.output.display(),
+            file.ensemble,
+            pct(report.train_accuracy),
+            report.train_pairs,
+            pct(report.heldout_accuracy),
+            report.heldout_pairs,
+            secs
+        );
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            let code = if e.use_stderr() { 2 } else { 0 };
+            let _ = e.print();
+            return ExitCode::from(code);
+        }
+    };
+    let r = match cli.command {
+        Command::Train(Train::Reward(a)) => train_reward(a, cli.quiet),
+    };
+    match r {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("pbrl: error: {e:#}");
+            ExitCode::from(1)
+        }
+    }
+}

@@ -1,0 +1,119 @@
+//! `pbrl train reward` end to end: real Meta-World data, oracle labels, a reward model whose
+//! held-out accuracy is recomputed in numpy from the saved weights.
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").canonicalize().unwrap()
+}
+
+fn run(bin: &str, args: &[&dyn AsRef<std::ffi::OsStr>]) -> Output {
+    let exe = if bin == "pbrl" { PathBuf::from(env!("CARGO_BIN_EXE_pbrl")) } else { root().join("target/release/pbrl-data") };
+    let mut c = Command::new(exe);
+    c.current_dir(root());
+    for a in args {
+        c.arg(a.as_ref());
+    }
+    c.output().unwrap()
+}
+
+fn ok(bin: &str, args: &[&dyn AsRef<std::ffi::OsStr>]) -> Output {
+    let o = run(bin, args);
+    assert!(o.status.success(), "{bin} failed: {}", String::from_utf8_lossy(&o.stderr));
+    o
+}
+
+fn python() -> PathBuf {
+    std::env::var_os("PBRL_PYTHON").map(PathBuf::from).unwrap_or_else(|| root().join("tools/.venv/bin/python"))
+}
+
+/// A small real dataset and 400 oracle-labelled pairs.
+fn data(dir: &Path) -> (PathBuf, PathBuf) {
+    let (s, p) = (dir.join("store"), dir.join("prefs.parquet"));
+    ok("pbrl-data", &[&"collect", &"--env", &"metaworld:drawer-open-v3", &"--recipe", &"medium-expert", &"--episodes", &"12", &"--seed", &"2", &"-o", &s]);
+    ok("pbrl-data", &[&"pairs", &s, &"-n", &"400", &"--seed", &"3", &"-o", &p]);
+    (s, p)
+}
+
+#[test]
+fn reward_model_learns_and_numpy_reproduces_its_accuracy() {
+    let dir = tempfile::tempdir().unwrap();
+    let (s, p) = data(dir.path());
+    let out = dir.path().join("r.safetensors");
+    let j: serde_json::Value = serde_json::from_slice(
+        &ok("pbrl", &[&"train", &"reward", &"--store", &s, &"--prefs", &p, &"-o", &out, &"--epochs", &"40", &"--ensemble", &"2", &"--threads", &"1", &"--json", &"--holdout", &"0.25"]).stdout,
+    )
+    .unwrap();
+    let held = j["report"]["heldout_accuracy"].as_f64().unwrap();
+    assert!(held >= 0.85, "held-out accuracy {held}");
+    // numpy: read the safetensors by hand, normalise as the JSON says, score the held-out
+    // pairs from the store, and compare the accuracy.
+    let code = r#"
+import sys, json, struct, numpy as np, pyarrow.parquet as pq
+sys.path.insert(0, 'tools')
+from check_store import read_store
+w, prefs, store = sys.argv[1], sys.argv[2], sys.argv[3]
+raw = open(w, 'rb').read(); n = struct.unpack('<Q', raw[:8])[0]; hdr = json.loads(raw[8:8 + n]); base = 8 + n
+T = {k: np.frombuffer(raw[base + v['data_offsets'][0]: base + v['data_offsets'][1]], '<f4').reshape(v['shape']) for k, v in hdr.items() if k != '__metadata__'}
+cfg = json.load(open(w[:-len('safetensors')] + 'json'))
+mu, sd = np.array(cfg['obs_mean']), np.array(cfg['obs_std']) + cfg['obs_std_eps']
+_, _, eps = read_store(store); E = {e['episode_id']: e for e in eps}
+rows = pq.read_table(prefs).to_pylist()
+def r(x, k):
+    h = x
+    for i in range(len(cfg['hidden']) + 1):
+        h = h @ T[f'member{k}.l{i}.weight'].T + T[f'member{k}.l{i}.bias']
+        if i < len(cfg['hidden']): h = np.maximum(h, 0)
+    return np.tanh(h[:, 0])
+def seg(e, s, L):
+    ep = E[e]; return np.concatenate([(ep['obs'][s:s+L] - mu) / sd, ep['action'][s:s+L]], 1).astype(np.float32)
+good = tot = 0
+for i in cfg['report']['heldout_rows']:
+    q = rows[i]
+    if q['label'] == 0.5: continue
+    L = q['length']
+    sc = [np.mean([r(seg(q[f'episode_{j}'], q[f'start_{j}'], L), k).sum() for k in range(cfg['ensemble'])]) for j in (0, 1)]
+    good += (sc[1] > sc[0]) == (q['label'] == 1.0); tot += 1
+print(good / tot)
+"#;
+    let o = Command::new(python()).current_dir(root()).arg("-c").arg(code).arg(&out).arg(&p).arg(&s).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let numpy_acc: f64 = String::from_utf8_lossy(&o.stdout).trim().parse().unwrap();
+    assert!((numpy_acc - held).abs() < 1e-9, "numpy accuracy {numpy_acc} vs reported {held}");
+}
+
+#[test]
+fn same_seed_same_weights() {
+    let dir = tempfile::tempdir().unwrap();
+    let (s, p) = data(dir.path());
+    let mut w = Vec::new();
+    for (name, seed) in [("a", "1"), ("b", "1"), ("c", "2")] {
+        let out = dir.path().join(format!("{name}.safetensors"));
+        ok("pbrl", &[&"train", &"reward", &"--store", &s, &"--prefs", &p, &"-o", &out, &"--epochs", &"3", &"--seed", &seed, &"--threads", &"1", &"-q"]);
+        w.push(std::fs::read(&out).unwrap());
+    }
+    assert!(w[0] == w[1], "same seed and threads must give the same weights");
+    assert!(w[0] != w[2]);
+}
+
+#[test]
+fn reward_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let (s, p) = data(dir.path());
+    let other = dir.path().join("other");
+    ok("pbrl-data", &[&"collect", &"--env", &"metaworld:drawer-open-v3", &"--recipe", &"random", &"--episodes", &"2", &"-o", &other]);
+    let out = dir.path().join("r.safetensors");
+    for (args, want) in [
+        (vec![&"train" as &dyn AsRef<std::ffi::OsStr>, &"reward", &"--store", &other, &"--prefs", &p, &"-o", &out], "made on another store"),
+        (vec![&"train", &"reward", &"--store", &s, &"--prefs", &p, &"-o", &dir.path().join("r.bin")], "must end in .safetensors"),
+        (vec![&"train", &"reward", &"--store", &s, &"--prefs", &p, &"-o", &out, &"--holdout", &"1.5"], "--holdout"),
+        (vec![&"train", &"reward", &"--store", &s, &"--prefs", &s, &"-o", &out], "failed to read preference set"),
+        (vec![&"train", &"reward", &"--store", &s, &"--prefs", &p, &"-o", &out, &"--device", &"tpu"], "unknown device"),
+    ] {
+        let o = run("pbrl", &args);
+        let e = String::from_utf8_lossy(&o.stderr).into_owned();
+        assert_eq!(o.status.code(), Some(1), "{e}");
+        assert!(e.contains(want), "expected '{want}' in {e}");
+        assert!(!out.exists());
+    }
+}
