@@ -117,3 +117,82 @@ fn reward_errors() {
         assert!(!out.exists());
     }
 }
+
+#[test]
+fn pvo_runs_logs_exports_and_is_deterministic() {
+    let dir = tempfile::tempdir().unwrap();
+    let (s, p) = data(dir.path());
+    let rm = dir.path().join("r.safetensors");
+    ok("pbrl", &[&"train", &"reward", &"--store", &s, &"--prefs", &p, &"-o", &rm, &"--epochs", &"5", &"--threads", &"1", &"-q"]);
+    let runs: Vec<PathBuf> = ["a", "b"].iter().map(|n| dir.path().join(n)).collect();
+    for r in &runs {
+        ok("pbrl", &[&"train", &"pvo", &"--store", &s, &"--reward", &rm, &"-o", r, &"--steps", &"120", &"--log-every", &"40", &"--threads", &"1", &"--hidden", &"64,64", &"-q"]);
+    }
+    let strip = |p: &Path| -> Vec<serde_json::Value> {
+        std::fs::read_to_string(p.join("metrics.jsonl")).unwrap().lines().map(|l| {
+            let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
+            v.as_object_mut().unwrap().remove("steps_per_second");
+            v
+        }).collect()
+    };
+    let (ma, mb) = (strip(&runs[0]), strip(&runs[1]));
+    assert_eq!(ma.len(), 3, "a line every 40 steps");
+    assert_eq!(ma, mb, "same seed and threads: same metrics");
+    for m in &ma {
+        for k in ["q_loss", "v_loss", "pi_loss", "q_mean", "v_mean"] {
+            assert!(m[k].as_f64().unwrap().is_finite(), "{k} {m}");
+        }
+    }
+    assert_eq!(std::fs::read(runs[0].join("policy.safetensors")).unwrap(), std::fs::read(runs[1].join("policy.safetensors")).unwrap());
+    // A numpy script reproduces the policy's deterministic action from the exported files.
+    let reader = pbrl_store::StoreReader::open(&s).unwrap();
+    let ep = reader.read_episode_at(3).unwrap();
+    let obs = &ep.obs[..5 * ep.obs_dim];
+    let ours = pbrl_learn::run::policy_actions(&runs[0], obs).unwrap();
+    let code = r#"
+import sys, json, struct, numpy as np
+d = sys.argv[1]; obs = np.array(json.loads(sys.argv[2]), np.float32)
+spec = json.load(open(d + '/policy.json'))
+raw = open(d + '/policy.safetensors', 'rb').read(); n = struct.unpack('<Q', raw[:8])[0]; hdr = json.loads(raw[8:8+n])
+T = {k: np.frombuffer(raw[8+n+v['data_offsets'][0]:8+n+v['data_offsets'][1]], '<f4').reshape(v['shape']) for k, v in hdr.items() if k != '__metadata__'}
+h = ((obs.reshape(-1, spec['obs_dim']) - np.array(spec['obs_mean'])) / (np.array(spec['obs_std']) + spec['obs_std_eps'])).astype(np.float32)
+for i in range(len(spec['hidden']) + 1):
+    h = h @ T[f'mean.l{i}.weight'].T + T[f'mean.l{i}.bias']
+    if i < len(spec['hidden']): h = np.maximum(h, 0)
+print(json.dumps(np.tanh(h).reshape(-1).tolist()))
+"#;
+    let o = Command::new(python()).arg("-c").arg(code).arg(&runs[0]).arg(serde_json::to_string(obs).unwrap()).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let theirs: Vec<f64> = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(theirs.len(), ours.len());
+    for (a, b) in ours.iter().zip(&theirs) {
+        assert!((*a as f64 - b).abs() < 1e-5, "{a} vs {b}");
+    }
+}
+
+#[test]
+fn pvo_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let (s, p) = data(dir.path());
+    let rm = dir.path().join("r.safetensors");
+    ok("pbrl", &[&"train", &"reward", &"--store", &s, &"--prefs", &p, &"-o", &rm, &"--epochs", &"1", &"-q"]);
+    let small = dir.path().join("small");
+    ok("pbrl-data", &[&"convert", &root().join("fixtures/lire/np2_p5_terminations.pkl"), &"-o", &small]);
+    let out = dir.path().join("run");
+    let bad = dir.path().join("bad.safetensors");
+    std::fs::write(&bad, b"not safetensors").unwrap();
+    std::fs::copy(rm.with_extension("json"), bad.with_extension("json")).unwrap();
+    for (args, want) in [
+        (vec![&"train" as &dyn AsRef<std::ffi::OsStr>, &"pvo", &"--store", &small, &"--reward", &rm, &"-o", &out, &"--steps", &"5"], "reward model is for obs/action 39/4, the store has 11/3"),
+        (vec![&"train", &"pvo", &"--store", &s, &"--reward", &bad, &"-o", &out, &"--steps", &"5"], "failed to load reward model"),
+        (vec![&"train", &"pvo", &"--store", &s, &"--reward", &rm, &"-o", &out, &"--steps", &"5", &"--segment-len", &"600"], "no episode holds a segment of 600 steps"),
+        (vec![&"train", &"pvo", &"--store", &s, &"--reward", &rm, &"-o", &out, &"--steps", &"0"], "at least 1"),
+    ] {
+        let o = run("pbrl", &args);
+        let e = String::from_utf8_lossy(&o.stderr).into_owned();
+        assert_eq!(o.status.code(), Some(1), "{e}");
+        assert!(e.contains(want), "expected '{want}' in {e}");
+        assert!(!e.contains("panicked"), "{e}");
+        assert!(!out.exists());
+    }
+}

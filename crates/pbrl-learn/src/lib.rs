@@ -1,6 +1,7 @@
 //! Learning on libtorch through tch.
 //!
 //! * [`nets`]: the `mlp` helper shared by every network.
+//! * [`pvo`]: PVO's networks, losses (Eqs. 5–7) and training step; [`run`]: the run loop.
 //! * [`reward`]: the reward-model ensemble of the paper's Table 7, trained by Bradley-Terry
 //!   maximum likelihood with soft labels on a preference set and its store.
 //!
@@ -8,7 +9,9 @@
 #![deny(missing_docs)]
 
 pub mod nets;
+pub mod pvo;
 pub mod reward;
+pub mod run;
 
 use std::path::PathBuf;
 

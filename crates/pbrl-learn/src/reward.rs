@@ -281,6 +281,42 @@ pub struct RewardModelFile {
     pub prefs: PrefsMeta,
 }
 
+impl RewardEnsemble {
+    /// Loads a model written by `pbrl train reward` (`NAME.safetensors` + `NAME.json`).
+    pub fn load(path: &Path, device: Device) -> Result<RewardEnsemble> {
+        let json_path = path.with_extension("json");
+        let text = std::fs::read_to_string(&json_path).map_err(|e| Error::Io { path: json_path.clone(), source: e })?;
+        let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| Error::Invalid(format!("{}: invalid JSON: {e}", json_path.display())))?;
+        if v["format"] != "pbrl-reward-model" {
+            return Err(Error::Invalid(format!("{}: not a pbrl reward model", json_path.display())));
+        }
+        let get = |k: &str| v.get(k).cloned().ok_or_else(|| Error::Invalid(format!("{}: missing '{k}'", json_path.display())));
+        let de = |k: &str| -> Result<serde_json::Value> { get(k) };
+        let obs_dim: usize = serde_json::from_value(de("obs_dim")?).map_err(|e| Error::Invalid(e.to_string()))?;
+        let action_dim: usize = serde_json::from_value(de("action_dim")?).map_err(|e| Error::Invalid(e.to_string()))?;
+        let obs_mean: Vec<f64> = serde_json::from_value(de("obs_mean")?).map_err(|e| Error::Invalid(e.to_string()))?;
+        let obs_std: Vec<f64> = serde_json::from_value(de("obs_std")?).map_err(|e| Error::Invalid(e.to_string()))?;
+        let cfg: RewardConfig = serde_json::from_value(de("config")?).map_err(|e| Error::Invalid(e.to_string()))?;
+        let ens = RewardEnsemble::new(obs_dim, action_dim, obs_mean, obs_std, &cfg, device);
+        let tensors = Tensor::read_safetensors(path).map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))?;
+        let by_name: std::collections::HashMap<String, Tensor> = tensors.into_iter().collect();
+        tch::no_grad(|| -> Result<()> {
+            for (k, vs) in ens.stores.iter().enumerate() {
+                for (name, mut var) in vs.variables() {
+                    let key = format!("member{k}.{name}");
+                    let t = by_name.get(&key).ok_or_else(|| Error::Invalid(format!("{}: tensor '{key}' missing", path.display())))?;
+                    if t.size() != var.size() {
+                        return Err(Error::Invalid(format!("{}: '{key}' has shape {:?}, expected {:?}", path.display(), t.size(), var.size())));
+                    }
+                    var.copy_(t);
+                }
+            }
+            Ok(())
+        })?;
+        Ok(ens)
+    }
+}
+
 /// Opens a preference set and checks that it was made on `reader`'s store.
 pub fn load_prefs(reader: &StoreReader, path: &Path) -> Result<(PrefsMeta, Vec<PrefRow>)> {
     let (meta, rows) = prefs::read_prefs(path)?;

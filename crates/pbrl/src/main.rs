@@ -30,6 +30,114 @@ enum Command {
 enum Train {
     /// Reward-model ensemble by Bradley-Terry MLE on a preference set (paper Table 7).
     Reward(RewardArgs),
+    /// PVO (paper §3.4): Q by the value alignment loss on unlabelled segment pairs, V by
+    /// expectile regression, π by AWR. Keeps the store in memory (streaming replay to come).
+    Pvo(PvoArgs),
+}
+
+/// Flags of `pbrl train pvo`.
+#[derive(Args)]
+struct PvoArgs {
+    /// Trajectory store.
+    #[arg(long)]
+    store: PathBuf,
+    /// Reward model from `pbrl train reward` (NAME.safetensors with NAME.json beside it).
+    #[arg(long)]
+    reward: PathBuf,
+    /// Run directory (config.json, metrics.jsonl, policy.safetensors, policy.json).
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Gradient steps (the paper: 250000).
+    #[arg(long, default_value_t = 250_000)]
+    steps: usize,
+    /// Transitions per batch.
+    #[arg(long, default_value_t = 256)]
+    batch: usize,
+    /// Unlabelled segment pairs per batch.
+    #[arg(long, default_value_t = 16)]
+    pairs: usize,
+    /// Segment length of the pairs.
+    #[arg(long, default_value_t = 25)]
+    segment_len: u32,
+    /// AWR inverse temperature beta.
+    #[arg(long, default_value_t = 10.0)]
+    beta: f64,
+    /// Expectile tau of the V regression.
+    #[arg(long, default_value_t = 0.7)]
+    expectile: f64,
+    /// Discount gamma.
+    #[arg(long, default_value_t = 0.99)]
+    gamma: f64,
+    /// Adam learning rate of Q, V and pi.
+    #[arg(long, default_value_t = 3e-4)]
+    lr: f64,
+    /// Hidden widths of Q, V and pi.
+    #[arg(long, value_delimiter = ',', default_values_t = vec![256i64, 256, 256])]
+    hidden: Vec<i64>,
+    /// A metrics line every this many steps.
+    #[arg(long, default_value_t = 1000)]
+    log_every: usize,
+    /// Seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Torch threads.
+    #[arg(long, default_value_t = 2)]
+    threads: i32,
+    /// cpu, cuda or cuda:N.
+    #[arg(long, default_value = "cpu")]
+    device: String,
+    /// Replace OUTPUT if it exists.
+    #[arg(long)]
+    force: bool,
+    /// Print the summary as JSON on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+fn train_pvo(a: PvoArgs, quiet: bool) -> Result<()> {
+    if a.output.exists() && !a.force {
+        bail!("{}: output exists (use --force to overwrite)", a.output.display());
+    }
+    if a.steps == 0 || a.batch == 0 || a.pairs == 0 || a.segment_len == 0 {
+        bail!("--steps, --batch, --pairs and --segment-len must be at least 1");
+    }
+    tch::set_num_threads(a.threads.max(1));
+    let device = pbrl_learn::parse_device(&a.device)?;
+    let reader = StoreReader::open(&a.store).with_context(|| format!("failed to open store '{}'", a.store.display()))?;
+    let reward = RewardEnsemble::load(&a.reward, device).with_context(|| format!("failed to load reward model '{}'", a.reward.display()))?;
+    let cfg = pbrl_learn::pvo::PvoConfig { gamma: a.gamma, expectile: a.expectile, beta: a.beta, lr: a.lr, target_tau: 0.005, hidden: a.hidden.clone(), batch: a.batch, pairs: a.pairs, segment_len: a.segment_len };
+    let opts = pbrl_learn::run::RunOptions { steps: a.steps, seed: a.seed, log_every: a.log_every };
+    // Written under a temporary name, renamed when the run is complete.
+    let tmp = a.output.with_file_name(format!(".{}.tmp-{}", a.output.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(), std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    let bar = ProgressBar::new(a.steps as u64).with_style(
+        ProgressStyle::with_template("{spinner} pvo [{bar:30}] {pos}/{len} steps ({per_sec}, {eta}) {msg}").expect("template").progress_chars("=> "),
+    );
+    bar.set_draw_target(if quiet || a.json { ProgressDrawTarget::hidden() } else { ProgressDrawTarget::stderr_with_hz(5) });
+    let r = pbrl_learn::run::train_pvo(&reader, &reward, cfg, &opts, &tmp, device, &mut |step, m| {
+        if step % 50 == 0 {
+            bar.set_message(format!("q {:.3} v {:.4} pi {:.3}", m.q_loss, m.v_loss, m.pi_loss));
+        }
+        bar.inc(1);
+    });
+    bar.finish_and_clear();
+    let summary = match r {
+        Ok(s) => s,
+        Err(e) => {
+            let _ = std::fs::remove_dir_all(&tmp);
+            return Err(e).with_context(|| format!("failed to train PVO on '{}'", a.store.display()));
+        }
+    };
+    if a.output.exists() {
+        std::fs::remove_dir_all(&a.output).with_context(|| format!("failed to replace '{}'", a.output.display()))?;
+    }
+    std::fs::rename(&tmp, &a.output).with_context(|| format!("failed to move the run to '{}'", a.output.display()))?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    } else {
+        println!("wrote {}: {} PVO steps at {:.1} steps/s", a.output.display(), summary.steps, summary.steps_per_second);
+    }
+    Ok(())
 }
 
 /// Flags of `pbrl train reward`.
@@ -170,6 +278,7 @@ fn main() -> ExitCode {
     };
     let r = match cli.command {
         Command::Train(Train::Reward(a)) => train_reward(a, cli.quiet),
+        Command::Train(Train::Pvo(a)) => train_pvo(a, cli.quiet),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,

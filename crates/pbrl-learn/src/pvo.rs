@@ -1,0 +1,313 @@
+//! PVO: Preference-based Value Optimization (paper §3.4, Table 7).
+//!
+//! * V by expectile regression towards the twin target Q (Eq. 5):
+//!   `L_V = E[L₂^τ(min_i Q̄_i(s, a) − V(s))]`, `L₂^τ(u) = |τ − 1{u < 0}| u²`.
+//! * Each Q_i by the value alignment loss on unlabelled segment pairs (Eq. 6):
+//!   `r_QV(σ) = Σ_l (Q_i(s_l, a_l) − γ V(s_{l+1}))` with V detached and `V(s_{l+1}) = 0`
+//!   after a true termination (kept after a time-limit cut);
+//!   `L_Q = E[(r_QV(σ⁰) − r_QV(σ¹) − r̂(σ⁰) + r̂(σ¹))²]`.
+//! * π by advantage-weighted regression (Eq. 7): `L_π = −E[w log π(a|s)]`,
+//!   `w = min(exp(β (min_i Q̄_i(s, a) − V(s))), 100)`.
+//! * Target Q by Polyak averaging (τ = 0.005).
+//!
+//! This file holds the networks, the three losses and one training step; the run loop lives
+//! in [`crate::run`]. r̂ is the reward ensemble's mean, min-max scaled over the dataset to
+//! [0, 1] (LiRE's IQL does the same, so PVO and IQL see the same rewards).
+use crate::nets::mlp;
+use tch::nn::{self, Module, OptimizerConfig};
+use tch::{Device, Kind, Tensor};
+
+/// Cap on the AWR weights (IQL's `EXP_ADV_MAX`): exp(β·A) overflows quickly otherwise.
+pub const EXP_ADV_MAX: f64 = 100.0;
+/// Bounds of the policy's log standard deviation (CORL's IQL Gaussian policy).
+pub const LOG_STD_MIN: f64 = -20.0;
+/// See [`LOG_STD_MIN`].
+pub const LOG_STD_MAX: f64 = 2.0;
+
+/// Hyperparameters (paper Table 7 defaults).
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct PvoConfig {
+    /// Discount γ.
+    pub gamma: f64,
+    /// Expectile τ of the V regression.
+    pub expectile: f64,
+    /// AWR inverse temperature β.
+    pub beta: f64,
+    /// Adam learning rate of Q, V and π.
+    pub lr: f64,
+    /// Polyak rate of the target Q.
+    pub target_tau: f64,
+    /// Hidden widths of Q, V and π.
+    pub hidden: Vec<i64>,
+    /// Transitions per batch (V and π updates).
+    pub batch: usize,
+    /// Unlabelled segment pairs per batch (Q update).
+    pub pairs: usize,
+    /// Segment length.
+    pub segment_len: u32,
+}
+
+impl Default for PvoConfig {
+    fn default() -> Self {
+        PvoConfig { gamma: 0.99, expectile: 0.7, beta: 10.0, lr: 3e-4, target_tau: 0.005, hidden: vec![256, 256, 256], batch: 256, pairs: 16, segment_len: 25 }
+    }
+}
+
+/// A batch of transitions: `obs [B, d]`, `action [B, a]` (observations normalised).
+pub struct TransitionBatch {
+    /// s.
+    pub obs: Tensor,
+    /// a.
+    pub action: Tensor,
+}
+
+/// A batch of segment pairs: `obs, next_obs [P, 2, L, d]`, `action [P, 2, L, a]`,
+/// `not_done [P, 2, L]` (0 after a true termination), `reward_hat [P, 2, L]` (scaled r̂).
+pub struct SegmentPairBatch {
+    /// s_l.
+    pub obs: Tensor,
+    /// a_l.
+    pub action: Tensor,
+    /// s_{l+1}.
+    pub next_obs: Tensor,
+    /// 1 − terminated_l.
+    pub not_done: Tensor,
+    /// r̂(s_l, a_l).
+    pub reward_hat: Tensor,
+}
+
+/// `L₂^τ(u) = |τ − 1{u < 0}| u²`, averaged (Eq. 5).
+pub fn expectile_loss(u: &Tensor, tau: f64) -> Tensor {
+    let weight = (u.lt(0.0).to_kind(Kind::Float) * -1.0 + tau).abs();
+    (weight * u.square()).mean(Kind::Float)
+}
+
+/// Eq. 6 for one Q: `q [P, 2, L]`, `v_next [P, 2, L]` (detached), `not_done`, `r_hat`.
+pub fn value_alignment_loss(q: &Tensor, v_next: &Tensor, not_done: &Tensor, r_hat: &Tensor, gamma: f64) -> Tensor {
+    let r_qv = (q - v_next * not_done * gamma).sum_dim_intlist(-1, false, Kind::Float); // [P, 2]
+    let r_h = r_hat.sum_dim_intlist(-1, false, Kind::Float);
+    let d = (r_qv.select(-1, 0) - r_qv.select(-1, 1)) - (r_h.select(-1, 0) - r_h.select(-1, 1));
+    d.square().mean(Kind::Float)
+}
+
+/// Eq. 7: `−mean(min(exp(β·adv), EXP_ADV_MAX) · log π(a|s))` with `adv` detached.
+pub fn awr_loss(adv: &Tensor, log_prob: &Tensor, beta: f64) -> Tensor {
+    let w = (adv * beta).exp().clamp_max(EXP_ADV_MAX).detach();
+    -(w * log_prob).mean(Kind::Float)
+}
+
+/// Diagonal Gaussian policy with a tanh-squashed mean and a state-independent log std.
+pub struct GaussianPolicy {
+    net: nn::Sequential,
+    log_std: Tensor,
+}
+
+impl GaussianPolicy {
+    /// The policy's variables under `p`: `mean.l{i}.weight|bias` and `log_std`.
+    pub fn new(p: &nn::Path, obs_dim: i64, action_dim: i64, hidden: &[i64]) -> Self {
+        let mut dims = vec![obs_dim];
+        dims.extend(hidden);
+        dims.push(action_dim);
+        GaussianPolicy { net: mlp(&(p / "mean"), &dims), log_std: p.zeros("log_std", &[action_dim]) }
+    }
+
+    /// Deterministic action: the mean.
+    pub fn mean(&self, obs: &Tensor) -> Tensor {
+        self.net.forward(obs).tanh()
+    }
+
+    /// `log π(a|s)`, summed over action dimensions.
+    pub fn log_prob(&self, obs: &Tensor, action: &Tensor) -> Tensor {
+        let mu = self.mean(obs);
+        let log_std = self.log_std.clamp(LOG_STD_MIN, LOG_STD_MAX);
+        let z = (action - mu) / log_std.exp();
+        (z.square() * -0.5 - &log_std - 0.5 * (2.0 * std::f64::consts::PI).ln()).sum_dim_intlist(-1, false, Kind::Float)
+    }
+}
+
+/// Networks and optimizers of a PVO agent.
+pub struct Pvo {
+    /// Configuration.
+    pub cfg: PvoConfig,
+    /// Twin Q (`q1`, `q2`).
+    pub q_vs: nn::VarStore,
+    /// Target twin Q.
+    pub q_target_vs: nn::VarStore,
+    /// V.
+    pub v_vs: nn::VarStore,
+    /// π.
+    pub pi_vs: nn::VarStore,
+    q: [nn::Sequential; 2],
+    q_target: [nn::Sequential; 2],
+    v: nn::Sequential,
+    /// The policy.
+    pub pi: GaussianPolicy,
+    q_opt: nn::Optimizer,
+    v_opt: nn::Optimizer,
+    pi_opt: nn::Optimizer,
+}
+
+/// Losses and diagnostics of one step.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct StepMetrics {
+    /// Eq. 5.
+    pub v_loss: f64,
+    /// Eq. 6, summed over the twin.
+    pub q_loss: f64,
+    /// Eq. 7.
+    pub pi_loss: f64,
+    /// Mean min target Q on the batch.
+    pub q_mean: f64,
+    /// Mean V on the batch.
+    pub v_mean: f64,
+    /// Mean advantage.
+    pub adv_mean: f64,
+    /// Fraction of AWR weights at the cap.
+    pub weight_capped: f64,
+}
+
+fn twin(p: &nn::Path, dims: &[i64]) -> [nn::Sequential; 2] {
+    [mlp(&(p / "q1"), dims), mlp(&(p / "q2"), dims)]
+}
+
+impl Pvo {
+    /// Fresh networks (seeded through `tch::manual_seed` by the caller).
+    pub fn new(obs_dim: usize, action_dim: usize, cfg: PvoConfig, device: Device) -> tch::Result<Self> {
+        let (od, ad) = (obs_dim as i64, action_dim as i64);
+        let mut qd = vec![od + ad];
+        qd.extend(&cfg.hidden);
+        qd.push(1);
+        let mut vd = vec![od];
+        vd.extend(&cfg.hidden);
+        vd.push(1);
+        let q_vs = nn::VarStore::new(device);
+        let q = twin(&q_vs.root(), &qd);
+        let mut q_target_vs = nn::VarStore::new(device);
+        let q_target = twin(&q_target_vs.root(), &qd);
+        q_target_vs.copy(&q_vs)?;
+        q_target_vs.freeze();
+        let v_vs = nn::VarStore::new(device);
+        let v = mlp(&v_vs.root(), &vd);
+        let pi_vs = nn::VarStore::new(device);
+        let pi = GaussianPolicy::new(&pi_vs.root(), od, ad, &cfg.hidden);
+        let q_opt = nn::Adam::default().build(&q_vs, cfg.lr)?;
+        let v_opt = nn::Adam::default().build(&v_vs, cfg.lr)?;
+        let pi_opt = nn::Adam::default().build(&pi_vs, cfg.lr)?;
+        Ok(Pvo { cfg, q_vs, q_target_vs, v_vs, pi_vs, q, q_target, v, pi, q_opt, v_opt, pi_opt })
+    }
+
+    fn q_in(obs: &Tensor, action: &Tensor) -> Tensor {
+        Tensor::cat(&[obs, action], -1)
+    }
+
+    /// min over the twin target Q, no gradient.
+    fn target_q(&self, obs: &Tensor, action: &Tensor) -> Tensor {
+        tch::no_grad(|| {
+            let x = Self::q_in(obs, action);
+            self.q_target[0].forward(&x).minimum(&self.q_target[1].forward(&x)).squeeze_dim(-1)
+        })
+    }
+
+    /// V(s).
+    pub fn value(&self, obs: &Tensor) -> Tensor {
+        self.v.forward(obs).squeeze_dim(-1)
+    }
+
+    /// One gradient step of V (Eq. 5), each Q (Eq. 6), π (Eq. 7), then the target update.
+    pub fn train_step(&mut self, t: &TransitionBatch, p: &SegmentPairBatch) -> StepMetrics {
+        let cfg = self.cfg.clone();
+        // V towards the twin target Q (targets without gradient → loss → step).
+        let q_t = self.target_q(&t.obs, &t.action);
+        let v = self.value(&t.obs);
+        let v_loss = expectile_loss(&(&q_t - &v), cfg.expectile);
+        self.v_opt.zero_grad();
+        v_loss.backward();
+        self.v_opt.step();
+
+        // Q by the value alignment loss on the unlabelled pairs, V(s_{l+1}) detached.
+        let v_next = tch::no_grad(|| self.value(&p.next_obs));
+        let x = Self::q_in(&p.obs, &p.action);
+        let q1 = self.q[0].forward(&x).squeeze_dim(-1);
+        let q2 = self.q[1].forward(&x).squeeze_dim(-1);
+        let q_loss = value_alignment_loss(&q1, &v_next, &p.not_done, &p.reward_hat, cfg.gamma)
+            + value_alignment_loss(&q2, &v_next, &p.not_done, &p.reward_hat, cfg.gamma);
+        self.q_opt.zero_grad();
+        q_loss.backward();
+        self.q_opt.step();
+
+        // π by AWR with the advantage of the updated V.
+        let adv = tch::no_grad(|| &q_t - self.value(&t.obs));
+        let pi_loss = awr_loss(&adv, &self.pi.log_prob(&t.obs, &t.action), cfg.beta);
+        self.pi_opt.zero_grad();
+        pi_loss.backward();
+        self.pi_opt.step();
+
+        self.soft_update();
+        let capped = tch::no_grad(|| (&adv * cfg.beta).exp().ge(EXP_ADV_MAX).to_kind(Kind::Float).mean(Kind::Float).double_value(&[]));
+        StepMetrics {
+            v_loss: v_loss.double_value(&[]),
+            q_loss: q_loss.double_value(&[]),
+            pi_loss: pi_loss.double_value(&[]),
+            q_mean: q_t.mean(Kind::Float).double_value(&[]),
+            v_mean: v.mean(Kind::Float).double_value(&[]),
+            adv_mean: adv.mean(Kind::Float).double_value(&[]),
+            weight_capped: capped,
+        }
+    }
+
+    fn soft_update(&mut self) {
+        let tau = self.cfg.target_tau;
+        let src = self.q_vs.variables();
+        tch::no_grad(|| {
+            for (name, mut t) in self.q_target_vs.variables() {
+                let s = &src[&name];
+                t.copy_(&(&t * (1.0 - tau) + s * tau));
+            }
+        });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn t(v: &[f32]) -> Tensor {
+        Tensor::from_slice(v)
+    }
+
+    #[test]
+    fn expectile_weights_the_two_sides() {
+        // u = [2, -1]: 0.7·4 and 0.3·1, mean 1.55
+        let l = expectile_loss(&t(&[2.0, -1.0]), 0.7).double_value(&[]);
+        assert!((l - 1.55).abs() < 1e-6, "{l}");
+    }
+
+    #[test]
+    fn value_alignment_matches_a_hand_computation() {
+        // one pair, L = 2; Q = [[1, 2], [0, 1]], V(next) = [[1, 1], [2, 2]], the last step of
+        // segment 1 terminated; r̂ = [[0.5, 0.5], [0, 1]], γ = 0.5
+        // r_QV(σ0) = (1 − 0.5) + (2 − 0.5) = 2; r_QV(σ1) = (0 − 1) + (1 − 0) = 0
+        // r̂(σ0) = 1, r̂(σ1) = 1 → (2 − 0 − 1 + 1)² = 4
+        let q = t(&[1.0, 2.0, 0.0, 1.0]).view([1, 2, 2]);
+        let v = t(&[1.0, 1.0, 2.0, 2.0]).view([1, 2, 2]);
+        let nd = t(&[1.0, 1.0, 1.0, 0.0]).view([1, 2, 2]);
+        let r = t(&[0.5, 0.5, 0.0, 1.0]).view([1, 2, 2]);
+        let l = value_alignment_loss(&q, &v, &nd, &r, 0.5).double_value(&[]);
+        assert!((l - 4.0).abs() < 1e-6, "{l}");
+        // blind to a constant shift of r̂ over both segments
+        let l2 = value_alignment_loss(&q, &v, &nd, &(&r + 3.0), 0.5).double_value(&[]);
+        assert!((l - l2).abs() < 1e-6);
+    }
+
+    #[test]
+    fn awr_weights_are_capped_and_detached() {
+        let adv = t(&[0.0, 1.0]).set_requires_grad(true);
+        let logp = t(&[-1.0, -2.0]).set_requires_grad(true);
+        // β = 10: weights 1 and min(e^10, 100) = 100 → −(−1·1 + −2·100)/2 = 100.5
+        let l = awr_loss(&adv, &logp, 10.0);
+        assert!((l.double_value(&[]) - 100.5).abs() < 1e-4);
+        l.backward();
+        assert!(!adv.grad().defined() || adv.grad().abs().sum(Kind::Float).double_value(&[]) == 0.0, "no gradient into the advantage");
+        assert!((logp.grad().double_value(&[1]) + 50.0).abs() < 1e-4);
+    }
+}
