@@ -196,3 +196,40 @@ fn pvo_errors() {
         assert!(!out.exists());
     }
 }
+
+#[test]
+fn pvo_memory_is_bounded_by_the_budget_not_the_store() {
+    // Two synthetic Meta-World-shaped stores (obs 39, action 4, 500-step episodes), 4x apart.
+    let dir = tempfile::tempdir().unwrap();
+    let (s, p) = data(dir.path());
+    let rm = dir.path().join("r.safetensors");
+    ok("pbrl", &[&"train", &"reward", &"--store", &s, &"--prefs", &p, &"-o", &rm, &"--epochs", &"1", &"-q"]);
+    let make = r#"
+import sys, pickle, numpy as np
+out, eps = sys.argv[1], int(sys.argv[2]); T = 500
+rng = np.random.default_rng(eps)
+w = np.cumsum(rng.normal(0, 0.01, (eps, T + 1, 39)).astype(np.float32), 1)
+d = np.zeros(eps * T, np.float32); d[T - 1::T] = 1
+pickle.dump(dict(observations=w[:, :-1].reshape(-1, 39), next_observations=w[:, 1:].reshape(-1, 39),
+    actions=rng.uniform(-1, 1, (eps * T, 4)).astype(np.float32), rewards=np.zeros(eps * T, np.float32), dones=d),
+    open(out, 'wb'), protocol=4)
+"#;
+    let mut peaks = Vec::new();
+    for eps in ["60", "240"] {
+        let pkl = dir.path().join(format!("b{eps}.pkl"));
+        let o = Command::new(python()).arg("-c").arg(make).arg(&pkl).arg(eps).output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let store = dir.path().join(format!("s{eps}"));
+        ok("pbrl-data", &[&"convert", &pkl, &"-o", &store, &"--env", &"metaworld:drawer-open-v3"]);
+        std::fs::remove_file(&pkl).unwrap();
+        let j: serde_json::Value = serde_json::from_slice(
+            &ok("pbrl", &[&"train", &"pvo", &"--store", &store, &"--reward", &rm, &"-o", &dir.path().join(format!("run{eps}")), &"--steps", &"60", &"--memory", &"4MiB", &"--hidden", &"64,64", &"--threads", &"1", &"--json"]).stdout,
+        )
+        .unwrap();
+        peaks.push(j["peak_rss_bytes"].as_u64().unwrap());
+    }
+    let mib = 1u64 << 20;
+    // 60 -> 240 episodes adds ~73 MiB of transitions; the 4 MiB budget holds ~24 episodes.
+    eprintln!("pvo peak RSS: 30k transitions {} MiB, 120k transitions {} MiB (budget 4 MiB)", peaks[0] / mib, peaks[1] / mib);
+    assert!(peaks[1] < peaks[0] + 12 * mib, "peak RSS grew from {} to {} MiB", peaks[0] / mib, peaks[1] / mib);
+}

@@ -1,8 +1,7 @@
 //! The PVO run loop: replay, batches, metrics, policy export.
 //!
-//! This first version keeps the whole store resident (episodes with normalised observations
-//! and scaled r̂ computed once as they are loaded); the bounded-memory streaming replay,
-//! checkpoints and `--resume` of the issue are still to come.
+//! Replay is [`StreamingReplay`]: memory bounded by `--memory`, not by the store.
+//! Checkpoints and `--resume` are still to come.
 use crate::pvo::{Pvo, PvoConfig, SegmentPairBatch, TransitionBatch};
 use crate::reward::{RewardEnsemble, OBS_STD_EPS};
 use crate::{Error, Result};
@@ -23,6 +22,10 @@ pub struct RunOptions {
     pub seed: u64,
     /// A metrics line every this many steps.
     pub log_every: usize,
+    /// Resident replay budget in bytes.
+    pub memory_bytes: u64,
+    /// Swap one resident episode every this many steps (when the store does not fit).
+    pub refresh_every: usize,
 }
 
 /// What a finished run reports.
@@ -38,71 +41,230 @@ pub struct RunSummary {
     pub reward_hat_max: f64,
 }
 
-struct Replay {
-    episodes: Vec<Episode>,
-    cum: Vec<u64>,
-    obs_dim: usize,
-    action_dim: usize,
+/// Bytes an episode takes in the resident buffer.
+fn episode_bytes(ep: &Episode) -> u64 {
+    let n = ep.len() as u64;
+    n * ((2 * ep.obs_dim + ep.action_dim + 1) as u64 * 4 + 2) + 64
 }
 
-/// Loads every episode, normalises observations and replaces rewards by scaled r̂.
-fn load_replay(store: &StoreReader, reward: &RewardEnsemble) -> Result<(Replay, f64, f64)> {
-    let m = store.manifest();
-    let (od, ad) = (m.obs_dim, m.action_dim);
-    let mut episodes = Vec::with_capacity(store.index().len());
-    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
-    let scale: Vec<f32> = m.obs_std.iter().map(|s| (s + OBS_STD_EPS) as f32).collect();
-    let mean: Vec<f32> = m.obs_mean.iter().map(|&v| v as f32).collect();
-    for ep in store.episodes()? {
-        let mut ep = ep?;
-        let n = ep.len() as i64;
+/// Parses `64MiB`, `512MiB`, `2GiB`, `100MB`, `4096` (bytes).
+pub fn parse_size(s: &str) -> Result<u64> {
+    let t = s.trim();
+    let split = t.find(|c: char| !(c.is_ascii_digit() || c == '.')).unwrap_or(t.len());
+    let (num, unit) = t.split_at(split);
+    let v: f64 = num.parse().map_err(|_| Error::Invalid(format!("'{s}' is not a size (e.g. 512MiB, 2GiB)")))?;
+    let mult: f64 = match unit.trim().to_ascii_lowercase().as_str() {
+        "" | "b" => 1.0,
+        "kib" => 1024.0,
+        "mib" => 1024.0 * 1024.0,
+        "gib" => 1024.0 * 1024.0 * 1024.0,
+        "kb" => 1e3,
+        "mb" => 1e6,
+        "gb" => 1e9,
+        other => return Err(Error::Invalid(format!("unknown size unit '{other}' in '{s}' (B, KiB, MiB, GiB, KB, MB, GB)"))),
+    };
+    Ok((v * mult) as u64)
+}
+
+/// Streaming replay with bounded memory.
+///
+/// A loader thread reads whole episodes from the store (one seek each) in a seeded,
+/// reshuffled-every-epoch order and hands them over a bounded channel; the trainer keeps
+/// as many as `budget_bytes` allows resident (observations normalised, rewards replaced by
+/// scaled r̂, computed as each episode enters) and, every `refresh_every` steps, swaps one
+/// seeded-random resident episode for the next one from the loader. The swap happens at a
+/// fixed step whatever the loader's timing (the trainer blocks on the channel if it must),
+/// so a run is deterministic. When the whole store fits, every episode is loaded once and
+/// the loader stops: plain uniform sampling over the dataset.
+pub struct StreamingReplay {
+    resident: Vec<Episode>,
+    bytes: u64,
+    budget: u64,
+    rx: Option<std::sync::mpsc::Receiver<pbrl_store::Result<Episode>>>,
+    loader: Option<std::thread::JoinHandle<()>>,
+    cum: Vec<u64>,
+    sampler: SegmentSampler,
+    segment_len: u32,
+    rng: Rng,
+    mean: Vec<f32>,
+    scale: Vec<f32>,
+    lo: f64,
+    span: f64,
+    /// Episodes that entered the buffer so far.
+    pub loaded: u64,
+    all_resident: bool,
+}
+
+impl StreamingReplay {
+    fn prepare(&self, mut ep: Episode, reward: &RewardEnsemble) -> Result<Episode> {
+        let (od, ad, n) = (ep.obs_dim, ep.action_dim, ep.len() as i64);
         let r = reward.reward(&Tensor::from_slice(&ep.obs).view([n, od as i64]), &Tensor::from_slice(&ep.action).view([n, ad as i64]));
-        ep.reward = Vec::<f32>::try_from(r.to_device(Device::Cpu).contiguous().view([-1])).map_err(Error::Torch)?;
-        for &v in &ep.reward {
-            lo = lo.min(v as f64);
-            hi = hi.max(v as f64);
-        }
+        let r = Vec::<f32>::try_from(r.to_device(Device::Cpu).contiguous().view([-1]))?;
+        ep.reward = r.into_iter().map(|v| ((v as f64 - self.lo) / self.span).clamp(0.0, 1.0) as f32).collect();
         for o in [&mut ep.obs, &mut ep.next_obs] {
             for (i, v) in o.iter_mut().enumerate() {
                 let j = i % od;
-                *v = (*v - mean[j]) / scale[j];
+                *v = (*v - self.mean[j]) / self.scale[j];
             }
         }
-        episodes.push(ep);
+        Ok(ep)
     }
-    if episodes.is_empty() {
-        return Err(Error::Invalid("the store has no episodes".into()));
-    }
-    // Min-max scale r̂ to [0, 1] over the dataset (LiRE's IQL; the same for PVO and IQL).
-    let span = (hi - lo).max(1e-12);
-    for ep in &mut episodes {
-        for v in &mut ep.reward {
-            *v = ((*v as f64 - lo) / span) as f32;
+
+    fn next_raw(&mut self) -> Result<Option<Episode>> {
+        match self.rx.as_ref().map(|rx| rx.recv()) {
+            Some(Ok(ep)) => Ok(Some(ep?)),
+            _ => Ok(None),
         }
     }
-    let mut total = 0;
-    let cum = episodes.iter().map(|e| {
-        total += e.len() as u64;
-        total
-    }).collect();
-    Ok((Replay { episodes, cum, obs_dim: od, action_dim: ad }, lo, hi))
-}
 
-impl Replay {
+    fn rebuild(&mut self) {
+        let mut total = 0;
+        self.cum = self.resident.iter().map(|e| {
+            total += e.len() as u64;
+            total
+        }).collect();
+        self.sampler = SegmentSampler::new(self.resident.iter().map(|e| e.len() as u32), self.segment_len, StartMode::Uniform);
+    }
+
+    /// Opens the store a second time for the loader, measures r̂'s range over the whole
+    /// store (one streaming pass), then fills the buffer up to the budget.
+    pub fn start(store_path: &Path, store: &StoreReader, reward: &RewardEnsemble, budget_bytes: u64, segment_len: u32, seed: u64) -> Result<Self> {
+        let m = store.manifest();
+        let (od, ad) = (m.obs_dim, m.action_dim);
+        let n = store.index().len();
+        if n == 0 {
+            return Err(Error::Invalid("the store has no episodes".into()));
+        }
+        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        for ep in store.episodes()? {
+            let ep = ep?;
+            let len = ep.len() as i64;
+            let r = reward.reward(&Tensor::from_slice(&ep.obs).view([len, od as i64]), &Tensor::from_slice(&ep.action).view([len, ad as i64]));
+            lo = lo.min(r.min().double_value(&[]));
+            hi = hi.max(r.max().double_value(&[]));
+        }
+        let (tx, rx) = std::sync::mpsc::sync_channel::<pbrl_store::Result<Episode>>(4);
+        let path = store_path.to_path_buf();
+        let loader = std::thread::Builder::new()
+            .name("pbrl-replay-loader".into())
+            .spawn(move || {
+                let reader = match StoreReader::open(&path) {
+                    Ok(r) => r,
+                    Err(e) => {
+                        let _ = tx.send(Err(e));
+                        return;
+                    }
+                };
+                let mut rng = Rng::new(seed ^ 0x6C8E_9CF5_7093_2BD5);
+                loop {
+                    let mut order: Vec<usize> = (0..n).collect();
+                    for i in (1..n).rev() {
+                        order.swap(i, rng.below(i as u64 + 1) as usize);
+                    }
+                    for pos in order {
+                        if tx.send(reader.read_episode_at(pos)).is_err() {
+                            return;
+                        }
+                    }
+                }
+            })
+            .map_err(|e| Error::Invalid(format!("cannot start the replay loader: {e}")))?;
+        let mut r = StreamingReplay {
+            resident: Vec::new(),
+            bytes: 0,
+            budget: budget_bytes,
+            rx: Some(rx),
+            loader: Some(loader),
+            cum: Vec::new(),
+            sampler: SegmentSampler::new(std::iter::empty(), segment_len, StartMode::Uniform),
+            segment_len,
+            rng: Rng::new(seed ^ 0x1B87_3593_D5A2_A4C1),
+            mean: m.obs_mean.iter().map(|&v| v as f32).collect(),
+            scale: m.obs_std.iter().map(|s| (s + OBS_STD_EPS) as f32).collect(),
+            lo,
+            span: (hi - lo).max(1e-12),
+            loaded: 0,
+            all_resident: false,
+        };
+        // Initial fill: until the budget is reached or every episode is in.
+        let mut pending = None;
+        while (r.resident.len() as u64) < n as u64 {
+            let Some(ep) = r.next_raw()? else { break };
+            let cost = episode_bytes(&ep);
+            if r.bytes + cost > budget_bytes {
+                pending = Some(ep);
+                break;
+            }
+            let ep = r.prepare(ep, reward)?;
+            r.bytes += cost;
+            r.loaded += 1;
+            r.resident.push(ep);
+        }
+        if r.resident.is_empty() {
+            let need = pending.as_ref().map(episode_bytes).unwrap_or(0);
+            return Err(Error::Invalid(format!("--memory {budget_bytes} bytes is too small for one episode ({need} bytes)")));
+        }
+        drop(pending);
+        if r.resident.len() == n {
+            r.all_resident = true;
+            r.rx = None; // the loader sees the closed channel and stops
+        }
+        r.rebuild();
+        if r.sampler.segments() == 0 {
+            return Err(Error::Invalid(format!("no resident episode holds a segment of {segment_len} steps (raise --memory, or no episode is that long)")));
+        }
+        Ok(r)
+    }
+
+    /// Swaps one resident episode for the loader's next (no-op when everything is resident).
+    pub fn refresh(&mut self, reward: &RewardEnsemble) -> Result<()> {
+        if self.all_resident {
+            return Ok(());
+        }
+        let Some(ep) = self.next_raw()? else { return Ok(()) };
+        let cost = episode_bytes(&ep);
+        let ep = self.prepare(ep, reward)?;
+        while !self.resident.is_empty() && self.bytes + cost > self.budget {
+            let victim = self.rng.below(self.resident.len() as u64) as usize;
+            let old = self.resident.swap_remove(victim);
+            self.bytes -= episode_bytes(&old);
+        }
+        self.bytes += cost;
+        self.loaded += 1;
+        self.resident.push(ep);
+        self.rebuild();
+        Ok(())
+    }
+
+    /// Resident episodes and bytes.
+    pub fn resident(&self) -> (usize, u64) {
+        (self.resident.len(), self.bytes)
+    }
+
     fn transitions(&self, rng: &mut Rng, n: usize, device: Device) -> TransitionBatch {
         let total = *self.cum.last().unwrap();
-        let (mut obs, mut act) = (Vec::with_capacity(n * self.obs_dim), Vec::with_capacity(n * self.action_dim));
+        let (od, ad) = (self.resident[0].obs_dim, self.resident[0].action_dim);
+        let (mut obs, mut act) = (Vec::with_capacity(n * od), Vec::with_capacity(n * ad));
         for _ in 0..n {
             let u = rng.below(total);
             let e = self.cum.partition_point(|&c| c <= u);
             let t = (u - if e == 0 { 0 } else { self.cum[e - 1] }) as usize;
-            let ep = &self.episodes[e];
-            obs.extend_from_slice(&ep.obs[t * self.obs_dim..(t + 1) * self.obs_dim]);
-            act.extend_from_slice(&ep.action[t * self.action_dim..(t + 1) * self.action_dim]);
+            let ep = &self.resident[e];
+            obs.extend_from_slice(&ep.obs[t * od..(t + 1) * od]);
+            act.extend_from_slice(&ep.action[t * ad..(t + 1) * ad]);
         }
         TransitionBatch {
-            obs: Tensor::from_slice(&obs).view([n as i64, self.obs_dim as i64]).to_device(device),
-            action: Tensor::from_slice(&act).view([n as i64, self.action_dim as i64]).to_device(device),
+            obs: Tensor::from_slice(&obs).view([n as i64, od as i64]).to_device(device),
+            action: Tensor::from_slice(&act).view([n as i64, ad as i64]).to_device(device),
+        }
+    }
+}
+
+impl Drop for StreamingReplay {
+    fn drop(&mut self) {
+        self.rx.take();
+        if let Some(h) = self.loader.take() {
+            let _ = h.join();
         }
     }
 }
@@ -122,37 +284,45 @@ fn pair_tensors(b: &PairBatch, od: usize, ad: usize, device: Device) -> SegmentP
 
 /// Trains PVO on `store` with rewards from `reward`, writing `config.json`,
 /// `metrics.jsonl`, `policy.safetensors` and `policy.json` into `out_dir`.
-pub fn train_pvo(store: &StoreReader, reward: &RewardEnsemble, cfg: PvoConfig, opts: &RunOptions, out_dir: &Path, device: Device, progress: &mut dyn FnMut(usize, &crate::pvo::StepMetrics)) -> Result<RunSummary> {
+pub fn train_pvo(store_path: &Path, store: &StoreReader, reward: &RewardEnsemble, cfg: PvoConfig, opts: &RunOptions, out_dir: &Path, device: Device, progress: &mut dyn FnMut(usize, &crate::pvo::StepMetrics)) -> Result<RunSummary> {
     let m = store.manifest();
     if (reward.obs_dim, reward.action_dim) != (m.obs_dim, m.action_dim) {
         return Err(Error::Invalid(format!("reward model is for obs/action {}/{}, the store has {}/{}", reward.obs_dim, reward.action_dim, m.obs_dim, m.action_dim)));
     }
-    let (replay, lo, hi) = load_replay(store, reward)?;
-    let sampler = SegmentSampler::new(replay.episodes.iter().map(|e| e.len() as u32), cfg.segment_len, StartMode::Uniform);
-    if sampler.segments() == 0 {
+    if !store.index().iter().any(|e| e.length >= cfg.segment_len) {
         return Err(Error::Invalid(format!("no episode holds a segment of {} steps", cfg.segment_len)));
     }
+    let mut replay = StreamingReplay::start(store_path, store, reward, opts.memory_bytes, cfg.segment_len, opts.seed)?;
+    let (lo, hi) = (replay.lo, replay.lo + replay.span);
     let io = |p: &Path, e: std::io::Error| Error::Io { path: p.to_path_buf(), source: e };
     std::fs::create_dir_all(out_dir).map_err(|e| io(out_dir, e))?;
-    let config = serde_json::json!({ "algorithm": "pvo", "pvo": cfg, "run": opts, "store_manifest_sha256": pbrl_pairs::prefs::manifest_sha256(m), "reward_hat_scaling": { "kind": "min-max to [0, 1] over the dataset", "min": lo, "max": hi } });
+    let config = serde_json::json!({ "algorithm": "pvo", "pvo": cfg, "run": opts, "store": store_path, "store_manifest_sha256": pbrl_pairs::prefs::manifest_sha256(m), "reward_hat_scaling": { "kind": "min-max to [0, 1] over the dataset", "min": lo, "max": hi } });
     let cpath = out_dir.join("config.json");
     std::fs::write(&cpath, serde_json::to_string_pretty(&config).unwrap()).map_err(|e| io(&cpath, e))?;
     tch::manual_seed(opts.seed as i64);
-    let mut agent = Pvo::new(replay.obs_dim, replay.action_dim, cfg.clone(), device)?;
+    let (od, ad) = (m.obs_dim, m.action_dim);
+    let mut agent = Pvo::new(od, ad, cfg.clone(), device)?;
     let mut rng = Rng::new(opts.seed);
     let mut pairs = PairBatch::default();
     let mpath = out_dir.join("metrics.jsonl");
     let mut metrics = std::io::BufWriter::new(std::fs::File::create(&mpath).map_err(|e| io(&mpath, e))?);
     let start = std::time::Instant::now();
     for step in 1..=opts.steps {
+        if step % opts.refresh_every.max(1) == 0 {
+            replay.refresh(reward)?;
+        }
         let t = replay.transitions(&mut rng, cfg.batch, device);
-        pairs.fill(&replay.episodes, &sampler, &mut rng, cfg.pairs);
-        let p = pair_tensors(&pairs, replay.obs_dim, replay.action_dim, device);
+        pairs.fill(&replay.resident, &replay.sampler, &mut rng, cfg.pairs);
+        let p = pair_tensors(&pairs, od, ad, device);
         let sm = agent.train_step(&t, &p);
         if step % opts.log_every.max(1) == 0 || step == opts.steps {
             let mut line = serde_json::to_value(&sm).unwrap();
+            let (eps, bytes) = replay.resident();
             line["step"] = step.into();
             line["steps_per_second"] = (step as f64 / start.elapsed().as_secs_f64()).into();
+            line["resident_episodes"] = eps.into();
+            line["resident_bytes"] = bytes.into();
+            line["episodes_loaded"] = replay.loaded.into();
             writeln!(metrics, "{line}").map_err(|e| io(&mpath, e))?;
             metrics.flush().map_err(|e| io(&mpath, e))?;
         }

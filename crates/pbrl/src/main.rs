@@ -77,6 +77,12 @@ struct PvoArgs {
     /// A metrics line every this many steps.
     #[arg(long, default_value_t = 1000)]
     log_every: usize,
+    /// Resident replay budget: 64MiB, 512MiB, 2GiB. Stores larger than this are streamed.
+    #[arg(long, default_value = "1GiB")]
+    memory: String,
+    /// When streaming, swap one resident episode every this many steps.
+    #[arg(long, default_value_t = 1)]
+    refresh_every: usize,
     /// Seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -106,7 +112,8 @@ fn train_pvo(a: PvoArgs, quiet: bool) -> Result<()> {
     let reader = StoreReader::open(&a.store).with_context(|| format!("failed to open store '{}'", a.store.display()))?;
     let reward = RewardEnsemble::load(&a.reward, device).with_context(|| format!("failed to load reward model '{}'", a.reward.display()))?;
     let cfg = pbrl_learn::pvo::PvoConfig { gamma: a.gamma, expectile: a.expectile, beta: a.beta, lr: a.lr, target_tau: 0.005, hidden: a.hidden.clone(), batch: a.batch, pairs: a.pairs, segment_len: a.segment_len };
-    let opts = pbrl_learn::run::RunOptions { steps: a.steps, seed: a.seed, log_every: a.log_every };
+    let memory_bytes = pbrl_learn::run::parse_size(&a.memory).context("--memory")?;
+    let opts = pbrl_learn::run::RunOptions { steps: a.steps, seed: a.seed, log_every: a.log_every, memory_bytes, refresh_every: a.refresh_every };
     // Written under a temporary name, renamed when the run is complete.
     let tmp = a.output.with_file_name(format!(".{}.tmp-{}", a.output.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(), std::process::id()));
     let _ = std::fs::remove_dir_all(&tmp);
@@ -114,7 +121,7 @@ fn train_pvo(a: PvoArgs, quiet: bool) -> Result<()> {
         ProgressStyle::with_template("{spinner} pvo [{bar:30}] {pos}/{len} steps ({per_sec}, {eta}) {msg}").expect("template").progress_chars("=> "),
     );
     bar.set_draw_target(if quiet || a.json { ProgressDrawTarget::hidden() } else { ProgressDrawTarget::stderr_with_hz(5) });
-    let r = pbrl_learn::run::train_pvo(&reader, &reward, cfg, &opts, &tmp, device, &mut |step, m| {
+    let r = pbrl_learn::run::train_pvo(&a.store, &reader, &reward, cfg, &opts, &tmp, device, &mut |step, m| {
         if step % 50 == 0 {
             bar.set_message(format!("q {:.3} v {:.4} pi {:.3}", m.q_loss, m.v_loss, m.pi_loss));
         }
@@ -133,7 +140,9 @@ fn train_pvo(a: PvoArgs, quiet: bool) -> Result<()> {
     }
     std::fs::rename(&tmp, &a.output).with_context(|| format!("failed to move the run to '{}'", a.output.display()))?;
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&summary)?);
+        let mut v = serde_json::to_value(&summary)?;
+        v["peak_rss_bytes"] = peak_rss_bytes().into();
+        println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
         println!("wrote {}: {} PVO steps at {:.1} steps/s", a.output.display(), summary.steps, summary.steps_per_second);
     }
@@ -265,6 +274,13 @@ fn train_reward(a: RewardArgs, quiet: bool) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// Peak resident set size of this process (VmHWM), where the OS reports it.
+fn peak_rss_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let kb: u64 = status.lines().find(|l| l.starts_with("VmHWM:"))?.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
 }
 
 fn main() -> ExitCode {
