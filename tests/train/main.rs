@@ -233,3 +233,56 @@ pickle.dump(dict(observations=w[:, :-1].reshape(-1, 39), next_observations=w[:, 
     eprintln!("pvo peak RSS: 30k transitions {} MiB, 120k transitions {} MiB (budget 4 MiB)", peaks[0] / mib, peaks[1] / mib);
     assert!(peaks[1] < peaks[0] + 12 * mib, "peak RSS grew from {} to {} MiB", peaks[0] / mib, peaks[1] / mib);
 }
+
+#[test]
+fn killed_run_resumes_to_the_same_metrics_and_policy() {
+    let dir = tempfile::tempdir().unwrap();
+    let (s, p) = data(dir.path());
+    let rm = dir.path().join("r.safetensors");
+    ok("pbrl", &[&"train", &"reward", &"--store", &s, &"--prefs", &p, &"-o", &rm, &"--epochs", &"2", &"-q"]);
+    let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+    let flags = |out: &Path| -> Vec<std::ffi::OsString> {
+        ["train", "pvo", "--store"].iter().map(|x| x.into()).chain([s.clone().into_os_string(), "--reward".into(), rm.clone().into_os_string(), "-o".into(), out.to_path_buf().into_os_string()])
+            .chain(["--steps", "1500", "--log-every", "50", "--checkpoint-every", "100", "--hidden", "32,32", "--threads", "1", "--memory", "2MiB", "-q"].iter().map(|x| x.into()))
+            .collect()
+    };
+    let st = Command::new(env!("CARGO_BIN_EXE_pbrl")).current_dir(root()).args(flags(&a)).status().unwrap();
+    assert!(st.success());
+    // The same run, killed (SIGKILL: no cleanup at all) once a checkpoint is on disk.
+    let mut child = Command::new(env!("CARGO_BIN_EXE_pbrl")).current_dir(root()).args(flags(&b)).spawn().unwrap();
+    let t0 = std::time::Instant::now();
+    while !b.join("checkpoint.json").exists() {
+        assert!(t0.elapsed().as_secs() < 120, "no checkpoint appeared");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    child.kill().unwrap();
+    let _ = child.wait();
+    let killed_at: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(b.join("checkpoint.json")).unwrap()).unwrap();
+    eprintln!("killed after checkpoint at step {}", killed_at["step"]);
+    let mut resume = flags(&b);
+    resume.push("--resume".into());
+    let st = Command::new(env!("CARGO_BIN_EXE_pbrl")).current_dir(root()).args(&resume).status().unwrap();
+    assert!(st.success());
+    let strip = |p: &Path| -> Vec<serde_json::Value> {
+        std::fs::read_to_string(p.join("metrics.jsonl")).unwrap().lines().map(|l| {
+            let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
+            v.as_object_mut().unwrap().remove("steps_per_second");
+            v
+        }).collect()
+    };
+    assert_eq!(strip(&a), strip(&b), "metrics after resuming differ from the uninterrupted run");
+    assert_eq!(std::fs::read(a.join("policy.safetensors")).unwrap(), std::fs::read(b.join("policy.safetensors")).unwrap());
+    // A damaged checkpoint is a clear error, not a crash.
+    std::fs::write(b.join("checkpoint.json"), "{ not json").unwrap();
+    let o = run("pbrl", &resume.iter().map(|x| x as &dyn AsRef<std::ffi::OsStr>).collect::<Vec<_>>());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{e}");
+    assert!(e.contains("corrupt checkpoint"), "{e}");
+    // --resume with other hyperparameters is refused.
+    let mut other = resume.clone();
+    other.push("--beta".into());
+    other.push("3".into());
+    let o = run("pbrl", &other.iter().map(|x| x as &dyn AsRef<std::ffi::OsStr>).collect::<Vec<_>>());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("different configuration"));
+}

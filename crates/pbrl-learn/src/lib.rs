@@ -8,6 +8,7 @@
 //! Only this crate (and the `pbrl` binary) links libtorch; `pbrl-data` builds without it.
 #![deny(missing_docs)]
 
+pub mod adam;
 pub mod nets;
 pub mod pvo;
 pub mod reward;

@@ -14,7 +14,8 @@
 //! in [`crate::run`]. r̂ is the reward ensemble's mean, min-max scaled over the dataset to
 //! [0, 1] (LiRE's IQL does the same, so PVO and IQL see the same rewards).
 use crate::nets::mlp;
-use tch::nn::{self, Module, OptimizerConfig};
+use crate::adam::Adam;
+use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
 
 /// Cap on the AWR weights (IQL's `EXP_ADV_MAX`): exp(β·A) overflows quickly otherwise.
@@ -142,9 +143,12 @@ pub struct Pvo {
     v: nn::Sequential,
     /// The policy.
     pub pi: GaussianPolicy,
-    q_opt: nn::Optimizer,
-    v_opt: nn::Optimizer,
-    pi_opt: nn::Optimizer,
+    /// Adam of the twin Q.
+    pub q_opt: Adam,
+    /// Adam of V.
+    pub v_opt: Adam,
+    /// Adam of π.
+    pub pi_opt: Adam,
 }
 
 /// Losses and diagnostics of one step.
@@ -190,9 +194,9 @@ impl Pvo {
         let v = mlp(&v_vs.root(), &vd);
         let pi_vs = nn::VarStore::new(device);
         let pi = GaussianPolicy::new(&pi_vs.root(), od, ad, &cfg.hidden);
-        let q_opt = nn::Adam::default().build(&q_vs, cfg.lr)?;
-        let v_opt = nn::Adam::default().build(&v_vs, cfg.lr)?;
-        let pi_opt = nn::Adam::default().build(&pi_vs, cfg.lr)?;
+        let q_opt = Adam::new(&q_vs, cfg.lr);
+        let v_opt = Adam::new(&v_vs, cfg.lr);
+        let pi_opt = Adam::new(&pi_vs, cfg.lr);
         Ok(Pvo { cfg, q_vs, q_target_vs, v_vs, pi_vs, q, q_target, v, pi, q_opt, v_opt, pi_opt })
     }
 

@@ -26,6 +26,81 @@ pub struct RunOptions {
     pub memory_bytes: u64,
     /// Swap one resident episode every this many steps (when the store does not fit).
     pub refresh_every: usize,
+    /// An atomic checkpoint every this many steps.
+    pub checkpoint_every: usize,
+    /// Continue from the run directory's last checkpoint.
+    #[serde(skip)]
+    pub resume: bool,
+}
+
+/// The JSON half of a checkpoint (`checkpoint.json`); the tensors are in `tensors`.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct CheckpointMeta {
+    /// Steps done.
+    pub step: usize,
+    /// The batch generator.
+    pub rng: Rng,
+    /// The replay buffer.
+    pub replay: ReplayState,
+    /// Adam step counts of Q, V and π.
+    pub adam_steps: [i64; 3],
+    /// File with networks, target networks and Adam moments.
+    pub tensors: String,
+}
+
+fn save_checkpoint(dir: &Path, agent: &Pvo, meta: &CheckpointMeta) -> Result<()> {
+    let io = |p: &Path, e: std::io::Error| Error::Io { path: p.to_path_buf(), source: e };
+    let mut named: Vec<(String, Tensor)> = Vec::new();
+    for (prefix, vs) in [("q", &agent.q_vs), ("q_target", &agent.q_target_vs), ("v", &agent.v_vs), ("pi", &agent.pi_vs)] {
+        named.extend(vs.variables().into_iter().map(|(n, t)| (format!("{prefix}.{n}"), t)));
+    }
+    named.extend(agent.q_opt.state("adam_q"));
+    named.extend(agent.v_opt.state("adam_v"));
+    named.extend(agent.pi_opt.state("adam_pi"));
+    named.sort_by(|a, b| a.0.cmp(&b.0));
+    let refs: Vec<(&str, &Tensor)> = named.iter().map(|(n, t)| (n.as_str(), t)).collect();
+    let tpath = dir.join(&meta.tensors);
+    let ttmp = dir.join(format!("{}.tmp", meta.tensors));
+    Tensor::write_safetensors(&refs, &ttmp)?;
+    std::fs::rename(&ttmp, &tpath).map_err(|e| io(&tpath, e))?;
+    // checkpoint.json is renamed into place last: it is the commit.
+    let jpath = dir.join("checkpoint.json");
+    let jtmp = dir.join("checkpoint.json.tmp");
+    std::fs::write(&jtmp, serde_json::to_string_pretty(meta).unwrap()).map_err(|e| io(&jtmp, e))?;
+    std::fs::rename(&jtmp, &jpath).map_err(|e| io(&jpath, e))?;
+    for e in std::fs::read_dir(dir).map_err(|e| io(dir, e))?.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        if name.starts_with("checkpoint-") && name.ends_with(".safetensors") && name != meta.tensors {
+            let _ = std::fs::remove_file(e.path());
+        }
+    }
+    Ok(())
+}
+
+fn load_checkpoint(dir: &Path, agent: &mut Pvo) -> Result<CheckpointMeta> {
+    let jpath = dir.join("checkpoint.json");
+    let bad = |m: String| Error::Invalid(format!("{}: corrupt checkpoint: {m}", jpath.display()));
+    let text = std::fs::read_to_string(&jpath).map_err(|e| Error::Io { path: jpath.clone(), source: e })?;
+    let meta: CheckpointMeta = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
+    let tpath = dir.join(&meta.tensors);
+    let tensors: std::collections::HashMap<String, Tensor> = Tensor::read_safetensors(&tpath).map_err(|e| bad(format!("{}: {e}", tpath.display())))?.into_iter().collect();
+    for (prefix, vs) in [("q", &agent.q_vs), ("q_target", &agent.q_target_vs), ("v", &agent.v_vs), ("pi", &agent.pi_vs)] {
+        tch::no_grad(|| -> Result<()> {
+            for (n, mut var) in vs.variables() {
+                let key = format!("{prefix}.{n}");
+                let src = tensors.get(&key).ok_or_else(|| bad(format!("missing '{key}'")))?;
+                if src.size() != var.size() {
+                    return Err(bad(format!("'{key}' has shape {:?}, the network {:?} (different --hidden?)", src.size(), var.size())));
+                }
+                var.copy_(src);
+            }
+            Ok(())
+        })?;
+    }
+    agent.q_opt.load_state("adam_q", meta.adam_steps[0], &tensors).map_err(bad)?;
+    agent.v_opt.load_state("adam_v", meta.adam_steps[1], &tensors).map_err(bad)?;
+    agent.pi_opt.load_state("adam_pi", meta.adam_steps[2], &tensors).map_err(bad)?;
+    Ok(meta)
 }
 
 /// What a finished run reports.
@@ -66,6 +141,21 @@ pub fn parse_size(s: &str) -> Result<u64> {
     Ok((v * mult) as u64)
 }
 
+/// The replay's part of a checkpoint.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct ReplayState {
+    /// Store positions of the resident episodes, in buffer order.
+    pub resident: Vec<usize>,
+    /// Episodes that entered the buffer.
+    pub loaded: u64,
+    /// Episodes taken from the loader.
+    pub received: u64,
+    /// The eviction generator.
+    pub rng: Rng,
+    /// Whether the whole store is resident.
+    pub all_resident: bool,
+}
+
 /// Streaming replay with bounded memory.
 ///
 /// A loader thread reads whole episodes from the store (one seek each) in a seeded,
@@ -80,7 +170,9 @@ pub struct StreamingReplay {
     resident: Vec<Episode>,
     bytes: u64,
     budget: u64,
-    rx: Option<std::sync::mpsc::Receiver<pbrl_store::Result<Episode>>>,
+    rx: Option<std::sync::mpsc::Receiver<(usize, pbrl_store::Result<Episode>)>>,
+    /// Store positions of the resident episodes, in buffer order.
+    positions: Vec<usize>,
     loader: Option<std::thread::JoinHandle<()>>,
     cum: Vec<u64>,
     sampler: SegmentSampler,
@@ -92,6 +184,8 @@ pub struct StreamingReplay {
     span: f64,
     /// Episodes that entered the buffer so far.
     pub loaded: u64,
+    /// Episodes taken from the loader (entered or not): its position, for a resume.
+    received: u64,
     all_resident: bool,
 }
 
@@ -110,9 +204,12 @@ impl StreamingReplay {
         Ok(ep)
     }
 
-    fn next_raw(&mut self) -> Result<Option<Episode>> {
+    fn next_raw(&mut self) -> Result<Option<(usize, Episode)>> {
         match self.rx.as_ref().map(|rx| rx.recv()) {
-            Some(Ok(ep)) => Ok(Some(ep?)),
+            Some(Ok((pos, ep))) => {
+                self.received += 1;
+                Ok(Some((pos, ep?)))
+            }
             _ => Ok(None),
         }
     }
@@ -128,7 +225,7 @@ impl StreamingReplay {
 
     /// Opens the store a second time for the loader, measures r̂'s range over the whole
     /// store (one streaming pass), then fills the buffer up to the budget.
-    pub fn start(store_path: &Path, store: &StoreReader, reward: &RewardEnsemble, budget_bytes: u64, segment_len: u32, seed: u64) -> Result<Self> {
+    pub fn start(store_path: &Path, store: &StoreReader, reward: &RewardEnsemble, budget_bytes: u64, segment_len: u32, seed: u64, resume: Option<&ReplayState>) -> Result<Self> {
         let m = store.manifest();
         let (od, ad) = (m.obs_dim, m.action_dim);
         let n = store.index().len();
@@ -143,15 +240,17 @@ impl StreamingReplay {
             lo = lo.min(r.min().double_value(&[]));
             hi = hi.max(r.max().double_value(&[]));
         }
-        let (tx, rx) = std::sync::mpsc::sync_channel::<pbrl_store::Result<Episode>>(4);
+        let (tx, rx) = std::sync::mpsc::sync_channel::<(usize, pbrl_store::Result<Episode>)>(4);
         let path = store_path.to_path_buf();
+        // A resumed loader replays its seeded order and skips what the trainer took before.
+        let mut skip = resume.map(|r| r.received).unwrap_or(0);
         let loader = std::thread::Builder::new()
             .name("pbrl-replay-loader".into())
             .spawn(move || {
                 let reader = match StoreReader::open(&path) {
                     Ok(r) => r,
                     Err(e) => {
-                        let _ = tx.send(Err(e));
+                        let _ = tx.send((usize::MAX, Err(e)));
                         return;
                     }
                 };
@@ -162,7 +261,11 @@ impl StreamingReplay {
                         order.swap(i, rng.below(i as u64 + 1) as usize);
                     }
                     for pos in order {
-                        if tx.send(reader.read_episode_at(pos)).is_err() {
+                        if skip > 0 {
+                            skip -= 1;
+                            continue;
+                        }
+                        if tx.send((pos, reader.read_episode_at(pos))).is_err() {
                             return;
                         }
                     }
@@ -184,12 +287,32 @@ impl StreamingReplay {
             lo,
             span: (hi - lo).max(1e-12),
             loaded: 0,
+            received: 0,
             all_resident: false,
+            positions: Vec::new(),
         };
+        if let Some(st) = resume {
+            r.rng = st.rng.clone();
+            r.loaded = st.loaded;
+            r.received = st.received;
+            for &pos in &st.resident {
+                let ep = store.read_episode_at(pos)?;
+                r.bytes += episode_bytes(&ep);
+                let ep = r.prepare(ep, reward)?;
+                r.resident.push(ep);
+                r.positions.push(pos);
+            }
+            r.all_resident = st.all_resident;
+            if r.all_resident {
+                r.rx = None;
+            }
+            r.rebuild();
+            return Ok(r);
+        }
         // Initial fill: until the budget is reached or every episode is in.
         let mut pending = None;
         while (r.resident.len() as u64) < n as u64 {
-            let Some(ep) = r.next_raw()? else { break };
+            let Some((pos, ep)) = r.next_raw()? else { break };
             let cost = episode_bytes(&ep);
             if r.bytes + cost > budget_bytes {
                 pending = Some(ep);
@@ -199,6 +322,7 @@ impl StreamingReplay {
             r.bytes += cost;
             r.loaded += 1;
             r.resident.push(ep);
+            r.positions.push(pos);
         }
         if r.resident.is_empty() {
             let need = pending.as_ref().map(episode_bytes).unwrap_or(0);
@@ -221,19 +345,26 @@ impl StreamingReplay {
         if self.all_resident {
             return Ok(());
         }
-        let Some(ep) = self.next_raw()? else { return Ok(()) };
+        let Some((pos, ep)) = self.next_raw()? else { return Ok(()) };
         let cost = episode_bytes(&ep);
         let ep = self.prepare(ep, reward)?;
         while !self.resident.is_empty() && self.bytes + cost > self.budget {
             let victim = self.rng.below(self.resident.len() as u64) as usize;
             let old = self.resident.swap_remove(victim);
+            self.positions.swap_remove(victim);
             self.bytes -= episode_bytes(&old);
         }
         self.bytes += cost;
         self.loaded += 1;
         self.resident.push(ep);
+        self.positions.push(pos);
         self.rebuild();
         Ok(())
+    }
+
+    /// What a checkpoint needs to rebuild this buffer exactly.
+    pub fn state(&self) -> ReplayState {
+        ReplayState { resident: self.positions.clone(), loaded: self.loaded, received: self.received, rng: self.rng.clone(), all_resident: self.all_resident }
     }
 
     /// Resident episodes and bytes.
@@ -292,22 +423,51 @@ pub fn train_pvo(store_path: &Path, store: &StoreReader, reward: &RewardEnsemble
     if !store.index().iter().any(|e| e.length >= cfg.segment_len) {
         return Err(Error::Invalid(format!("no episode holds a segment of {} steps", cfg.segment_len)));
     }
-    let mut replay = StreamingReplay::start(store_path, store, reward, opts.memory_bytes, cfg.segment_len, opts.seed)?;
-    let (lo, hi) = (replay.lo, replay.lo + replay.span);
     let io = |p: &Path, e: std::io::Error| Error::Io { path: p.to_path_buf(), source: e };
-    std::fs::create_dir_all(out_dir).map_err(|e| io(out_dir, e))?;
-    let config = serde_json::json!({ "algorithm": "pvo", "pvo": cfg, "run": opts, "store": store_path, "store_manifest_sha256": pbrl_pairs::prefs::manifest_sha256(m), "reward_hat_scaling": { "kind": "min-max to [0, 1] over the dataset", "min": lo, "max": hi } });
+    let config = serde_json::json!({ "algorithm": "pvo", "pvo": cfg, "run": opts, "store": store_path, "store_manifest_sha256": pbrl_pairs::prefs::manifest_sha256(m) });
     let cpath = out_dir.join("config.json");
-    std::fs::write(&cpath, serde_json::to_string_pretty(&config).unwrap()).map_err(|e| io(&cpath, e))?;
+    let mpath = out_dir.join("metrics.jsonl");
     tch::manual_seed(opts.seed as i64);
     let (od, ad) = (m.obs_dim, m.action_dim);
     let mut agent = Pvo::new(od, ad, cfg.clone(), device)?;
-    let mut rng = Rng::new(opts.seed);
-    let mut pairs = PairBatch::default();
-    let mpath = out_dir.join("metrics.jsonl");
+    let resumed = if opts.resume {
+        let old: serde_json::Value = std::fs::read_to_string(&cpath)
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok())
+            .ok_or_else(|| Error::Invalid(format!("{}: nothing to resume (no config.json)", out_dir.display())))?;
+        for key in ["pvo", "run", "store_manifest_sha256"] {
+            if old[key] != config[key] {
+                return Err(Error::Invalid(format!("{}: --resume with a different configuration ('{key}' differs from the run's config.json)", out_dir.display())));
+            }
+        }
+        if out_dir.join("checkpoint.json").exists() { Some(load_checkpoint(out_dir, &mut agent)?) } else { None }
+    } else {
+        std::fs::create_dir_all(out_dir).map_err(|e| io(out_dir, e))?;
+        std::fs::write(&cpath, serde_json::to_string_pretty(&config).unwrap()).map_err(|e| io(&cpath, e))?;
+        None
+    };
+    let mut replay = StreamingReplay::start(store_path, store, reward, opts.memory_bytes, cfg.segment_len, opts.seed, resumed.as_ref().map(|c| &c.replay))?;
+    let (lo, hi) = (replay.lo, replay.lo + replay.span);
+    if resumed.is_none() && !opts.resume {
+        let mut c = config.clone();
+        c["reward_hat_scaling"] = serde_json::json!({ "kind": "min-max to [0, 1] over the dataset", "min": lo, "max": hi });
+        std::fs::write(&cpath, serde_json::to_string_pretty(&c).unwrap()).map_err(|e| io(&cpath, e))?;
+    }
+    let mut rng = resumed.as_ref().map(|c| c.rng.clone()).unwrap_or_else(|| Rng::new(opts.seed));
+    let first = resumed.as_ref().map(|c| c.step + 1).unwrap_or(1);
+    // Keep the metrics of the steps the checkpoint covers, drop those of the lost tail.
+    let kept: Vec<String> = if first > 1 {
+        std::fs::read_to_string(&mpath).unwrap_or_default().lines().filter(|l| serde_json::from_str::<serde_json::Value>(l).ok().and_then(|v| v["step"].as_u64()).is_some_and(|s| (s as usize) < first)).map(String::from).collect()
+    } else {
+        Vec::new()
+    };
     let mut metrics = std::io::BufWriter::new(std::fs::File::create(&mpath).map_err(|e| io(&mpath, e))?);
+    for l in &kept {
+        writeln!(metrics, "{l}").map_err(|e| io(&mpath, e))?;
+    }
+    let mut pairs = PairBatch::default();
     let start = std::time::Instant::now();
-    for step in 1..=opts.steps {
+    for step in first..=opts.steps {
         if step % opts.refresh_every.max(1) == 0 {
             replay.refresh(reward)?;
         }
@@ -319,12 +479,23 @@ pub fn train_pvo(store_path: &Path, store: &StoreReader, reward: &RewardEnsemble
             let mut line = serde_json::to_value(&sm).unwrap();
             let (eps, bytes) = replay.resident();
             line["step"] = step.into();
-            line["steps_per_second"] = (step as f64 / start.elapsed().as_secs_f64()).into();
+            line["steps_per_second"] = ((step + 1 - first) as f64 / start.elapsed().as_secs_f64()).into();
             line["resident_episodes"] = eps.into();
             line["resident_bytes"] = bytes.into();
             line["episodes_loaded"] = replay.loaded.into();
             writeln!(metrics, "{line}").map_err(|e| io(&mpath, e))?;
             metrics.flush().map_err(|e| io(&mpath, e))?;
+        }
+        if opts.checkpoint_every > 0 && step % opts.checkpoint_every == 0 && step < opts.steps {
+            metrics.flush().map_err(|e| io(&mpath, e))?;
+            let meta = CheckpointMeta {
+                step,
+                rng: rng.clone(),
+                replay: replay.state(),
+                adam_steps: [agent.q_opt.t, agent.v_opt.t, agent.pi_opt.t],
+                tensors: format!("checkpoint-{step:09}.safetensors"),
+            };
+            save_checkpoint(out_dir, &agent, &meta)?;
         }
         progress(step, &sm);
     }

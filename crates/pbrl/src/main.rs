@@ -92,8 +92,14 @@ struct PvoArgs {
     /// cpu, cuda or cuda:N.
     #[arg(long, default_value = "cpu")]
     device: String,
-    /// Replace OUTPUT if it exists.
+    /// An atomic checkpoint (networks, targets, Adam state, RNG, replay) every this many steps.
+    #[arg(long, default_value_t = 10_000)]
+    checkpoint_every: usize,
+    /// Continue a run from OUTPUT's last checkpoint (same flags as the run).
     #[arg(long)]
+    resume: bool,
+    /// Replace OUTPUT if it exists.
+    #[arg(long, conflicts_with = "resume")]
     force: bool,
     /// Print the summary as JSON on stdout.
     #[arg(long)]
@@ -101,8 +107,11 @@ struct PvoArgs {
 }
 
 fn train_pvo(a: PvoArgs, quiet: bool) -> Result<()> {
-    if a.output.exists() && !a.force {
-        bail!("{}: output exists (use --force to overwrite)", a.output.display());
+    if a.resume && !a.output.join("config.json").exists() {
+        bail!("{}: nothing to resume (no run there)", a.output.display());
+    }
+    if a.output.exists() && !a.force && !a.resume {
+        bail!("{}: output exists (use --resume to continue it, --force to replace it)", a.output.display());
     }
     if a.steps == 0 || a.batch == 0 || a.pairs == 0 || a.segment_len == 0 {
         bail!("--steps, --batch, --pairs and --segment-len must be at least 1");
@@ -113,10 +122,12 @@ fn train_pvo(a: PvoArgs, quiet: bool) -> Result<()> {
     let reward = RewardEnsemble::load(&a.reward, device).with_context(|| format!("failed to load reward model '{}'", a.reward.display()))?;
     let cfg = pbrl_learn::pvo::PvoConfig { gamma: a.gamma, expectile: a.expectile, beta: a.beta, lr: a.lr, target_tau: 0.005, hidden: a.hidden.clone(), batch: a.batch, pairs: a.pairs, segment_len: a.segment_len };
     let memory_bytes = pbrl_learn::run::parse_size(&a.memory).context("--memory")?;
-    let opts = pbrl_learn::run::RunOptions { steps: a.steps, seed: a.seed, log_every: a.log_every, memory_bytes, refresh_every: a.refresh_every };
-    // Written under a temporary name, renamed when the run is complete.
-    let tmp = a.output.with_file_name(format!(".{}.tmp-{}", a.output.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(), std::process::id()));
-    let _ = std::fs::remove_dir_all(&tmp);
+    let opts = pbrl_learn::run::RunOptions { steps: a.steps, seed: a.seed, log_every: a.log_every, memory_bytes, refresh_every: a.refresh_every, checkpoint_every: a.checkpoint_every, resume: a.resume };
+    if a.force && a.output.exists() {
+        std::fs::remove_dir_all(&a.output).with_context(|| format!("failed to replace '{}'", a.output.display()))?;
+    }
+    // The run directory is written in place: its checkpoints are what --resume continues.
+    let tmp = a.output.clone();
     let bar = ProgressBar::new(a.steps as u64).with_style(
         ProgressStyle::with_template("{spinner} pvo [{bar:30}] {pos}/{len} steps ({per_sec}, {eta}) {msg}").expect("template").progress_chars("=> "),
     );
@@ -131,14 +142,13 @@ fn train_pvo(a: PvoArgs, quiet: bool) -> Result<()> {
     let summary = match r {
         Ok(s) => s,
         Err(e) => {
-            let _ = std::fs::remove_dir_all(&tmp);
+            // A run that failed before its first checkpoint leaves nothing behind.
+            if !a.resume && !tmp.join("checkpoint.json").exists() {
+                let _ = std::fs::remove_dir_all(&tmp);
+            }
             return Err(e).with_context(|| format!("failed to train PVO on '{}'", a.store.display()));
         }
     };
-    if a.output.exists() {
-        std::fs::remove_dir_all(&a.output).with_context(|| format!("failed to replace '{}'", a.output.display()))?;
-    }
-    std::fs::rename(&tmp, &a.output).with_context(|| format!("failed to move the run to '{}'", a.output.display()))?;
     if a.json {
         let mut v = serde_json::to_value(&summary)?;
         v["peak_rss_bytes"] = peak_rss_bytes().into();
