@@ -286,3 +286,37 @@ fn killed_run_resumes_to_the_same_metrics_and_policy() {
     let o = run("pbrl", &other.iter().map(|x| x as &dyn AsRef<std::ffi::OsStr>).collect::<Vec<_>>());
     assert!(String::from_utf8_lossy(&o.stderr).contains("different configuration"));
 }
+
+#[test]
+fn pvo_learns_a_task_with_a_known_optimum_and_beats_behaviour_cloning() {
+    // tools/toy_reach.py: 1-D reaching, noisy expert 30 % + random 70 % data, oracle labels.
+    // BC is the same run with beta = 0 (every AWR weight 1).
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let py = |args: &[&dyn AsRef<std::ffi::OsStr>]| -> String {
+        let mut c = Command::new(python());
+        c.current_dir(root()).arg("tools/toy_reach.py");
+        for a in args {
+            c.arg(a.as_ref());
+        }
+        let o = c.output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        String::from_utf8_lossy(&o.stdout).trim().to_string()
+    };
+    let (pkl, s, p, r) = (d.join("d.pkl"), d.join("s"), d.join("p.parquet"), d.join("r.safetensors"));
+    py(&[&"data", &pkl, &"--episodes", &"300"]);
+    ok("pbrl-data", &[&"convert", &pkl, &"-o", &s]);
+    ok("pbrl-data", &[&"pairs", &s, &"-n", &"1000", &"--segment-len", &"10", &"--seed", &"1", &"-o", &p]);
+    ok("pbrl", &[&"train", &"reward", &"--store", &s, &"--prefs", &p, &"-o", &r, &"--epochs", &"50", &"--hidden", &"64,64", &"--threads", &"1", &"-q"]);
+    let mut score = std::collections::HashMap::new();
+    for beta in ["10", "0"] {
+        let run = d.join(format!("run{beta}"));
+        ok("pbrl", &[&"train", &"pvo", &"--store", &s, &"--reward", &r, &"-o", &run, &"--steps", &"3000", &"--segment-len", &"10", &"--hidden", &"64,64", &"--beta", &beta, &"--threads", &"1", &"-q"]);
+        score.insert(beta, py(&[&"eval", &run]).parse::<f64>().unwrap());
+    }
+    let optimal: f64 = py(&[&"optimal"]).parse().unwrap();
+    let (pvo, bc) = (score["10"], score["0"]);
+    eprintln!("toy reach: optimal {optimal:.2}, PVO {pvo:.2}, BC {bc:.2}");
+    assert!(pvo >= 0.9 * optimal, "PVO {pvo:.2} below 90 % of the optimum {optimal:.2}");
+    assert!(pvo - bc >= 0.5 * (optimal - bc), "PVO {pvo:.2} not clearly above BC {bc:.2} (optimum {optimal:.2})");
+}
