@@ -20,15 +20,20 @@ pub struct Adam {
 }
 
 impl Adam {
-    /// Adam over every trainable variable of `vs`.
+    /// Adam over every trainable variable of `vs` (ε = 1e-8, PyTorch's default).
     pub fn new(vs: &nn::VarStore, lr: f64) -> Adam {
+        Self::with_eps(vs, lr, 1e-8)
+    }
+
+    /// Adam with a given ε.
+    pub fn with_eps(vs: &nn::VarStore, lr: f64, eps: f64) -> Adam {
         let mut named: Vec<(String, Tensor)> = vs.variables().into_iter().filter(|(_, t)| t.requires_grad()).collect();
         named.sort_by(|a, b| a.0.cmp(&b.0));
         let vars = named.into_iter().map(|(n, p)| {
             let (m, v) = (p.zeros_like(), p.zeros_like());
             (n, p, m, v)
         }).collect();
-        Adam { lr, beta1: 0.9, beta2: 0.999, eps: 1e-8, t: 0, vars }
+        Adam { lr, beta1: 0.9, beta2: 0.999, eps, t: 0, vars }
     }
 
     /// Clears the gradients.

@@ -46,11 +46,18 @@ pub struct PvoConfig {
     pub pairs: usize,
     /// Segment length.
     pub segment_len: u32,
+    /// Adam's ε (PyTorch's default 1e-8).
+    #[serde(default = "default_adam_eps")]
+    pub adam_eps: f64,
+}
+
+fn default_adam_eps() -> f64 {
+    1e-8
 }
 
 impl Default for PvoConfig {
     fn default() -> Self {
-        PvoConfig { gamma: 0.99, expectile: 0.7, beta: 10.0, lr: 3e-4, target_tau: 0.005, hidden: vec![256, 256, 256], batch: 256, pairs: 16, segment_len: 25 }
+        PvoConfig { gamma: 0.99, expectile: 0.7, beta: 10.0, lr: 3e-4, target_tau: 0.005, hidden: vec![256, 256, 256], batch: 256, pairs: 16, segment_len: 25, adam_eps: 1e-8 }
     }
 }
 
@@ -194,9 +201,9 @@ impl Pvo {
         let v = mlp(&v_vs.root(), &vd);
         let pi_vs = nn::VarStore::new(device);
         let pi = GaussianPolicy::new(&pi_vs.root(), od, ad, &cfg.hidden);
-        let q_opt = Adam::new(&q_vs, cfg.lr);
-        let v_opt = Adam::new(&v_vs, cfg.lr);
-        let pi_opt = Adam::new(&pi_vs, cfg.lr);
+        let q_opt = Adam::with_eps(&q_vs, cfg.lr, cfg.adam_eps);
+        let v_opt = Adam::with_eps(&v_vs, cfg.lr, cfg.adam_eps);
+        let pi_opt = Adam::with_eps(&pi_vs, cfg.lr, cfg.adam_eps);
         Ok(Pvo { cfg, q_vs, q_target_vs, v_vs, pi_vs, q, q_target, v, pi, q_opt, v_opt, pi_opt })
     }
 

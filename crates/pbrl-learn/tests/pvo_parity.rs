@@ -1,0 +1,74 @@
+//! One PVO gradient step from identical weights and batch equals the numpy reference
+//! (tools/pvo_reference.py → fixtures/learn/pvo_step.json): losses and every updated
+//! weight of Q, target Q, V and π to 1e-5.
+use pbrl_learn::pvo::{Pvo, PvoConfig, SegmentPairBatch, TransitionBatch};
+use tch::{Device, Tensor};
+
+fn tensor(v: &serde_json::Value) -> Tensor {
+    fn flat(v: &serde_json::Value, out: &mut Vec<f32>, shape: &mut Vec<i64>, depth: usize) {
+        match v {
+            serde_json::Value::Array(a) => {
+                if shape.len() == depth {
+                    shape.push(a.len() as i64);
+                }
+                for x in a {
+                    flat(x, out, shape, depth + 1);
+                }
+            }
+            x => out.push(x.as_f64().unwrap() as f32),
+        }
+    }
+    let (mut out, mut shape) = (Vec::new(), Vec::new());
+    flat(v, &mut out, &mut shape, 0);
+    Tensor::from_slice(&out).view(shape.as_slice())
+}
+
+fn set(vs: &tch::nn::VarStore, values: &serde_json::Value) {
+    tch::no_grad(|| {
+        for (name, v) in vs.variables() {
+            let mut v = v.shallow_clone();
+            v.copy_(&tensor(&values[&name]));
+        }
+    });
+}
+
+fn check(vs: &tch::nn::VarStore, values: &serde_json::Value, what: &str) {
+    for (name, v) in vs.variables() {
+        let d = (&v - tensor(&values[&name])).abs().max().double_value(&[]);
+        assert!(d <= 1e-5, "{what} {name}: max |Δ| {d:e}");
+    }
+}
+
+#[test]
+fn one_step_matches_the_numpy_reference() {
+    tch::set_num_threads(1);
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../fixtures/learn/pvo_step.json");
+    let f: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    let g = |k: &str| f[k].as_f64().unwrap();
+    let n = |k: &str| f[k].as_i64().unwrap();
+    let (od, ad, b, p, l) = (n("obs_dim"), n("action_dim"), n("batch"), n("pairs"), n("segment_len"));
+    let hidden: Vec<i64> = f["hidden"].as_array().unwrap().iter().map(|x| x.as_i64().unwrap()).collect();
+    let cfg = PvoConfig { gamma: g("gamma"), expectile: g("expectile"), beta: g("beta"), lr: g("lr"), target_tau: g("target_tau"), hidden, batch: b as usize, pairs: p as usize, segment_len: l as u32, adam_eps: g("adam_eps") };
+    let mut agent = Pvo::new(od as usize, ad as usize, cfg, Device::Cpu).unwrap();
+    set(&agent.q_vs, &f["init"]["q"]);
+    set(&agent.q_target_vs, &f["init"]["q"]);
+    set(&agent.v_vs, &f["init"]["v"]);
+    set(&agent.pi_vs, &f["init"]["pi"]);
+    let t = TransitionBatch { obs: tensor(&f["batch_obs"]).view([b, od]), action: tensor(&f["batch_action"]).view([b, ad]) };
+    let pairs = SegmentPairBatch {
+        obs: tensor(&f["pair_obs"]).view([p, 2, l, od]),
+        action: tensor(&f["pair_action"]).view([p, 2, l, ad]),
+        next_obs: tensor(&f["pair_next_obs"]).view([p, 2, l, od]),
+        not_done: tensor(&f["pair_not_done"]).view([p, 2, l]),
+        reward_hat: tensor(&f["pair_reward_hat"]).view([p, 2, l]),
+    };
+    let m = agent.train_step(&t, &pairs);
+    for (got, key) in [(m.v_loss, "v"), (m.q_loss, "q"), (m.pi_loss, "pi")] {
+        let want = f["losses"][key].as_f64().unwrap();
+        assert!((got - want).abs() <= 1e-5 * want.abs().max(1.0), "{key} loss {got} vs {want}");
+    }
+    check(&agent.q_vs, &f["after"]["q"], "Q");
+    check(&agent.q_target_vs, &f["after"]["q_target"], "target Q");
+    check(&agent.v_vs, &f["after"]["v"], "V");
+    check(&agent.pi_vs, &f["after"]["pi"], "pi");
+}
