@@ -1,0 +1,61 @@
+//! PVO step throughput at the paper's batch (256 transitions + 16 pairs × 2 × 25 steps,
+//! Q/V/π 3×256, obs 39, action 4) against the machine's fp32 matmul throughput measured in
+//! the same run.
+//!
+//!     cargo run --release -p pbrl-learn --example bench_pvo -- [STEPS] [THREADS]
+use pbrl_learn::pvo::{Pvo, PvoConfig, SegmentPairBatch, TransitionBatch};
+use std::time::Instant;
+use tch::{Device, Kind, Tensor};
+
+fn mlp_flops(dims: &[i64]) -> f64 {
+    2.0 * dims.windows(2).map(|w| (w[0] * w[1]) as f64).sum::<f64>()
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let steps: usize = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(300);
+    let threads: i32 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(2);
+    tch::set_num_threads(threads);
+    tch::manual_seed(0);
+    let (od, ad) = (39i64, 4i64);
+    let cfg = PvoConfig::default();
+    let (b, p, l) = (cfg.batch as i64, cfg.pairs as i64, cfg.segment_len as i64);
+    let opts = (Kind::Float, Device::Cpu);
+    let t = TransitionBatch { obs: Tensor::randn([b, od], opts), action: Tensor::rand([b, ad], opts) * 2.0 - 1.0 };
+    let pairs = SegmentPairBatch {
+        obs: Tensor::randn([p, 2, l, od], opts),
+        action: Tensor::rand([p, 2, l, ad], opts) * 2.0 - 1.0,
+        next_obs: Tensor::randn([p, 2, l, od], opts),
+        not_done: Tensor::ones([p, 2, l], opts),
+        reward_hat: Tensor::rand([p, 2, l], opts),
+    };
+    let mut agent = Pvo::new(od as usize, ad as usize, cfg.clone(), Device::Cpu).unwrap();
+    for _ in 0..20 {
+        agent.train_step(&t, &pairs);
+    }
+    let t0 = Instant::now();
+    for _ in 0..steps {
+        agent.train_step(&t, &pairs);
+    }
+    let step_s = t0.elapsed().as_secs_f64() / steps as f64;
+    // fp32 matmul throughput, same threads: 512×512 by 512×256, the shapes a step is made of.
+    let (x, w) = (Tensor::randn([800, 256], opts), Tensor::randn([256, 256], opts));
+    for _ in 0..20 {
+        let _ = x.matmul(&w);
+    }
+    let reps = 2000;
+    let t1 = Instant::now();
+    for _ in 0..reps {
+        let _ = x.matmul(&w);
+    }
+    let gflops = 2.0 * 800.0 * 256.0 * 256.0 * reps as f64 / t1.elapsed().as_secs_f64() / 1e9;
+    // Matmul work of one step (forward = 2·Σ d_i d_{i+1} per row; backward ≈ 2× forward).
+    let h = &cfg.hidden;
+    let dims = |i: i64, o: i64| [vec![i], h.clone(), vec![o]].concat();
+    let (q, v, pi) = (mlp_flops(&dims(od + ad, 1)), mlp_flops(&dims(od, 1)), mlp_flops(&dims(od, ad)));
+    let (bt, bp) = (b as f64, (p * 2 * l) as f64);
+    let flops = 2.0 * bt * q + 3.0 * bt * v + bp * v + 2.0 * 3.0 * bp * q + bt * v + 3.0 * bt * pi;
+    println!("PVO step (batch {b} + {p} pairs x 2 x {l}, hidden {h:?}, {threads} threads): {:.2} ms = {:.1} steps/s", step_s * 1e3, 1.0 / step_s);
+    println!("matmul work per step {:.2} GFLOP; fp32 matmul throughput {gflops:.0} GFLOPS -> floor {:.2} ms", flops / 1e9, flops / gflops / 1e6);
+    println!("fraction of the FLOP bound: {:.0} %", 100.0 * flops / gflops / step_s / 1e9);
+}
