@@ -56,11 +56,15 @@ impl Adam {
                 if !g.defined() {
                     continue;
                 }
-                m.copy_(&(&*m * b1 + &g * (1.0 - b1)));
-                v.copy_(&(&*v * b2 + g.square() * (1.0 - b2)));
-                let denom = (&*v / bc2).sqrt() + eps;
-                let update = (&*m / bc1) / denom * lr;
-                let _ = p.f_sub_(&update).expect("shapes agree");
+                // In place, like libtorch's own Adam: m ← lerp(m, g, 1 − β₁),
+                // v ← β₂v + (1 − β₂)g², p ← p − (lr/bc₁) · m / (√(v/bc₂) + ε).
+                let _ = m.lerp_(&g, 1.0 - b1);
+                let _ = v.g_mul_scalar_(b2);
+                let _ = v.addcmul_(&g, &(&g * (1.0 - b2)));
+                let mut denom = &*v / bc2;
+                let _ = denom.sqrt_();
+                let _ = denom.g_add_scalar_(eps);
+                let _ = p.addcdiv_(&(&*m * (-lr / bc1)), &denom);
             }
         });
     }
