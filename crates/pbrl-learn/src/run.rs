@@ -31,6 +31,8 @@ pub struct RunOptions {
     /// Continue from the run directory's last checkpoint.
     #[serde(skip)]
     pub resume: bool,
+    /// The reward model's path, recorded so that config.json says how to rerun.
+    pub reward_model: String,
 }
 
 /// The JSON half of a checkpoint (`checkpoint.json`); the tensors are in `tensors`.

@@ -122,7 +122,7 @@ fn train_pvo(a: PvoArgs, quiet: bool) -> Result<()> {
     let reward = RewardEnsemble::load(&a.reward, device).with_context(|| format!("failed to load reward model '{}'", a.reward.display()))?;
     let cfg = pbrl_learn::pvo::PvoConfig { gamma: a.gamma, expectile: a.expectile, beta: a.beta, lr: a.lr, target_tau: 0.005, hidden: a.hidden.clone(), batch: a.batch, pairs: a.pairs, segment_len: a.segment_len, adam_eps: 1e-8 };
     let memory_bytes = pbrl_learn::run::parse_size(&a.memory).context("--memory")?;
-    let opts = pbrl_learn::run::RunOptions { steps: a.steps, seed: a.seed, log_every: a.log_every, memory_bytes, refresh_every: a.refresh_every, checkpoint_every: a.checkpoint_every, resume: a.resume };
+    let opts = pbrl_learn::run::RunOptions { steps: a.steps, seed: a.seed, log_every: a.log_every, memory_bytes, refresh_every: a.refresh_every, checkpoint_every: a.checkpoint_every, resume: a.resume, reward_model: a.reward.display().to_string() };
     if a.force && a.output.exists() {
         std::fs::remove_dir_all(&a.output).with_context(|| format!("failed to replace '{}'", a.output.display()))?;
     }
