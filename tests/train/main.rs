@@ -320,3 +320,18 @@ fn pvo_learns_a_task_with_a_known_optimum_and_beats_behaviour_cloning() {
     assert!(pvo >= 0.9 * optimal, "PVO {pvo:.2} below 90 % of the optimum {optimal:.2}");
     assert!(pvo - bc >= 0.5 * (optimal - bc), "PVO {pvo:.2} not clearly above BC {bc:.2} (optimum {optimal:.2})");
 }
+
+#[test]
+fn iql_runs_through_the_same_pipeline() {
+    let dir = tempfile::tempdir().unwrap();
+    let (s, p) = data(dir.path());
+    let rm = dir.path().join("r.safetensors");
+    ok("pbrl", &[&"train", &"reward", &"--store", &s, &"--prefs", &p, &"-o", &rm, &"--epochs", &"2", &"-q"]);
+    let run = dir.path().join("iql");
+    ok("pbrl", &[&"train", &"iql", &"--store", &s, &"--reward", &rm, &"-o", &run, &"--steps", &"60", &"--log-every", &"30", &"--hidden", &"32,32", &"--threads", &"1", &"-q"]);
+    let c: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run.join("config.json")).unwrap()).unwrap();
+    assert_eq!(c["algorithm"], "iql");
+    assert_eq!(c["pvo"]["beta"], 10.0);
+    assert_eq!(std::fs::read_to_string(run.join("metrics.jsonl")).unwrap().lines().count(), 2);
+    assert!(run.join("policy.safetensors").exists());
+}

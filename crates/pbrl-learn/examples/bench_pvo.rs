@@ -21,7 +21,7 @@ fn main() {
     let cfg = PvoConfig::default();
     let (b, p, l) = (cfg.batch as i64, cfg.pairs as i64, cfg.segment_len as i64);
     let opts = (Kind::Float, Device::Cpu);
-    let t = TransitionBatch { obs: Tensor::randn([b, od], opts), action: Tensor::rand([b, ad], opts) * 2.0 - 1.0 };
+    let t = TransitionBatch { obs: Tensor::randn([b, od], opts), action: Tensor::rand([b, ad], opts) * 2.0 - 1.0, next_obs: Tensor::randn([b, od], opts), reward_hat: Tensor::rand([b], opts), not_done: Tensor::ones([b], opts) };
     let pairs = SegmentPairBatch {
         obs: Tensor::randn([p, 2, l, od], opts),
         action: Tensor::rand([p, 2, l, ad], opts) * 2.0 - 1.0,

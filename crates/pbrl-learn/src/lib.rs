@@ -1,6 +1,7 @@
 //! Learning on libtorch through tch.
 //!
 //! * [`nets`]: the `mlp` helper shared by every network.
+//! * [`iql`]: the IQL baseline's TD loss (everything else shared with PVO).
 //! * [`pvo`]: PVO's networks, losses (Eqs. 5–7) and training step; [`run`]: the run loop.
 //! * [`reward`]: the reward-model ensemble of the paper's Table 7, trained by Bradley-Terry
 //!   maximum likelihood with soft labels on a preference set and its store.
@@ -9,6 +10,7 @@
 #![deny(missing_docs)]
 
 pub mod adam;
+pub mod iql;
 pub mod nets;
 pub mod pvo;
 pub mod reward;

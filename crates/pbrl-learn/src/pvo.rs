@@ -25,9 +25,26 @@ pub const LOG_STD_MIN: f64 = -20.0;
 /// See [`LOG_STD_MIN`].
 pub const LOG_STD_MAX: f64 = 2.0;
 
+/// How the Q functions are trained; everything else is shared (paper §5: "PVO and IQL share
+/// identical network architectures and expectile regression but differ in the use of the
+/// value alignment loss").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum QLoss {
+    /// PVO: the value alignment loss on unlabelled segment pairs (Eq. 6).
+    #[default]
+    Pvo,
+    /// IQL: the TD loss `(Q(s, a) − r̂ − γ (1 − terminated) V(s′))²` on the transitions
+    /// (see [`crate::iql`]).
+    Iql,
+}
+
 /// Hyperparameters (paper Table 7 defaults).
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct PvoConfig {
+    /// Which Q loss: PVO's or IQL's.
+    #[serde(default)]
+    pub q_loss: QLoss,
     /// Discount γ.
     pub gamma: f64,
     /// Expectile τ of the V regression.
@@ -57,16 +74,23 @@ fn default_adam_eps() -> f64 {
 
 impl Default for PvoConfig {
     fn default() -> Self {
-        PvoConfig { gamma: 0.99, expectile: 0.7, beta: 10.0, lr: 3e-4, target_tau: 0.005, hidden: vec![256, 256, 256], batch: 256, pairs: 16, segment_len: 25, adam_eps: 1e-8 }
+        PvoConfig { q_loss: QLoss::Pvo, gamma: 0.99, expectile: 0.7, beta: 10.0, lr: 3e-4, target_tau: 0.005, hidden: vec![256, 256, 256], batch: 256, pairs: 16, segment_len: 25, adam_eps: 1e-8 }
     }
 }
 
-/// A batch of transitions: `obs [B, d]`, `action [B, a]` (observations normalised).
+/// A batch of transitions: `obs, next_obs [B, d]` (normalised), `action [B, a]`,
+/// `reward_hat, not_done [B]` (the last two are used by IQL's TD loss only).
 pub struct TransitionBatch {
     /// s.
     pub obs: Tensor,
     /// a.
     pub action: Tensor,
+    /// s′.
+    pub next_obs: Tensor,
+    /// Scaled r̂(s, a).
+    pub reward_hat: Tensor,
+    /// 1 − terminated.
+    pub not_done: Tensor,
 }
 
 /// A batch of segment pairs: `obs, next_obs [P, 2, L, d]`, `action [P, 2, L, a]`,
@@ -235,13 +259,23 @@ impl Pvo {
         v_loss.backward();
         self.v_opt.step();
 
-        // Q by the value alignment loss on the unlabelled pairs, V(s_{l+1}) detached.
-        let v_next = tch::no_grad(|| self.value(&p.next_obs));
-        let x = Self::q_in(&p.obs, &p.action);
-        let q1 = self.q[0].forward(&x).squeeze_dim(-1);
-        let q2 = self.q[1].forward(&x).squeeze_dim(-1);
-        let q_loss = value_alignment_loss(&q1, &v_next, &p.not_done, &p.reward_hat, cfg.gamma)
-            + value_alignment_loss(&q2, &v_next, &p.not_done, &p.reward_hat, cfg.gamma);
+        // Q: PVO's value alignment loss on the unlabelled pairs, or IQL's TD loss on the
+        // transitions; V on the next states detached in both.
+        let q_loss = match cfg.q_loss {
+            QLoss::Pvo => {
+                let v_next = tch::no_grad(|| self.value(&p.next_obs));
+                let x = Self::q_in(&p.obs, &p.action);
+                let q1 = self.q[0].forward(&x).squeeze_dim(-1);
+                let q2 = self.q[1].forward(&x).squeeze_dim(-1);
+                value_alignment_loss(&q1, &v_next, &p.not_done, &p.reward_hat, cfg.gamma)
+                    + value_alignment_loss(&q2, &v_next, &p.not_done, &p.reward_hat, cfg.gamma)
+            }
+            QLoss::Iql => {
+                let target = tch::no_grad(|| &t.reward_hat + self.value(&t.next_obs) * &t.not_done * cfg.gamma);
+                let x = Self::q_in(&t.obs, &t.action);
+                crate::iql::td_loss(&self.q[0].forward(&x).squeeze_dim(-1), &target) + crate::iql::td_loss(&self.q[1].forward(&x).squeeze_dim(-1), &target)
+            }
+        };
         self.q_opt.zero_grad();
         q_loss.backward();
         self.q_opt.step();

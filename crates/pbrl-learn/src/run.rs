@@ -377,7 +377,8 @@ impl StreamingReplay {
     fn transitions(&self, rng: &mut Rng, n: usize, device: Device) -> TransitionBatch {
         let total = *self.cum.last().unwrap();
         let (od, ad) = (self.resident[0].obs_dim, self.resident[0].action_dim);
-        let (mut obs, mut act) = (Vec::with_capacity(n * od), Vec::with_capacity(n * ad));
+        let (mut obs, mut act, mut next) = (Vec::with_capacity(n * od), Vec::with_capacity(n * ad), Vec::with_capacity(n * od));
+        let (mut rew, mut not_done) = (Vec::with_capacity(n), Vec::with_capacity(n));
         for _ in 0..n {
             let u = rng.below(total);
             let e = self.cum.partition_point(|&c| c <= u);
@@ -385,10 +386,17 @@ impl StreamingReplay {
             let ep = &self.resident[e];
             obs.extend_from_slice(&ep.obs[t * od..(t + 1) * od]);
             act.extend_from_slice(&ep.action[t * ad..(t + 1) * ad]);
+            next.extend_from_slice(&ep.next_obs[t * od..(t + 1) * od]);
+            rew.push(ep.reward[t]);
+            not_done.push(if ep.terminated[t] { 0f32 } else { 1.0 });
         }
+        let (n, od, ad) = (n as i64, od as i64, ad as i64);
         TransitionBatch {
-            obs: Tensor::from_slice(&obs).view([n as i64, od as i64]).to_device(device),
-            action: Tensor::from_slice(&act).view([n as i64, ad as i64]).to_device(device),
+            obs: Tensor::from_slice(&obs).view([n, od]).to_device(device),
+            action: Tensor::from_slice(&act).view([n, ad]).to_device(device),
+            next_obs: Tensor::from_slice(&next).view([n, od]).to_device(device),
+            reward_hat: Tensor::from_slice(&rew).to_device(device),
+            not_done: Tensor::from_slice(&not_done).to_device(device),
         }
     }
 }
@@ -426,7 +434,7 @@ pub fn train_pvo(store_path: &Path, store: &StoreReader, reward: &RewardEnsemble
         return Err(Error::Invalid(format!("no episode holds a segment of {} steps", cfg.segment_len)));
     }
     let io = |p: &Path, e: std::io::Error| Error::Io { path: p.to_path_buf(), source: e };
-    let config = serde_json::json!({ "algorithm": "pvo", "pvo": cfg, "run": opts, "store": store_path, "store_manifest_sha256": pbrl_pairs::prefs::manifest_sha256(m) });
+    let config = serde_json::json!({ "algorithm": cfg.q_loss, "pvo": cfg, "run": opts, "store": store_path, "store_manifest_sha256": pbrl_pairs::prefs::manifest_sha256(m) });
     let cpath = out_dir.join("config.json");
     let mpath = out_dir.join("metrics.jsonl");
     tch::manual_seed(opts.seed as i64);
@@ -474,7 +482,11 @@ pub fn train_pvo(store_path: &Path, store: &StoreReader, reward: &RewardEnsemble
             replay.refresh(reward)?;
         }
         let t = replay.transitions(&mut rng, cfg.batch, device);
-        pairs.fill(&replay.resident, &replay.sampler, &mut rng, cfg.pairs);
+        // IQL trains Q on the transitions: it draws no segment pairs.
+        if cfg.q_loss == crate::pvo::QLoss::Pvo || step == first {
+            let n = if cfg.q_loss == crate::pvo::QLoss::Pvo { cfg.pairs } else { 0 };
+            pairs.fill(&replay.resident, &replay.sampler, &mut rng, n);
+        }
         let p = pair_tensors(&pairs, od, ad, device);
         let sm = agent.train_step(&t, &p);
         if step % opts.log_every.max(1) == 0 || step == opts.steps {

@@ -48,13 +48,13 @@ fn one_step_matches_the_numpy_reference() {
     let n = |k: &str| f[k].as_i64().unwrap();
     let (od, ad, b, p, l) = (n("obs_dim"), n("action_dim"), n("batch"), n("pairs"), n("segment_len"));
     let hidden: Vec<i64> = f["hidden"].as_array().unwrap().iter().map(|x| x.as_i64().unwrap()).collect();
-    let cfg = PvoConfig { gamma: g("gamma"), expectile: g("expectile"), beta: g("beta"), lr: g("lr"), target_tau: g("target_tau"), hidden, batch: b as usize, pairs: p as usize, segment_len: l as u32, adam_eps: g("adam_eps") };
+    let cfg = PvoConfig { gamma: g("gamma"), expectile: g("expectile"), beta: g("beta"), lr: g("lr"), target_tau: g("target_tau"), hidden, batch: b as usize, pairs: p as usize, segment_len: l as u32, adam_eps: g("adam_eps"), ..Default::default() };
     let mut agent = Pvo::new(od as usize, ad as usize, cfg, Device::Cpu).unwrap();
     set(&agent.q_vs, &f["init"]["q"]);
     set(&agent.q_target_vs, &f["init"]["q"]);
     set(&agent.v_vs, &f["init"]["v"]);
     set(&agent.pi_vs, &f["init"]["pi"]);
-    let t = TransitionBatch { obs: tensor(&f["batch_obs"]).view([b, od]), action: tensor(&f["batch_action"]).view([b, ad]) };
+    let t = TransitionBatch { obs: tensor(&f["batch_obs"]).view([b, od]), action: tensor(&f["batch_action"]).view([b, ad]), next_obs: Tensor::zeros([b, od], (tch::Kind::Float, Device::Cpu)), reward_hat: Tensor::zeros([b], (tch::Kind::Float, Device::Cpu)), not_done: Tensor::ones([b], (tch::Kind::Float, Device::Cpu)) };
     let pairs = SegmentPairBatch {
         obs: tensor(&f["pair_obs"]).view([p, 2, l, od]),
         action: tensor(&f["pair_action"]).view([p, 2, l, ad]),

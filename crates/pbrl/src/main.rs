@@ -33,6 +33,9 @@ enum Train {
     /// PVO (paper §3.4): Q by the value alignment loss on unlabelled segment pairs, V by
     /// expectile regression, π by AWR. Keeps the store in memory (streaming replay to come).
     Pvo(PvoArgs),
+    /// IQL, the paper's main baseline: the same networks, batches and hyperparameters as PVO
+    /// with Q trained by the TD loss on r̂ instead of the value alignment loss.
+    Iql(PvoArgs),
 }
 
 /// Flags of `pbrl train pvo`.
@@ -106,7 +109,7 @@ struct PvoArgs {
     json: bool,
 }
 
-fn train_pvo(a: PvoArgs, quiet: bool) -> Result<()> {
+fn train_pvo(a: PvoArgs, quiet: bool, q_loss: pbrl_learn::pvo::QLoss) -> Result<()> {
     if a.resume && !a.output.join("config.json").exists() {
         bail!("{}: nothing to resume (no run there)", a.output.display());
     }
@@ -120,7 +123,7 @@ fn train_pvo(a: PvoArgs, quiet: bool) -> Result<()> {
     let device = pbrl_learn::parse_device(&a.device)?;
     let reader = StoreReader::open(&a.store).with_context(|| format!("failed to open store '{}'", a.store.display()))?;
     let reward = RewardEnsemble::load(&a.reward, device).with_context(|| format!("failed to load reward model '{}'", a.reward.display()))?;
-    let cfg = pbrl_learn::pvo::PvoConfig { gamma: a.gamma, expectile: a.expectile, beta: a.beta, lr: a.lr, target_tau: 0.005, hidden: a.hidden.clone(), batch: a.batch, pairs: a.pairs, segment_len: a.segment_len, adam_eps: 1e-8 };
+    let cfg = pbrl_learn::pvo::PvoConfig { q_loss, gamma: a.gamma, expectile: a.expectile, beta: a.beta, lr: a.lr, target_tau: 0.005, hidden: a.hidden.clone(), batch: a.batch, pairs: a.pairs, segment_len: a.segment_len, adam_eps: 1e-8 };
     let memory_bytes = pbrl_learn::run::parse_size(&a.memory).context("--memory")?;
     let opts = pbrl_learn::run::RunOptions { steps: a.steps, seed: a.seed, log_every: a.log_every, memory_bytes, refresh_every: a.refresh_every, checkpoint_every: a.checkpoint_every, resume: a.resume, reward_model: a.reward.display().to_string() };
     if a.force && a.output.exists() {
@@ -154,7 +157,7 @@ fn train_pvo(a: PvoArgs, quiet: bool) -> Result<()> {
         v["peak_rss_bytes"] = peak_rss_bytes().into();
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
-        println!("wrote {}: {} PVO steps at {:.1} steps/s", a.output.display(), summary.steps, summary.steps_per_second);
+        println!("wrote {}: {} {:?} steps at {:.1} steps/s", a.output.display(), summary.steps, q_loss, summary.steps_per_second);
     }
     Ok(())
 }
@@ -304,7 +307,8 @@ fn main() -> ExitCode {
     };
     let r = match cli.command {
         Command::Train(Train::Reward(a)) => train_reward(a, cli.quiet),
-        Command::Train(Train::Pvo(a)) => train_pvo(a, cli.quiet),
+        Command::Train(Train::Pvo(a)) => train_pvo(a, cli.quiet, pbrl_learn::pvo::QLoss::Pvo),
+        Command::Train(Train::Iql(a)) => train_pvo(a, cli.quiet, pbrl_learn::pvo::QLoss::Iql),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,
