@@ -2,26 +2,10 @@
 //! (tools/reward_reference.py → fixtures/learn/reward_step.json) to 1e-5.
 use pbrl_learn::reward::{RewardConfig, RewardEnsemble};
 use tch::nn::OptimizerConfig;
-use tch::{Device, Kind, Tensor};
+use tch::{Device, Kind};
 
-fn tensor(v: &serde_json::Value) -> Tensor {
-    fn flat(v: &serde_json::Value, out: &mut Vec<f32>, shape: &mut Vec<i64>, depth: usize) {
-        match v {
-            serde_json::Value::Array(a) => {
-                if shape.len() == depth {
-                    shape.push(a.len() as i64);
-                }
-                for x in a {
-                    flat(x, out, shape, depth + 1);
-                }
-            }
-            x => out.push(x.as_f64().unwrap() as f32),
-        }
-    }
-    let (mut out, mut shape) = (Vec::new(), Vec::new());
-    flat(v, &mut out, &mut shape, 0);
-    Tensor::from_slice(&out).view(shape.as_slice())
-}
+mod common;
+use common::tensor;
 
 #[test]
 fn one_step_matches_the_numpy_reference() {
