@@ -335,3 +335,34 @@ fn iql_runs_through_the_same_pipeline() {
     assert_eq!(std::fs::read_to_string(run.join("metrics.jsonl")).unwrap().lines().count(), 2);
     assert!(run.join("policy.safetensors").exists());
 }
+
+fn eval_report(policy: &std::ffi::OsStr, episodes: &str) -> serde_json::Value {
+    serde_json::from_slice(&ok("pbrl", &[&"eval", &"--policy", &policy, &"--env", &"metaworld:drawer-open-v3", &"--episodes", &episodes, &"--seed", &"3", &"--json"]).stdout).unwrap()
+}
+
+#[test]
+fn eval_loop_expert_succeeds_random_fails_trained_policy_runs() {
+    let e = eval_report("expert".as_ref(), "4");
+    let r = eval_report("random".as_ref(), "4");
+    assert!(e["success_rate"].as_f64().unwrap() >= 0.75, "{e}");
+    assert!(r["success_rate"].as_f64().unwrap() <= 0.25, "{r}");
+    assert_eq!(e["per_episode"][0][2], 500, "Meta-World episodes run to the 500-step limit");
+    assert_eq!(eval_report("expert".as_ref(), "4"), e, "same seed, same evaluation");
+    // A trained policy goes through the same loop; a damaged policy is a clear error.
+    let dir = tempfile::tempdir().unwrap();
+    let (s, p) = data(dir.path());
+    let rm = dir.path().join("r.safetensors");
+    ok("pbrl", &[&"train", &"reward", &"--store", &s, &"--prefs", &p, &"-o", &rm, &"--epochs", &"2", &"-q"]);
+    let rd = dir.path().join("run");
+    ok("pbrl", &[&"train", &"pvo", &"--store", &s, &"--reward", &rm, &"-o", &rd, &"--steps", &"20", &"--hidden", &"32,32", &"-q"]);
+    assert_eq!(eval_report(rd.as_os_str(), "2")["episodes"], 2);
+    let bad = dir.path().join("bad");
+    std::fs::create_dir_all(&bad).unwrap();
+    std::fs::copy(rd.join("policy.safetensors"), bad.join("policy.safetensors")).unwrap();
+    let spec = std::fs::read_to_string(rd.join("policy.json")).unwrap().replace("\"obs_dim\": 39", "\"obs_dim\": 38");
+    std::fs::write(bad.join("policy.json"), spec).unwrap();
+    let o = run("pbrl", &[&"eval", &"--policy", &bad, &"--env", &"metaworld:drawer-open-v3", &"--episodes", &"1"]);
+    let msg = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{msg}");
+    assert!(msg.contains("failed to load policy"), "{msg}");
+}

@@ -541,21 +541,60 @@ fn export_policy(agent: &Pvo, m: &pbrl_store::Manifest, cfg: &PvoConfig, out_dir
     Ok(())
 }
 
+/// An exported policy, loaded once: `tanh(MLP((obs − mean) / (std + eps)))`.
+pub struct LoadedPolicy {
+    _vs: tch::nn::VarStore,
+    pi: crate::pvo::GaussianPolicy,
+    mean: Vec<f32>,
+    scale: Vec<f32>,
+    /// Observation width.
+    pub obs_dim: usize,
+    /// Action width.
+    pub action_dim: usize,
+}
+
+impl LoadedPolicy {
+    /// Loads `policy.json` + `policy.safetensors` from a run directory (or the directory of
+    /// a given `policy.safetensors`).
+    pub fn load(path: &Path) -> Result<LoadedPolicy> {
+        let dir = if path.is_dir() { path.to_path_buf() } else { path.parent().map(Path::to_path_buf).unwrap_or_default() };
+        let jpath = dir.join("policy.json");
+        let text = std::fs::read_to_string(&jpath).map_err(|e| Error::Io { path: jpath.clone(), source: e })?;
+        let spec: serde_json::Value = serde_json::from_str(&text).map_err(|e| Error::Invalid(format!("{}: {e}", jpath.display())))?;
+        if spec["format"] != "pbrl-policy" {
+            return Err(Error::Invalid(format!("{}: not a pbrl policy", jpath.display())));
+        }
+        let num = |k: &str| spec[k].as_u64().map(|v| v as usize).ok_or_else(|| Error::Invalid(format!("{}: missing '{k}'", jpath.display())));
+        let (od, ad) = (num("obs_dim")?, num("action_dim")?);
+        let floats = |k: &str| -> Result<Vec<f64>> { serde_json::from_value(spec[k].clone()).map_err(|e| Error::Invalid(format!("{}: '{k}': {e}", jpath.display()))) };
+        let hidden: Vec<i64> = serde_json::from_value(spec["hidden"].clone()).map_err(|e| Error::Invalid(format!("{}: 'hidden': {e}", jpath.display())))?;
+        let eps = spec["obs_std_eps"].as_f64().unwrap_or(OBS_STD_EPS);
+        let mut vs = tch::nn::VarStore::new(Device::Cpu);
+        let pi = crate::pvo::GaussianPolicy::new(&vs.root(), od as i64, ad as i64, &hidden);
+        vs.load(dir.join("policy.safetensors"))?;
+        Ok(LoadedPolicy {
+            _vs: vs,
+            pi,
+            mean: floats("obs_mean")?.iter().map(|&v| v as f32).collect(),
+            scale: floats("obs_std")?.iter().map(|&v| (v + eps) as f32).collect(),
+            obs_dim: od,
+            action_dim: ad,
+        })
+    }
+
+    /// Deterministic actions for raw observations `[n·obs_dim]`.
+    pub fn act(&self, obs: &[f32]) -> Result<Vec<f32>> {
+        let od = self.obs_dim;
+        if obs.len() % od != 0 {
+            return Err(Error::Invalid(format!("{} observation values are not a multiple of obs_dim {od}", obs.len())));
+        }
+        let x: Vec<f32> = obs.iter().enumerate().map(|(i, &v)| (v - self.mean[i % od]) / self.scale[i % od]).collect();
+        let a = tch::no_grad(|| self.pi.mean(&Tensor::from_slice(&x).view([(obs.len() / od) as i64, od as i64])));
+        Ok(Vec::<f32>::try_from(a.contiguous().view([-1]))?)
+    }
+}
+
 /// Deterministic actions of an exported policy for raw observations (`[n·obs_dim]`).
 pub fn policy_actions(run_dir: &Path, obs: &[f32]) -> Result<Vec<f32>> {
-    let spec: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run_dir.join("policy.json")).map_err(|e| Error::Io { path: run_dir.join("policy.json"), source: e })?)
-        .map_err(|e| Error::Invalid(format!("policy.json: {e}")))?;
-    let od = spec["obs_dim"].as_u64().unwrap_or(0) as usize;
-    let ad = spec["action_dim"].as_u64().unwrap_or(0) as usize;
-    let hidden: Vec<i64> = serde_json::from_value(spec["hidden"].clone()).map_err(|e| Error::Invalid(e.to_string()))?;
-    let mean: Vec<f32> = spec["obs_mean"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap() as f32).collect();
-    let std: Vec<f32> = spec["obs_std"].as_array().unwrap().iter().map(|v| (v.as_f64().unwrap() + OBS_STD_EPS) as f32).collect();
-    let mut vs = tch::nn::VarStore::new(Device::Cpu);
-    let cfg = PvoConfig { hidden, ..Default::default() };
-    let agent_pi = crate::pvo::GaussianPolicy::new(&vs.root(), od as i64, ad as i64, &cfg.hidden);
-    vs.load(run_dir.join("policy.safetensors"))?;
-    let n = obs.len() / od;
-    let x: Vec<f32> = obs.iter().enumerate().map(|(i, &v)| (v - mean[i % od]) / std[i % od]).collect();
-    let a = tch::no_grad(|| agent_pi.mean(&Tensor::from_slice(&x).view([n as i64, od as i64])));
-    Ok(Vec::<f32>::try_from(a.contiguous().view([-1]))?)
+    LoadedPolicy::load(run_dir)?.act(obs)
 }

@@ -2,7 +2,7 @@
 //! (tools/reward_reference.py → fixtures/learn/reward_step.json) to 1e-5.
 use pbrl_learn::reward::{RewardConfig, RewardEnsemble};
 use tch::nn::OptimizerConfig;
-use tch::{Device, Kind};
+use tch::Device;
 
 mod common;
 use common::tensor;
@@ -34,5 +34,4 @@ fn one_step_matches_the_numpy_reference() {
         let diff = (v - tensor(&f["updated"][name])).abs().max().double_value(&[]);
         assert!(diff <= 1e-5, "{name}: max |Δ| {diff:e}");
     }
-    let _ = Kind::Float;
 }

@@ -292,3 +292,57 @@ mod tests {
         assert_eq!(plan(Recipe::Random, Some(3)), vec![Behaviour::Random; 3]);
     }
 }
+
+/// Outcome of an evaluation.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct EvalReport {
+    /// Environment.
+    pub env: String,
+    /// Episodes run.
+    pub episodes: usize,
+    /// Share of episodes with `info["success"]` at any step.
+    pub success_rate: f64,
+    /// Mean undiscounted return.
+    pub mean_return: f64,
+    /// Per episode: (success, return, steps).
+    pub per_episode: Vec<(bool, f64, usize)>,
+}
+
+/// Runs `episodes` evaluation episodes: episode `i` starts from the layout drawn from
+/// `(seed, i)` (randomised goals, as in the datasets' non-expert recipes) and `act` chooses
+/// every action from the current observation. Success is `info["success"]` at any step.
+pub fn evaluate(loc: &BridgeLocation, env: &str, episodes: usize, seed: u64, act: &mut dyn FnMut(&mut Bridge, &[f32]) -> Result<Vec<f32>>) -> Result<EvalReport> {
+    let mut bridge = Bridge::spawn(loc, env, seed)?;
+    let mut per_episode = Vec::with_capacity(episodes);
+    for i in 0..episodes {
+        let mut rng = episode_rng(seed ^ 0xE7A1_0000_0000_0000, i as u64);
+        let mut obs = bridge.reset(rng.next_u64() >> 1, true)?;
+        let (mut success, mut ret, mut steps) = (false, 0.0f64, 0usize);
+        loop {
+            let mut a = act(&mut bridge, &obs)?;
+            if a.len() != bridge.info.action_dim {
+                return Err(Error::Invalid(format!("the policy gives {} actions, {env} takes {}", a.len(), bridge.info.action_dim)));
+            }
+            for x in a.iter_mut() {
+                *x = x.clamp(-1.0, 1.0);
+            }
+            let r = bridge.step(&a)?;
+            success |= r.success;
+            ret += r.reward as f64;
+            steps += 1;
+            obs = r.obs;
+            if r.terminated || r.truncated || steps > 10 * bridge.info.max_steps.max(1) {
+                break;
+            }
+        }
+        per_episode.push((success, ret, steps));
+    }
+    let n = per_episode.len().max(1) as f64;
+    Ok(EvalReport {
+        env: env.to_string(),
+        episodes,
+        success_rate: per_episode.iter().filter(|e| e.0).count() as f64 / n,
+        mean_return: per_episode.iter().map(|e| e.1).sum::<f64>() / n,
+        per_episode,
+    })
+}

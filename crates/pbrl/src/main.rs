@@ -24,6 +24,63 @@ enum Command {
     /// Train a model.
     #[command(subcommand)]
     Train(Train),
+    /// Evaluate a policy in the real simulator (Meta-World success rate, return).
+    Eval(EvalArgs),
+}
+
+/// Flags of `pbrl eval`.
+#[derive(Args)]
+struct EvalArgs {
+    /// A run directory or policy.safetensors; or `expert` (the task's scripted expert) or
+    /// `random` (uniform actions), to check the loop itself.
+    #[arg(long)]
+    policy: String,
+    /// Environment, e.g. metaworld:drawer-open-v3.
+    #[arg(long)]
+    env: String,
+    /// Episodes.
+    #[arg(long, default_value_t = 10)]
+    episodes: usize,
+    /// Seed of the episodes' layouts and goals.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Torch threads.
+    #[arg(long, default_value_t = 1)]
+    threads: i32,
+    /// Print the report as JSON on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+fn eval(a: EvalArgs, _quiet: bool) -> Result<()> {
+    if a.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    tch::set_num_threads(a.threads.max(1));
+    let task = a.env.split_once(':').map(|(_, t)| t.to_string()).unwrap_or_default();
+    let loc = pbrl_sim::bridge::BridgeLocation::find()?;
+    let mut rng = pbrl_pairs::rng::Rng::new(a.seed ^ 0x5EED);
+    let loaded = match a.policy.as_str() {
+        "expert" | "random" => None,
+        path => Some(pbrl_learn::run::LoadedPolicy::load(path.as_ref()).with_context(|| format!("failed to load policy '{path}'"))?),
+    };
+    let report = pbrl_sim::collect::evaluate(&loc, &a.env, a.episodes, a.seed, &mut |bridge, obs| match (&loaded, a.policy.as_str()) {
+        (Some(p), _) => {
+            if obs.len() != p.obs_dim {
+                return Err(pbrl_sim::Error::Invalid(format!("the policy takes {} observation values, {} gives {}", p.obs_dim, a.env, obs.len())));
+            }
+            p.act(obs).map_err(|e| pbrl_sim::Error::Invalid(e.to_string()))
+        }
+        (None, "expert") => bridge.expert_action(&task),
+        _ => Ok((0..bridge.info.action_dim).map(|_| (2.0 * rng.unit() - 1.0) as f32).collect()),
+    })
+    .with_context(|| format!("failed to evaluate on {}", a.env))?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        println!("{} on {}: success {:.3} over {} episodes, mean return {:.2}", a.policy, a.env, report.success_rate, report.episodes, report.mean_return);
+    }
+    Ok(())
 }
 
 #[derive(Subcommand)]
@@ -308,6 +365,7 @@ fn main() -> ExitCode {
     let r = match cli.command {
         Command::Train(Train::Reward(a)) => train_reward(a, cli.quiet),
         Command::Train(Train::Pvo(a)) => train_pvo(a, cli.quiet, pbrl_learn::pvo::QLoss::Pvo),
+        Command::Eval(a) => eval(a, cli.quiet),
         Command::Train(Train::Iql(a)) => train_pvo(a, cli.quiet, pbrl_learn::pvo::QLoss::Iql),
     };
     match r {
