@@ -366,3 +366,20 @@ fn eval_loop_expert_succeeds_random_fails_trained_policy_runs() {
     assert_eq!(o.status.code(), Some(1), "{msg}");
     assert!(msg.contains("failed to load policy"), "{msg}");
 }
+
+#[test]
+fn evaluation_during_training_is_logged() {
+    let dir = tempfile::tempdir().unwrap();
+    let (s, p) = data(dir.path());
+    let rm = dir.path().join("r.safetensors");
+    ok("pbrl", &[&"train", &"reward", &"--store", &s, &"--prefs", &p, &"-o", &rm, &"--epochs", &"2", &"-q"]);
+    let rd = dir.path().join("run");
+    ok("pbrl", &[&"train", &"pvo", &"--store", &s, &"--reward", &rm, &"-o", &rd, &"--steps", &"20", &"--hidden", &"32,32", &"--eval", &"metaworld:drawer-open-v3", &"--eval-every", &"10", &"--eval-episodes", &"1", &"-q"]);
+    let evals: Vec<serde_json::Value> = std::fs::read_to_string(rd.join("metrics.jsonl")).unwrap().lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()).filter(|v| v.get("eval_success").is_some()).collect();
+    assert_eq!(evals.iter().map(|v| v["step"].as_u64().unwrap()).collect::<Vec<_>>(), vec![10, 20]);
+    for v in &evals {
+        let s = v["eval_success"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&s) && v["eval_return"].as_f64().unwrap() > 0.0, "{v}");
+    }
+}

@@ -33,7 +33,16 @@ pub struct RunOptions {
     pub resume: bool,
     /// The reward model's path, recorded so that config.json says how to rerun.
     pub reward_model: String,
+    /// Evaluate the policy every this many steps (0: never), through the `evaluate`
+    /// callback of [`train_pvo`].
+    pub eval_every: usize,
 }
+
+/// What an evaluation callback reports: `(success rate, mean return)`.
+pub type EvalResult = Result<(f64, f64)>;
+
+/// The policy as an evaluation callback sees it: raw observation → deterministic action.
+pub type ActFn<'a> = &'a dyn Fn(&[f32]) -> Result<Vec<f32>>;
 
 /// The JSON half of a checkpoint (`checkpoint.json`); the tensors are in `tensors`.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
@@ -425,7 +434,8 @@ fn pair_tensors(b: &PairBatch, od: usize, ad: usize, device: Device) -> SegmentP
 
 /// Trains PVO on `store` with rewards from `reward`, writing `config.json`,
 /// `metrics.jsonl`, `policy.safetensors` and `policy.json` into `out_dir`.
-pub fn train_pvo(store_path: &Path, store: &StoreReader, reward: &RewardEnsemble, cfg: PvoConfig, opts: &RunOptions, out_dir: &Path, device: Device, progress: &mut dyn FnMut(usize, &crate::pvo::StepMetrics)) -> Result<RunSummary> {
+#[allow(clippy::too_many_arguments)]
+pub fn train_pvo(store_path: &Path, store: &StoreReader, reward: &RewardEnsemble, cfg: PvoConfig, opts: &RunOptions, out_dir: &Path, device: Device, progress: &mut dyn FnMut(usize, &crate::pvo::StepMetrics), evaluate: &mut dyn FnMut(ActFn<'_>) -> EvalResult) -> Result<RunSummary> {
     let m = store.manifest();
     if (reward.obs_dim, reward.action_dim) != (m.obs_dim, m.action_dim) {
         return Err(Error::Invalid(format!("reward model is for obs/action {}/{}, the store has {}/{}", reward.obs_dim, reward.action_dim, m.obs_dim, m.action_dim)));
@@ -498,6 +508,18 @@ pub fn train_pvo(store_path: &Path, store: &StoreReader, reward: &RewardEnsemble
             line["resident_bytes"] = bytes.into();
             line["episodes_loaded"] = replay.loaded.into();
             writeln!(metrics, "{line}").map_err(|e| io(&mpath, e))?;
+            metrics.flush().map_err(|e| io(&mpath, e))?;
+        }
+        if opts.eval_every > 0 && step % opts.eval_every == 0 {
+            let (mean, scale) = (&replay.mean, &replay.scale);
+            let pi = &agent.pi;
+            let act = |obs: &[f32]| -> Result<Vec<f32>> {
+                let x: Vec<f32> = obs.iter().enumerate().map(|(i, &v)| (v - mean[i % od]) / scale[i % od]).collect();
+                let a = tch::no_grad(|| pi.mean(&Tensor::from_slice(&x).view([1, od as i64]).to_device(device)));
+                Ok(Vec::<f32>::try_from(a.to_device(Device::Cpu).contiguous().view([-1]))?)
+            };
+            let (success, ret) = evaluate(&act)?;
+            writeln!(metrics, "{}", serde_json::json!({ "step": step, "eval_success": success, "eval_return": ret })).map_err(|e| io(&mpath, e))?;
             metrics.flush().map_err(|e| io(&mpath, e))?;
         }
         if opts.checkpoint_every > 0 && step % opts.checkpoint_every == 0 && step < opts.steps {

@@ -155,6 +155,15 @@ struct PvoArgs {
     /// An atomic checkpoint (networks, targets, Adam state, RNG, replay) every this many steps.
     #[arg(long, default_value_t = 10_000)]
     checkpoint_every: usize,
+    /// Evaluate in this simulator environment during training (e.g. metaworld:drawer-open-v3).
+    #[arg(long)]
+    eval: Option<String>,
+    /// Evaluate every this many steps (with --eval).
+    #[arg(long, default_value_t = 10_000)]
+    eval_every: usize,
+    /// Episodes per evaluation.
+    #[arg(long, default_value_t = 10)]
+    eval_episodes: usize,
     /// Continue a run from OUTPUT's last checkpoint (same flags as the run).
     #[arg(long)]
     resume: bool,
@@ -182,7 +191,18 @@ fn train_pvo(a: PvoArgs, quiet: bool, q_loss: pbrl_learn::pvo::QLoss) -> Result<
     let reward = RewardEnsemble::load(&a.reward, device).with_context(|| format!("failed to load reward model '{}'", a.reward.display()))?;
     let cfg = pbrl_learn::pvo::PvoConfig { q_loss, gamma: a.gamma, expectile: a.expectile, beta: a.beta, lr: a.lr, target_tau: 0.005, hidden: a.hidden.clone(), batch: a.batch, pairs: a.pairs, segment_len: a.segment_len, adam_eps: 1e-8 };
     let memory_bytes = pbrl_learn::run::parse_size(&a.memory).context("--memory")?;
-    let opts = pbrl_learn::run::RunOptions { steps: a.steps, seed: a.seed, log_every: a.log_every, memory_bytes, refresh_every: a.refresh_every, checkpoint_every: a.checkpoint_every, resume: a.resume, reward_model: a.reward.display().to_string() };
+    let opts = pbrl_learn::run::RunOptions { steps: a.steps, seed: a.seed, log_every: a.log_every, memory_bytes, refresh_every: a.refresh_every, checkpoint_every: a.checkpoint_every, resume: a.resume, reward_model: a.reward.display().to_string(), eval_every: if a.eval.is_some() { a.eval_every } else { 0 } };
+    let loc = match &a.eval {
+        Some(_) => Some(pbrl_sim::bridge::BridgeLocation::find()?),
+        None => None,
+    };
+    let (eval_env, eval_episodes, eval_seed) = (a.eval.clone().unwrap_or_default(), a.eval_episodes.max(1), a.seed);
+    let mut evaluate = |act: pbrl_learn::run::ActFn<'_>| -> pbrl_learn::run::EvalResult {
+        let loc = loc.as_ref().expect("only called with --eval");
+        let r = pbrl_sim::collect::evaluate(loc, &eval_env, eval_episodes, eval_seed, &mut |_, obs| act(obs).map_err(|e| pbrl_sim::Error::Invalid(e.to_string())))
+            .map_err(|e| pbrl_learn::Error::Invalid(format!("evaluation on {eval_env}: {e}")))?;
+        Ok((r.success_rate, r.mean_return))
+    };
     if a.force && a.output.exists() {
         std::fs::remove_dir_all(&a.output).with_context(|| format!("failed to replace '{}'", a.output.display()))?;
     }
@@ -197,7 +217,7 @@ fn train_pvo(a: PvoArgs, quiet: bool, q_loss: pbrl_learn::pvo::QLoss) -> Result<
             bar.set_message(format!("q {:.3} v {:.4} pi {:.3}", m.q_loss, m.v_loss, m.pi_loss));
         }
         bar.inc(1);
-    });
+    }, &mut evaluate);
     bar.finish_and_clear();
     let summary = match r {
         Ok(s) => s,
