@@ -181,10 +181,11 @@ impl Source for D4rlSource {
                         (ep.terminated, ep.truncated) = end_flags(len, terminal, !terminal);
                         transitions += len as u64;
                         next_id += 1;
-                        let done = std::mem::replace(&mut ep, Episode::new(next_id, self.label.clone(), od, ad));
+                    }
+                    let done = std::mem::replace(&mut ep, Episode::new(next_id, self.label.clone(), od, ad));
+                    if !done.is_empty() {
                         sink(done)?;
                     }
-                    ep = Episode::new(next_id, self.label.clone(), od, ad);
                 }
             }
             a = b;

@@ -119,14 +119,10 @@ impl NdArray {
         decode_f32(self.dtype, &bytes[start * w * s..end * w * s], out);
     }
 
-    /// Element `i` of a flat view, nonzero as true.
+    /// Element `i` of a flat view, nonzero as true. Flags are `(N,)` or `(N, 1)`, where C and
+    /// Fortran order coincide.
     pub fn flag(&self, input: &[u8], i: usize) -> bool {
-        let bytes = self.data.as_slice(input);
-        if self.fortran && self.shape.len() > 1 {
-            // Only (N, 1)-shaped flags reach here, where both orders coincide.
-            return self.element(bytes, i) != 0.0;
-        }
-        self.element(bytes, i) != 0.0
+        self.element(self.data.as_slice(input), i) != 0.0
     }
 }
 

@@ -207,12 +207,11 @@ fn train_pvo(a: PvoArgs, quiet: bool, q_loss: pbrl_learn::pvo::QLoss) -> Result<
         std::fs::remove_dir_all(&a.output).with_context(|| format!("failed to replace '{}'", a.output.display()))?;
     }
     // The run directory is written in place: its checkpoints are what --resume continues.
-    let tmp = a.output.clone();
     let bar = ProgressBar::new(a.steps as u64).with_style(
         ProgressStyle::with_template("{spinner} pvo [{bar:30}] {pos}/{len} steps ({per_sec}, {eta}) {msg}").expect("template").progress_chars("=> "),
     );
     bar.set_draw_target(if quiet || a.json { ProgressDrawTarget::hidden() } else { ProgressDrawTarget::stderr_with_hz(5) });
-    let r = pbrl_learn::run::train_pvo(&a.store, &reader, &reward, cfg, &opts, &tmp, device, &mut |step, m| {
+    let r = pbrl_learn::run::train_pvo(&a.store, &reader, &reward, cfg, &opts, &a.output, device, &mut |step, m| {
         if step % 50 == 0 {
             bar.set_message(format!("q {:.3} v {:.4} pi {:.3}", m.q_loss, m.v_loss, m.pi_loss));
         }
@@ -223,8 +222,8 @@ fn train_pvo(a: PvoArgs, quiet: bool, q_loss: pbrl_learn::pvo::QLoss) -> Result<
         Ok(s) => s,
         Err(e) => {
             // A run that failed before its first checkpoint leaves nothing behind.
-            if !a.resume && !tmp.join("checkpoint.json").exists() {
-                let _ = std::fs::remove_dir_all(&tmp);
+            if !a.resume && !a.output.join("checkpoint.json").exists() {
+                let _ = std::fs::remove_dir_all(&a.output);
             }
             return Err(e).with_context(|| format!("failed to train PVO on '{}'", a.store.display()));
         }
