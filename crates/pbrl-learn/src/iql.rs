@@ -40,6 +40,12 @@ mod tests {
             Pvo::new(od as usize, ad as usize, PvoConfig { q_loss, hidden: vec![16, 16], batch: b as usize, pairs: p as usize, segment_len: l as u32, ..Default::default() }, Device::Cpu).unwrap()
         };
         let (mut pvo, mut iql) = (mk(QLoss::Pvo), mk(QLoss::Iql));
+        // The seed alone does not make the two equal: libtorch's generator is global and the
+        // other tests of this binary draw from it on their own threads. Copy the weights.
+        iql.q_vs.copy(&pvo.q_vs).unwrap();
+        iql.q_target_vs.copy(&pvo.q_target_vs).unwrap();
+        iql.v_vs.copy(&pvo.v_vs).unwrap();
+        iql.pi_vs.copy(&pvo.pi_vs).unwrap();
         let (mp, mi) = (pvo.train_step(&t, &pairs), iql.train_step(&t, &pairs));
         let same = |a: &tch::nn::VarStore, b: &tch::nn::VarStore| {
             let bv = b.variables();
