@@ -5,16 +5,22 @@ over stdin/stdout with a compact binary protocol (all integers and floats little
 Request:  u8 op, u32 n, n payload bytes.
 Response: u8 status (0 ok, 1 error), u32 n, n payload bytes (an error's payload is UTF-8).
 
-  op 1 MAKE    payload JSON {"env": "metaworld:TASK-v3", "seed": int}
+  op 1 MAKE    payload JSON {"env": "metaworld:TASK-v3" | "dmc:DOMAIN-TASK", "seed": int}
                -> JSON {"obs_dim", "action_dim", "max_steps", "tasks": [expert task names]}
   op 2 RESET   payload u64 seed, u8 randomize -> f32[obs_dim]
                randomize 0: the task's fixed layout (the one the env was made with);
                randomize 1: object/goal layout drawn from the seed (env.seed(seed))
+               DMControl: the initial state is always drawn from the seed, exactly as
+               suite.load(domain, task, task_kwargs={"random": seed % 2**32}).reset()
   op 3 STEP    payload f32[action_dim] -> f32[obs_dim] obs, f32 reward, u8 success,
                u8 terminated, u8 truncated
   op 4 EXPERT  payload UTF-8 task name -> f32[action_dim]: that task's scripted expert
                acting on the current (full-precision) observation
   op 5 QUIT    -> exits
+
+Meta-World success = info["success"]; DMControl has no success (always 0), its flattened
+observation is the time step's observation dict in its own key order, a time-limit end is
+"truncated" and an end with discount 0 "terminated".
 
 Python writes no store: it only steps the simulator (DESIGN.md, "one bridge, two users").
 """
@@ -25,20 +31,24 @@ import sys
 import warnings
 
 warnings.filterwarnings("ignore")
-os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("MUJOCO_GL", "disable")  # never renders: no GL context needed
 
 
 class Bridge:
     def __init__(self):
         self.env = None
+        self.dmc = None
         self.obs = None
         self.policies = {}
 
     def make(self, spec):
         env_id = spec["env"]
         family, _, task = env_id.partition(":")
+        if family == "dmc":
+            return self.make_dmc(task, int(spec.get("seed", 0)))
         if family != "metaworld":
-            raise ValueError(f"unsupported environment family '{family}' (metaworld:TASK-v3 is supported)")
+            raise ValueError(f"unsupported environment family '{family}' (metaworld:TASK-v3 and dmc:DOMAIN-TASK are supported)")
+        self.dmc = None
         import numpy as np  # noqa: F401
         import metaworld
         from metaworld.policies import ENV_POLICY_MAP
@@ -58,7 +68,39 @@ class Bridge:
             "tasks": sorted(ENV_POLICY_MAP.keys()),
         }
 
+    def make_dmc(self, name, seed):
+        import numpy as np
+        from dm_control import suite
+
+        domain, _, task = name.partition("-")
+        if (domain, task) not in suite.ALL_TASKS:
+            raise ValueError(f"unknown DeepMind Control task '{name}' (expected DOMAIN-TASK, e.g. cheetah-run)")
+        self.dmc = suite.load(domain, task, task_kwargs={"random": seed})
+        spec = self.dmc.action_spec()
+        if not (np.all(spec.minimum == -1.0) and np.all(spec.maximum == 1.0)):
+            raise ValueError(f"{name}: actions are not bounded by [-1, 1]")
+        ts = self.dmc.reset()
+        self.policy_map = {}
+        return {
+            "obs_dim": int(self.flat(ts.observation).shape[0]),
+            "action_dim": int(spec.shape[0]),
+            "max_steps": int(round(self.dmc._step_limit)),
+            "tasks": [],
+        }
+
+    @staticmethod
+    def flat(observation):
+        import numpy as np
+
+        return np.concatenate([np.asarray(v, dtype=np.float64).ravel() for v in observation.values()])
+
     def reset(self, seed, randomize):
+        if self.dmc is not None:
+            import numpy as np
+
+            self.dmc.task._random = np.random.RandomState(seed % 2**32)
+            self.obs = self.flat(self.dmc.reset().observation)
+            return self.obs
         # Meta-World ignores reset(seed=); the layout comes from its frozen or seeded rand_vec.
         if randomize:
             self.env._freeze_rand_vec = False
@@ -73,12 +115,21 @@ class Bridge:
     def step(self, action):
         import numpy as np
 
+        if self.dmc is not None:
+            ts = self.dmc.step(np.asarray(action, dtype=np.float64))
+            self.obs = self.flat(ts.observation)
+            end = ts.last()
+            terminated = bool(end and ts.discount == 0.0)
+            return self.obs, float(ts.reward or 0.0), False, terminated, bool(end and not terminated)
+
         obs, reward, terminated, truncated, info = self.env.step(np.asarray(action, dtype=np.float32))
         self.obs = obs
         return obs, float(reward), bool(info.get("success", 0.0) >= 1.0), bool(terminated), bool(truncated)
 
     def expert(self, task):
         if task not in self.policies:
+            if self.dmc is not None:
+                raise ValueError("DeepMind Control tasks have no scripted expert")
             if task not in self.policy_map:
                 raise ValueError(f"no scripted expert for '{task}'")
             self.policies[task] = self.policy_map[task]()

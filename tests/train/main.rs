@@ -346,7 +346,7 @@ fn eval_loop_expert_succeeds_random_fails_trained_policy_runs() {
     let r = eval_report("random".as_ref(), "4");
     assert!(e["success_rate"].as_f64().unwrap() >= 0.75, "{e}");
     assert!(r["success_rate"].as_f64().unwrap() <= 0.25, "{r}");
-    assert_eq!(e["per_episode"][0][2], 500, "Meta-World episodes run to the 500-step limit");
+    assert_eq!(e["per_episode"][0]["steps"], 500, "Meta-World episodes run to the 500-step limit");
     assert_eq!(eval_report("expert".as_ref(), "4"), e, "same seed, same evaluation");
     // A trained policy goes through the same loop; a damaged policy is a clear error.
     let dir = tempfile::tempdir().unwrap();

@@ -304,8 +304,21 @@ pub struct EvalReport {
     pub success_rate: f64,
     /// Mean undiscounted return.
     pub mean_return: f64,
-    /// Per episode: (success, return, steps).
-    pub per_episode: Vec<(bool, f64, usize)>,
+    /// Per episode, in order.
+    pub per_episode: Vec<EpisodeOutcome>,
+}
+
+/// One evaluation episode.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct EpisodeOutcome {
+    /// The seed its RESET sent to the bridge (layout and goal; DMControl's initial state).
+    pub reset_seed: u64,
+    /// `info["success"]` at any step (always false on DMControl).
+    pub success: bool,
+    /// Undiscounted return.
+    pub episode_return: f64,
+    /// Steps until termination or the time limit.
+    pub steps: usize,
 }
 
 /// Runs `episodes` evaluation episodes: episode `i` starts from the layout drawn from
@@ -316,7 +329,8 @@ pub fn evaluate(loc: &BridgeLocation, env: &str, episodes: usize, seed: u64, act
     let mut per_episode = Vec::with_capacity(episodes);
     for i in 0..episodes {
         let mut rng = episode_rng(seed ^ 0xE7A1_0000_0000_0000, i as u64);
-        let mut obs = bridge.reset(rng.next_u64() >> 1, true)?;
+        let reset_seed = rng.next_u64() >> 1;
+        let mut obs = bridge.reset(reset_seed, true)?;
         let (mut success, mut ret, mut steps) = (false, 0.0f64, 0usize);
         loop {
             let mut a = act(&mut bridge, &obs)?;
@@ -335,14 +349,14 @@ pub fn evaluate(loc: &BridgeLocation, env: &str, episodes: usize, seed: u64, act
                 break;
             }
         }
-        per_episode.push((success, ret, steps));
+        per_episode.push(EpisodeOutcome { reset_seed, success, episode_return: ret, steps });
     }
     let n = per_episode.len().max(1) as f64;
     Ok(EvalReport {
         env: env.to_string(),
         episodes,
-        success_rate: per_episode.iter().filter(|e| e.0).count() as f64 / n,
-        mean_return: per_episode.iter().map(|e| e.1).sum::<f64>() / n,
+        success_rate: per_episode.iter().filter(|e| e.success).count() as f64 / n,
+        mean_return: per_episode.iter().map(|e| e.episode_return).sum::<f64>() / n,
         per_episode,
     })
 }

@@ -35,7 +35,8 @@ struct EvalArgs {
     /// `random` (uniform actions), to check the loop itself.
     #[arg(long)]
     policy: String,
-    /// Environment, e.g. metaworld:drawer-open-v3.
+    /// Environment: metaworld:TASK-v3 (success rate) or dmc:DOMAIN-TASK (return), e.g.
+    /// metaworld:drawer-open-v3, dmc:walker-walk.
     #[arg(long)]
     env: String,
     /// Episodes.
@@ -78,7 +79,11 @@ fn eval(a: EvalArgs, _quiet: bool) -> Result<()> {
     if a.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
-        println!("{} on {}: success {:.3} over {} episodes, mean return {:.2}", a.policy, a.env, report.success_rate, report.episodes, report.mean_return);
+        if a.env.starts_with("dmc:") {
+            println!("{} on {}: mean return {:.2} over {} episodes", a.policy, a.env, report.mean_return, report.episodes);
+        } else {
+            println!("{} on {}: success {:.3} over {} episodes, mean return {:.2}", a.policy, a.env, report.success_rate, report.episodes, report.mean_return);
+        }
     }
     Ok(())
 }
