@@ -7,8 +7,8 @@ use pbrl_store::StoreReader;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-/// Offline preference-based RL: learn a reward model from preference labels (PVO and the
-/// baselines of the paper to follow).
+/// Offline preference-based RL: reward models from preference labels, PVO and IQL on
+/// them, evaluation in the simulators, and experiment grids.
 #[derive(Parser)]
 #[command(name = "pbrl", version, about, long_about = None, propagate_version = true)]
 struct Cli {
@@ -24,8 +24,66 @@ enum Command {
     /// Train a model.
     #[command(subcommand)]
     Train(Train),
-    /// Evaluate a policy in the real simulator (Meta-World success rate, return).
+    /// Evaluate a policy in the real simulator (Meta-World success rate, DMControl return).
     Eval(EvalArgs),
+    /// Run a plan: datasets x label counts x algorithms x seeds, from collection through
+    /// pairs, reward model, training and evaluation; resumable; writes results.csv,
+    /// results.md and plots/DATASET.png.
+    Experiment(ExperimentArgs),
+}
+
+/// Flags of `pbrl experiment`.
+#[derive(Args)]
+struct ExperimentArgs {
+    /// The plan (TOML; see experiments/ for examples). Relative store paths are relative to it.
+    plan: PathBuf,
+    /// Output directory: datasets/, prefs/, reward/, runs/, results.csv, results.md, plots/.
+    /// Running again continues: finished stages are skipped, interrupted runs resumed.
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Only write the report from the runs finished so far.
+    #[arg(long)]
+    report_only: bool,
+    /// Print the report's summary as JSON on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+fn experiment(a: ExperimentArgs, quiet: bool) -> Result<()> {
+    use pbrl_experiment::{plan::{Layout, Plan}, runner};
+    let plan = Plan::load(&a.plan)?;
+    let layout = Layout { root: a.output.clone() };
+    let exe = std::env::current_exe().context("cannot locate the pbrl executable")?;
+    let pbrl_data = exe.with_file_name(format!("pbrl-data{}", std::env::consts::EXE_SUFFIX));
+    if !pbrl_data.is_file() {
+        bail!("{}: pbrl-data not found beside pbrl (build the workspace: cargo build --release)", pbrl_data.display());
+    }
+    let tools = runner::Tools { pbrl_data, pbrl: exe };
+    let t = std::time::Instant::now();
+    let log = |line: &str| {
+        if !quiet {
+            eprintln!("{line}");
+        }
+    };
+    let executed = if a.report_only { runner::Executed::default() } else { runner::execute(&plan, &layout, &tools, &log)? };
+    let report = pbrl_experiment::write_report(&plan, &layout)?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "executed": executed, "report": report, "seconds": t.elapsed().as_secs_f64() }))?);
+    } else {
+        println!(
+            "{}: {} of {} runs finished ({} jobs run, {} skipped, {:.0} s); wrote {}, {} and {} plots",
+            a.output.display(),
+            report.runs,
+            report.planned,
+            executed.ran,
+            executed.skipped,
+            t.elapsed().as_secs_f64(),
+            report.csv.display(),
+            report.markdown.display(),
+            report.plots.len()
+        );
+    }
+    Ok(())
 }
 
 /// Flags of `pbrl eval`.
@@ -390,6 +448,7 @@ fn main() -> ExitCode {
         Command::Train(Train::Reward(a)) => train_reward(a, cli.quiet),
         Command::Train(Train::Pvo(a)) => train_pvo(a, cli.quiet, pbrl_learn::pvo::QLoss::Pvo),
         Command::Eval(a) => eval(a, cli.quiet),
+        Command::Experiment(a) => experiment(a, cli.quiet),
         Command::Train(Train::Iql(a)) => train_pvo(a, cli.quiet, pbrl_learn::pvo::QLoss::Iql),
     };
     match r {

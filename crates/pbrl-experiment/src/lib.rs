@@ -1,0 +1,80 @@
+//! `pbrl experiment PLAN.toml -o OUT_DIR`: a grid of datasets × label counts × algorithms ×
+//! seeds, taken from collection (or existing stores) through preference pairs, reward models,
+//! training and evaluation, by driving the `pbrl-data` and `pbrl` binaries (each stage
+//! atomic, so the grid resumes where it was stopped), then reported as `results.csv`,
+//! `results.md` and `plots/DATASET.png`.
+//!
+//! ```toml
+//! name = "Meta-World medium-expert"
+//! labels = [500, 1000]
+//! algorithms = ["iql", "pvo"]
+//! seeds = [0, 1, 2]
+//! steps = 20000          # per run (the paper: 250000)
+//! eval_every = 5000      # also the checkpoint interval
+//! eval_episodes = 10
+//! reward_epochs = 300
+//! parallel = 2           # runs at once, one torch thread each
+//!
+//! [[dataset]]
+//! name = "drawer-open"
+//! env = "metaworld:drawer-open-v3"
+//! collect = { recipe = "medium-expert", episodes = 600, seed = 0 }   # or: store = "path"
+//! ```
+pub mod plan;
+pub mod plot;
+pub mod report;
+pub mod runner;
+
+use std::path::{Path, PathBuf};
+
+/// Errors of an experiment.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// The plan file is unreadable or inconsistent.
+    #[error("{0}")]
+    Plan(String),
+    /// A stage failed (its command's own last error line included).
+    #[error("{0}")]
+    Run(String),
+    /// A plot could not be drawn.
+    #[error("{0}")]
+    Plot(String),
+    /// I/O on a named file.
+    #[error("{path}: {1}", path = .0.display())]
+    Io(PathBuf, std::io::Error),
+}
+
+/// Result alias.
+pub type Result<T> = std::result::Result<T, Error>;
+
+/// What [`write_report`] wrote.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Report {
+    /// Finished runs in the report.
+    pub runs: usize,
+    /// Runs the plan has.
+    pub planned: usize,
+    /// `results.csv`.
+    pub csv: PathBuf,
+    /// `results.md`.
+    pub markdown: PathBuf,
+    /// The PNG plots.
+    pub plots: Vec<PathBuf>,
+}
+
+fn write_atomic(path: &Path, text: &str) -> Result<()> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, text).map_err(|e| Error::Io(tmp.clone(), e))?;
+    std::fs::rename(&tmp, path).map_err(|e| Error::Io(path.to_path_buf(), e))
+}
+
+/// Writes the three outputs from the finished runs under `layout`.
+pub fn write_report(plan: &plan::Plan, layout: &plan::Layout) -> Result<Report> {
+    let runs = runner::finished_runs(plan, layout)?;
+    let csv = layout.root.join("results.csv");
+    let markdown = layout.root.join("results.md");
+    write_atomic(&csv, &report::csv(&runs))?;
+    write_atomic(&markdown, &report::markdown(plan, &runs))?;
+    let plots = plot::draw_all(plan, &runs, &layout.root.join("plots"))?;
+    Ok(Report { runs: runs.len(), planned: plan.run_jobs().len(), csv, markdown, plots })
+}

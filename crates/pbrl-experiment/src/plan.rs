@@ -1,0 +1,274 @@
+//! The experiment plan (a TOML file) and the grid of jobs it expands to.
+use crate::{Error, Result};
+use serde::Deserialize;
+use std::path::{Path, PathBuf};
+
+/// An offline PbRL algorithm the trainer offers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Algorithm {
+    /// The paper's baseline: IQL on r̂.
+    Iql,
+    /// Preference-based Value Optimization.
+    Pvo,
+}
+
+impl Algorithm {
+    /// The `pbrl train` subcommand and the name in tables.
+    pub fn name(self) -> &'static str {
+        match self {
+            Algorithm::Iql => "iql",
+            Algorithm::Pvo => "pvo",
+        }
+    }
+
+    /// As the paper's tables write it.
+    pub fn display(self) -> &'static str {
+        match self {
+            Algorithm::Iql => "IQL",
+            Algorithm::Pvo => "PVO",
+        }
+    }
+}
+
+/// `collect = { recipe = "medium-expert", episodes = 600, seed = 0 }`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Collect {
+    /// A `pbrl-data collect --recipe`.
+    pub recipe: String,
+    /// Episodes (the recipe's own size when absent).
+    pub episodes: Option<usize>,
+    /// Collection seed.
+    #[serde(default)]
+    pub seed: u64,
+}
+
+/// One `[[dataset]]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Dataset {
+    /// Short name: rows of the tables, file names (letters, digits, `.`, `_`, `-`).
+    pub name: String,
+    /// Simulator environment the policies are evaluated in, e.g. `metaworld:drawer-open-v3`.
+    pub env: String,
+    /// An existing store (relative to the plan file's folder) …
+    pub store: Option<PathBuf>,
+    /// … or how to collect one into `OUT_DIR/datasets/NAME`.
+    pub collect: Option<Collect>,
+}
+
+/// The plan file.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Plan {
+    /// Title of the report.
+    #[serde(default)]
+    pub name: Option<String>,
+    /// Datasets (`[[dataset]]` tables).
+    #[serde(rename = "dataset")]
+    pub datasets: Vec<Dataset>,
+    /// Preference-label counts.
+    pub labels: Vec<usize>,
+    /// Algorithms.
+    pub algorithms: Vec<Algorithm>,
+    /// Seeds: of the preference sample, the reward model, training and evaluation.
+    pub seeds: Vec<u64>,
+    /// Gradient steps per run (the paper: 250000).
+    #[serde(default = "defaults::steps")]
+    pub steps: usize,
+    /// Evaluate (and checkpoint) every this many steps.
+    #[serde(default = "defaults::eval_every")]
+    pub eval_every: usize,
+    /// Evaluation episodes.
+    #[serde(default = "defaults::eval_episodes")]
+    pub eval_episodes: usize,
+    /// Reward-model epochs (the paper: 300).
+    #[serde(default = "defaults::reward_epochs")]
+    pub reward_epochs: usize,
+    /// Segment length of the labelled pairs.
+    #[serde(default = "defaults::segment_len")]
+    pub segment_len: u32,
+    /// `pbrl-data pairs --teacher`.
+    #[serde(default = "defaults::teacher")]
+    pub teacher: String,
+    /// Jobs run at once.
+    #[serde(default = "defaults::parallel")]
+    pub parallel: usize,
+    /// Torch threads per job (default: 2 when one job at a time, else 1).
+    pub threads: Option<usize>,
+    /// Extra flags for `pbrl train reward`.
+    #[serde(default)]
+    pub reward_args: Vec<String>,
+    /// Extra flags for `pbrl train iql|pvo`.
+    #[serde(default)]
+    pub train_args: Vec<String>,
+    /// Extra flags for `pbrl-data pairs`.
+    #[serde(default)]
+    pub pairs_args: Vec<String>,
+}
+
+mod defaults {
+    pub fn steps() -> usize {
+        250_000
+    }
+    pub fn eval_every() -> usize {
+        5_000
+    }
+    pub fn eval_episodes() -> usize {
+        10
+    }
+    pub fn reward_epochs() -> usize {
+        300
+    }
+    pub fn segment_len() -> u32 {
+        25
+    }
+    pub fn teacher() -> String {
+        "oracle".into()
+    }
+    pub fn parallel() -> usize {
+        1
+    }
+}
+
+/// One labelled preference set and the reward model trained on it.
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub struct RewardJob {
+    /// Index into [`Plan::datasets`].
+    pub dataset: usize,
+    /// Label count.
+    pub labels: usize,
+    /// Seed.
+    pub seed: u64,
+}
+
+/// One training run.
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub struct RunJob {
+    /// Its reward model.
+    pub reward: RewardJob,
+    /// Algorithm.
+    pub algorithm: Algorithm,
+}
+
+impl Plan {
+    /// Reads and validates `path`.
+    pub fn load(path: &Path) -> Result<Plan> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::Plan(format!("{}: {e}", path.display())))?;
+        let mut plan: Plan = toml::from_str(&text).map_err(|e| Error::Plan(format!("{}: {}", path.display(), e.message())))?;
+        plan.validate().map_err(|m| Error::Plan(format!("{}: {m}", path.display())))?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        for d in &mut plan.datasets {
+            if let Some(s) = &d.store {
+                d.store = Some(base.join(s));
+            }
+        }
+        Ok(plan)
+    }
+
+    fn validate(&self) -> std::result::Result<(), String> {
+        if self.datasets.is_empty() || self.labels.is_empty() || self.algorithms.is_empty() || self.seeds.is_empty() {
+            return Err("needs at least one [[dataset]], and non-empty labels, algorithms and seeds".into());
+        }
+        for d in &self.datasets {
+            if d.name.is_empty() || !d.name.chars().all(|c| c.is_ascii_alphanumeric() || "._-".contains(c)) {
+                return Err(format!("dataset name '{}' must be letters, digits, '.', '_' or '-'", d.name));
+            }
+            if self.datasets.iter().filter(|e| e.name == d.name).count() > 1 {
+                return Err(format!("dataset '{}' appears twice", d.name));
+            }
+            match (&d.store, &d.collect) {
+                (Some(_), Some(_)) => return Err(format!("dataset '{}': give either store or collect, not both", d.name)),
+                (None, None) => return Err(format!("dataset '{}': give a store or a collect recipe", d.name)),
+                _ => {}
+            }
+            if !d.env.contains(':') {
+                return Err(format!("dataset '{}': env '{}' is not FAMILY:TASK (e.g. metaworld:drawer-open-v3)", d.name, d.env));
+            }
+        }
+        let dup = |v: &[String]| v.iter().enumerate().any(|(i, x)| v[..i].contains(x));
+        if dup(&self.labels.iter().map(|x| x.to_string()).collect::<Vec<_>>()) || dup(&self.seeds.iter().map(|x| x.to_string()).collect::<Vec<_>>()) || dup(&self.algorithms.iter().map(|a| a.name().to_string()).collect::<Vec<_>>()) {
+            return Err("labels, algorithms and seeds must not repeat".into());
+        }
+        if self.labels.contains(&0) || self.steps == 0 || self.eval_every == 0 || self.eval_episodes == 0 || self.reward_epochs == 0 || self.parallel == 0 || self.segment_len == 0 || self.threads == Some(0) {
+            return Err("labels, steps, eval_every, eval_episodes, reward_epochs, segment_len, parallel and threads must be at least 1".into());
+        }
+        if self.steps % self.eval_every != 0 {
+            return Err(format!("steps ({}) must be a multiple of eval_every ({}) so that the final policy is evaluated", self.steps, self.eval_every));
+        }
+        Ok(())
+    }
+
+    /// Torch threads per job.
+    pub fn threads(&self) -> usize {
+        self.threads.unwrap_or(if self.parallel > 1 { 1 } else { 2 })
+    }
+
+    /// Every reward model, in plan order (dataset, labels, seed).
+    pub fn reward_jobs(&self) -> Vec<RewardJob> {
+        let mut v = Vec::new();
+        for dataset in 0..self.datasets.len() {
+            for &labels in &self.labels {
+                for &seed in &self.seeds {
+                    v.push(RewardJob { dataset, labels, seed });
+                }
+            }
+        }
+        v
+    }
+
+    /// Every run, in plan order (dataset, labels, algorithm, seed).
+    pub fn run_jobs(&self) -> Vec<RunJob> {
+        let mut v = Vec::new();
+        for dataset in 0..self.datasets.len() {
+            for &labels in &self.labels {
+                for &algorithm in &self.algorithms {
+                    for &seed in &self.seeds {
+                        v.push(RunJob { reward: RewardJob { dataset, labels, seed }, algorithm });
+                    }
+                }
+            }
+        }
+        v
+    }
+}
+
+/// Where a plan's outputs go under `OUT_DIR`.
+#[derive(Debug, Clone)]
+pub struct Layout {
+    /// `OUT_DIR`.
+    pub root: PathBuf,
+}
+
+impl Layout {
+    /// The store a dataset trains on.
+    pub fn store(&self, plan: &Plan, dataset: usize) -> PathBuf {
+        let d = &plan.datasets[dataset];
+        d.store.clone().unwrap_or_else(|| self.root.join("datasets").join(&d.name))
+    }
+
+    fn reward_stem(plan: &Plan, j: &RewardJob) -> String {
+        format!("{}-L{}-s{}", plan.datasets[j.dataset].name, j.labels, j.seed)
+    }
+
+    /// The labelled preference set.
+    pub fn prefs(&self, plan: &Plan, j: &RewardJob) -> PathBuf {
+        self.root.join("prefs").join(format!("{}.parquet", Self::reward_stem(plan, j)))
+    }
+
+    /// The reward model (its `.json` beside it).
+    pub fn reward(&self, plan: &Plan, j: &RewardJob) -> PathBuf {
+        self.root.join("reward").join(format!("{}.safetensors", Self::reward_stem(plan, j)))
+    }
+
+    /// A run's name: `DATASET-L{labels}-{algorithm}-s{seed}`.
+    pub fn run_name(plan: &Plan, j: &RunJob) -> String {
+        format!("{}-L{}-{}-s{}", plan.datasets[j.reward.dataset].name, j.reward.labels, j.algorithm.name(), j.reward.seed)
+    }
+
+    /// The run directory.
+    pub fn run_dir(&self, plan: &Plan, j: &RunJob) -> PathBuf {
+        self.root.join("runs").join(Self::run_name(plan, j))
+    }
+}

@@ -1,0 +1,136 @@
+//! Learning curves as PNG: one plot per dataset, one line per (algorithm, label count) with
+//! the mean over seeds and a ± std band. Drawn with plotters' bitmap backend; text needs a
+//! TrueType font, found at the usual Debian path (`fonts-dejavu-core`) or `PBRL_FONT`.
+use crate::plan::Plan;
+use crate::report::{mean_std, scores_success};
+use crate::runner::RunResult;
+use crate::{Error, Result};
+use plotters::prelude::*;
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+const FONT_PATHS: &[&str] = &[
+    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/TTF/DejaVuSans.ttf",
+    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
+];
+
+const COLOURS: &[RGBColor] = &[RGBColor(31, 119, 180), RGBColor(214, 39, 40), RGBColor(44, 160, 44), RGBColor(255, 127, 14), RGBColor(148, 103, 189), RGBColor(140, 86, 75)];
+
+/// Registers the font once per process.
+fn font() -> Result<()> {
+    static FONT: OnceLock<std::result::Result<(), String>> = OnceLock::new();
+    FONT.get_or_init(|| {
+        let candidates: Vec<PathBuf> = std::env::var_os("PBRL_FONT").map(PathBuf::from).into_iter().chain(FONT_PATHS.iter().map(PathBuf::from)).collect();
+        let path = candidates.iter().find(|p| p.is_file()).ok_or_else(|| "no TrueType font found for the plots (install fonts-dejavu-core, or set PBRL_FONT to a .ttf)".to_string())?;
+        let bytes: &'static [u8] = Box::leak(std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?.into_boxed_slice());
+        plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).map_err(|_| format!("{}: not a usable TrueType font", path.display()))
+    })
+    .clone()
+    .map_err(Error::Plot)
+}
+
+/// One line of a plot: the mean over seeds at each evaluated step, and the std.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Curve {
+    /// `PVO (1000 labels)`.
+    pub label: String,
+    /// (step, mean, std) at the steps every seed evaluated.
+    pub points: Vec<(f64, f64, f64)>,
+}
+
+/// The curves of one dataset, in plan order (labels, then algorithm).
+pub fn curves(plan: &Plan, runs: &[RunResult], dataset: &str, success: bool) -> Vec<Curve> {
+    let mut out = Vec::new();
+    for &labels in &plan.labels {
+        for a in &plan.algorithms {
+            let group: Vec<&RunResult> = runs.iter().filter(|r| r.dataset == dataset && r.labels == labels && r.algorithm == a.name()).collect();
+            let Some(first) = group.first() else { continue };
+            let mut points = Vec::new();
+            for p in &first.curve {
+                let ys: Vec<f64> = group
+                    .iter()
+                    .filter_map(|r| r.curve.iter().find(|q| q.step == p.step))
+                    .map(|q| if success { 100.0 * q.success } else { q.episode_return })
+                    .collect();
+                if ys.len() == group.len() {
+                    let (m, s) = mean_std(&ys);
+                    points.push((p.step as f64, m, s));
+                }
+            }
+            out.push(Curve { label: format!("{} ({labels} labels, {} seeds)", a.display(), group.len()), points });
+        }
+    }
+    out
+}
+
+/// Draws `plots/DATASET.png` for every dataset with finished runs; returns the files.
+pub fn draw_all(plan: &Plan, runs: &[RunResult], dir: &Path) -> Result<Vec<PathBuf>> {
+    std::fs::create_dir_all(dir).map_err(|e| Error::Io(dir.to_path_buf(), e))?;
+    let mut files = Vec::new();
+    for d in &plan.datasets {
+        let success = scores_success(&d.env);
+        let cs = curves(plan, runs, &d.name, success);
+        if cs.iter().all(|c| c.points.is_empty()) {
+            continue;
+        }
+        let path = dir.join(format!("{}.png", d.name));
+        draw(&path, &format!("{} ({})", d.name, d.env), if success { "success rate (%)" } else { "return" }, success, &cs)?;
+        files.push(path);
+    }
+    Ok(files)
+}
+
+/// One plot, written under a temporary name and renamed.
+pub fn draw(path: &Path, title: &str, y_desc: &str, percent: bool, curves: &[Curve]) -> Result<()> {
+    font()?;
+    let tmp = path.with_file_name(format!(".{}.tmp.png", path.file_stem().and_then(|s| s.to_str()).unwrap_or("plot")));
+    let plot_err = |e: String| Error::Plot(format!("{}: {e}", path.display()));
+    let x_max = curves.iter().flat_map(|c| c.points.iter().map(|p| p.0)).fold(1.0, f64::max);
+    let (mut y_lo, mut y_hi) = if percent { (0.0, 100.0) } else { (f64::INFINITY, f64::NEG_INFINITY) };
+    if !percent {
+        for p in curves.iter().flat_map(|c| &c.points) {
+            y_lo = y_lo.min(p.1 - p.2);
+            y_hi = y_hi.max(p.1 + p.2);
+        }
+        let pad = ((y_hi - y_lo) * 0.05).max(1e-6);
+        (y_lo, y_hi) = (y_lo - pad, y_hi + pad);
+    }
+    (|| -> std::result::Result<(), Box<dyn std::error::Error + '_>> {
+        let root = BitMapBackend::new(&tmp, (960, 540)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 24))
+            .margin(16)
+            .x_label_area_size(44)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0.0..x_max * 1.02, y_lo..(if percent { 102.0 } else { y_hi }))?;
+        chart
+            .configure_mesh()
+            .x_desc("gradient steps")
+            .y_desc(y_desc)
+            .label_style(("sans-serif", 15))
+            .x_label_formatter(&|x| format!("{x:.0}"))
+            .y_label_formatter(&|y| if percent { format!("{y:.0}") } else { format!("{y:.1}") })
+            .light_line_style(RGBColor(240, 240, 240))
+            .draw()?;
+        for (i, c) in curves.iter().enumerate() {
+            let colour = COLOURS[i % COLOURS.len()];
+            let clamp = |y: f64| if percent { y.clamp(0.0, 100.0) } else { y };
+            let mut band: Vec<(f64, f64)> = c.points.iter().map(|p| (p.0, clamp(p.1 + p.2))).collect();
+            band.extend(c.points.iter().rev().map(|p| (p.0, clamp(p.1 - p.2))));
+            chart.draw_series(std::iter::once(Polygon::new(band, colour.mix(0.18))))?;
+            chart
+                .draw_series(LineSeries::new(c.points.iter().map(|p| (p.0, p.1)), colour.stroke_width(2)))?
+                .label(c.label.clone())
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 22, y)], colour.stroke_width(3)));
+            chart.draw_series(c.points.iter().map(|p| Circle::new((p.0, p.1), 3, colour.filled())))?;
+        }
+        chart.configure_series_labels().label_font(("sans-serif", 15)).background_style(WHITE.mix(0.85)).border_style(BLACK).position(SeriesLabelPosition::UpperLeft).draw()?;
+        root.present()?;
+        Ok(())
+    })()
+    .map_err(|e| plot_err(e.to_string()))?;
+    std::fs::rename(&tmp, path).map_err(|e| Error::Io(path.to_path_buf(), e))
+}

@@ -1,0 +1,118 @@
+//! `results.csv` (one row per run), `results.md` (mean ± std over seeds in the layout of the
+//! paper's tables) and the learning-curve plots.
+use crate::plan::Plan;
+use crate::runner::RunResult;
+use std::fmt::Write as _;
+
+/// The columns of `results.csv`.
+pub const CSV_HEADER: &str = "dataset,env,labels,algorithm,seed,steps,final_success,best_success,final_return,best_return,reward_heldout_accuracy,wall_seconds,resumed";
+
+/// `results.csv`: one row per finished run, in plan order.
+pub fn csv(runs: &[RunResult]) -> String {
+    let mut s = String::from(CSV_HEADER);
+    s.push('\n');
+    for r in runs {
+        let acc = r.reward_heldout_accuracy.map(|a| format!("{a}")).unwrap_or_default();
+        let _ = writeln!(s, "{},{},{},{},{},{},{},{},{},{},{},{:.1},{}", r.dataset, r.env, r.labels, r.algorithm, r.seed, r.steps, r.final_success, r.best_success, r.final_return, r.best_return, acc, r.wall_seconds, r.resumed);
+    }
+    s
+}
+
+/// Mean and population standard deviation (ddof 0, as numpy's default `std`).
+pub fn mean_std(xs: &[f64]) -> (f64, f64) {
+    let n = xs.len() as f64;
+    let mean = xs.iter().sum::<f64>() / n;
+    let var = xs.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / n;
+    (mean, var.sqrt())
+}
+
+/// Whether a dataset's environment scores by success rate (Meta-World) or return (DMControl).
+pub fn scores_success(env: &str) -> bool {
+    !env.starts_with("dmc:")
+}
+
+/// A table cell: mean ± std of the final (or best) score over the seeds found, in percent
+/// for success rates; `n/m` appended when seeds are missing.
+fn cell(plan: &Plan, runs: &[RunResult], dataset: &str, labels: usize, algorithm: &str, what: Score) -> String {
+    let env = &plan.datasets.iter().find(|d| d.name == dataset).expect("planned").env;
+    let xs: Vec<f64> = runs
+        .iter()
+        .filter(|r| r.dataset == dataset && r.labels == labels && r.algorithm == algorithm)
+        .map(|r| match (scores_success(env), what) {
+            (true, Score::Final) => 100.0 * r.final_success,
+            (true, Score::Best) => 100.0 * r.best_success,
+            (false, Score::Final) | (_, Score::FinalReturn) => r.final_return,
+            (false, Score::Best) => r.best_return,
+        })
+        .collect();
+    if xs.is_empty() {
+        return "–".into();
+    }
+    let (m, s) = mean_std(&xs);
+    let mut c = format!("{m:.1} ± {s:.1}");
+    if xs.len() < plan.seeds.len() {
+        let _ = write!(c, " ({}/{})", xs.len(), plan.seeds.len());
+    }
+    c
+}
+
+/// Which number a table shows.
+#[derive(Debug, Clone, Copy)]
+enum Score {
+    /// Success (Meta-World) or return (DMControl) at the last evaluation.
+    Final,
+    /// The best evaluation.
+    Best,
+    /// The return at the last evaluation, for every environment.
+    FinalReturn,
+}
+
+fn table(plan: &Plan, runs: &[RunResult], what: Score) -> String {
+    let mut s = String::from("| Dataset |");
+    let mut rule = String::from("|---|");
+    for l in &plan.labels {
+        for a in &plan.algorithms {
+            let _ = write!(s, " {} ({l}) |", a.display());
+            rule.push_str("---|");
+        }
+    }
+    s.push('\n');
+    s.push_str(&rule);
+    s.push('\n');
+    for d in &plan.datasets {
+        let unit = if scores_success(&d.env) || matches!(what, Score::FinalReturn) { "" } else { " (return)" };
+        let _ = write!(s, "| {}{unit} |", d.name);
+        for &l in &plan.labels {
+            for a in &plan.algorithms {
+                let _ = write!(s, " {} |", cell(plan, runs, &d.name, l, a.name(), what));
+            }
+        }
+        s.push('\n');
+    }
+    s
+}
+
+/// `results.md`.
+pub fn markdown(plan: &Plan, runs: &[RunResult]) -> String {
+    let mut s = format!("# {}\n\n", plan.name.as_deref().unwrap_or("Experiment results"));
+    let planned = plan.run_jobs().len();
+    let _ = writeln!(
+        s,
+        "{} of {planned} runs finished. {} gradient steps per run, evaluated every {} steps on {} episodes; reward models trained {} epochs on labels from the `{}` teacher (segments of {}).\n",
+        runs.len(),
+        plan.steps,
+        plan.eval_every,
+        plan.eval_episodes,
+        plan.reward_epochs,
+        plan.teacher,
+        plan.segment_len
+    );
+    let _ = writeln!(s, "Cells: mean ± standard deviation (population, ddof 0) over seeds {:?} of the success rate in % (Meta-World) or the return (DMControl); columns are algorithm (label count).\n", plan.seeds);
+    s.push_str("## Final evaluation (after the last step)\n\n");
+    s.push_str(&table(plan, runs, Score::Final));
+    s.push_str("\n## Best evaluation during training\n\n");
+    s.push_str(&table(plan, runs, Score::Best));
+    s.push_str("\n## Mean return at the final evaluation\n\n");
+    s.push_str(&table(plan, runs, Score::FinalReturn));
+    s
+}
