@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Idempotent set-up for building and testing pbrl on a fresh Debian machine:
-#   * Debian packages the Rust crates link (libhdf5-dev for hdf5-metno, pkg-config);
+#   * Debian packages the Rust crates link (libhdf5-dev for hdf5-metno, pkg-config) and the plots use (fonts-dejavu-core);
 #   * the Python venv tools/.venv with the pinned tools/requirements.txt
 #     (PBRL_VENV points elsewhere; FIXTURES=1 also installs what regenerating fixtures needs);
 #   * libtorch from the PyPI torch wheel in tools/.venv-libtorch (for pbrl-learn / pbrl);
@@ -12,7 +12,7 @@ cd "$(dirname "$0")/.."
 log() { printf '[setup] %s\n' "$*" >&2; }
 
 missing=()
-for pkg in libhdf5-dev pkg-config; do
+for pkg in libhdf5-dev pkg-config fonts-dejavu-core; do
   dpkg -s "$pkg" >/dev/null 2>&1 || missing+=("$pkg")
 done
 if ((${#missing[@]})); then

@@ -383,3 +383,129 @@ fn evaluation_during_training_is_logged() {
         assert!((0.0..=1.0).contains(&s) && v["eval_return"].as_f64().unwrap() > 0.0, "{v}");
     }
 }
+
+const TINY_PLAN: &str = r#"
+name = "tiny"
+labels = [40]
+algorithms = ["iql", "pvo"]
+seeds = [0, 1]
+steps = 200
+eval_every = 100
+eval_episodes = 1
+reward_epochs = 3
+parallel = 2
+reward_args = ["--hidden", "32,32"]
+train_args = ["--hidden", "32,32"]
+
+[[dataset]]
+name = "drawer-open"
+env = "metaworld:drawer-open-v3"
+collect = { recipe = "medium-expert", episodes = 6, seed = 0 }
+"#;
+
+/// results.csv without the columns that depend on the clock or on how the run was scheduled.
+fn stable_csv(dir: &Path) -> Vec<Vec<String>> {
+    let text = std::fs::read_to_string(dir.join("results.csv")).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let skip: Vec<usize> = header.iter().enumerate().filter(|(_, h)| ["wall_seconds", "resumed"].contains(h)).map(|(i, _)| i).collect();
+    lines.map(|l| l.split(',').enumerate().filter(|(i, _)| !skip.contains(i)).map(|(_, v)| v.to_string()).collect()).collect()
+}
+
+#[test]
+fn experiment_runs_a_tiny_plan_resumes_after_a_kill_and_reports_mean_and_std() {
+    use std::os::unix::process::CommandExt;
+    let dir = tempfile::tempdir().unwrap();
+    let plan = dir.path().join("tiny.toml");
+    std::fs::write(&plan, TINY_PLAN).unwrap();
+
+    // Uninterrupted.
+    let clean = dir.path().join("clean");
+    ok("pbrl", &[&"experiment", &plan, &"-o", &clean, &"-q"]);
+
+    // Interrupted: SIGKILL to the whole process group once the first run has finished.
+    let out = dir.path().join("out");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_pbrl")).current_dir(root()).arg("experiment").arg(&plan).arg("-o").arg(&out).arg("-q").process_group(0).spawn().unwrap();
+    let runs = out.join("runs");
+    let finished = |runs: &Path| std::fs::read_dir(runs).map(|d| d.flatten().filter(|e| e.path().join("result.json").exists()).map(|e| e.file_name()).collect::<Vec<_>>()).unwrap_or_default();
+    let t0 = std::time::Instant::now();
+    while finished(&runs).is_empty() {
+        assert!(t0.elapsed().as_secs() < 300, "no run finished");
+        if let Some(s) = child.try_wait().unwrap() {
+            panic!("experiment ended before it could be killed: {s}");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    unsafe { libc_kill(-(child.id() as i32), 9) };
+    let _ = child.wait();
+    let done_before = finished(&runs);
+    let stamp = |name: &std::ffi::OsStr| std::fs::metadata(runs.join(name).join("result.json")).unwrap().modified().unwrap();
+    let stamps: Vec<_> = done_before.iter().map(|n| stamp(n)).collect();
+    assert!(done_before.len() < 4, "killed too late to test resuming");
+
+    let o = ok("pbrl", &[&"experiment", &plan, &"-o", &out]);
+    let log = String::from_utf8_lossy(&o.stderr);
+    assert!(log.contains("skip    dataset drawer-open"), "{log}");
+    for n in &done_before {
+        assert!(log.lines().any(|l| l.starts_with("skip") && l.ends_with(n.to_str().unwrap())), "finished run {n:?} redone:\n{log}");
+    }
+    assert_eq!(done_before.iter().map(|n| stamp(n)).collect::<Vec<_>>(), stamps, "finished runs untouched");
+    assert_eq!(log.lines().filter(|l| l.starts_with("done") && l.contains("train")).count(), 4 - done_before.len(), "{log}");
+    assert_eq!(stable_csv(&out), stable_csv(&clean), "an interrupted and resumed grid gives the uninterrupted grid's results");
+
+    // results.csv: one row per run; results.md: mean ± std (ddof 0) of its columns.
+    let rows = stable_csv(&out);
+    assert_eq!(rows.len(), 4);
+    let text = std::fs::read_to_string(out.join("results.csv")).unwrap();
+    let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let all: Vec<Vec<&str>> = text.lines().skip(1).map(|l| l.split(',').collect()).collect();
+    let md = std::fs::read_to_string(out.join("results.md")).unwrap();
+    for (column, scale, section) in [("final_success", 100.0, "## Final evaluation"), ("best_success", 100.0, "## Best evaluation"), ("final_return", 1.0, "## Mean return")] {
+        let mut cells = Vec::new();
+        for alg in ["iql", "pvo"] {
+            let xs: Vec<f64> = all.iter().filter(|r| r[col("algorithm")] == alg).map(|r| scale * r[col(column)].parse::<f64>().unwrap()).collect();
+            assert_eq!(xs.len(), 2);
+            let m = (xs[0] + xs[1]) / 2.0;
+            let s = ((xs[0] - m).powi(2) / 2.0 + (xs[1] - m).powi(2) / 2.0).sqrt();
+            cells.push(format!("{m:.1} ± {s:.1}"));
+        }
+        let table = md.split(section).nth(1).unwrap_or_else(|| panic!("{section} missing:\n{md}"));
+        let row = table.lines().find(|l| l.starts_with("| drawer-open")).unwrap();
+        assert_eq!(row, format!("| drawer-open | {} | {} |", cells[0], cells[1]), "{column}");
+    }
+    // A real PNG of the learning curves.
+    let png = std::fs::read(out.join("plots/drawer-open.png")).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    assert_eq!((u32::from_be_bytes(png[16..20].try_into().unwrap()), u32::from_be_bytes(png[20..24].try_into().unwrap())), (960, 540));
+    // Each result.json's curve is what the run's metrics.jsonl logged.
+    let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(runs.join("drawer-open-L40-pvo-s1/result.json")).unwrap()).unwrap();
+    let evals: Vec<serde_json::Value> = std::fs::read_to_string(runs.join("drawer-open-L40-pvo-s1/metrics.jsonl")).unwrap().lines().map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()).filter(|v| v.get("eval_return").is_some()).collect();
+    assert_eq!(evals.iter().map(|v| v["step"].as_u64().unwrap()).collect::<Vec<_>>(), vec![100, 200]);
+    assert_eq!(r["final_return"], evals[1]["eval_return"]);
+}
+
+#[test]
+fn experiment_rejects_bad_plans_in_one_line() {
+    let dir = tempfile::tempdir().unwrap();
+    for (plan, expect) in [
+        (TINY_PLAN.replace("steps = 200", "steps = 250"), "must be a multiple of eval_every"),
+        (TINY_PLAN.replace("parallel = 2", "paralel = 2"), "unknown field `paralel`"),
+        (TINY_PLAN.replace("\"iql\", \"pvo\"", "\"iql\", \"sac\""), "unknown variant `sac`"),
+        (TINY_PLAN.replace("collect = { recipe = \"medium-expert\", episodes = 6, seed = 0 }", "store = \"nowhere\""), "does not exist"),
+    ] {
+        let p = dir.path().join("p.toml");
+        std::fs::write(&p, plan).unwrap();
+        let out = dir.path().join("out");
+        let o = run("pbrl", &[&"experiment", &p, &"-o", &out, &"-q"]);
+        let msg = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{msg}");
+        assert!(msg.contains(expect) && msg.trim().lines().count() == 1, "{expect}: {msg}");
+        assert!(!out.exists(), "a rejected plan leaves no output behind");
+    }
+}
+
+extern "C" {
+    #[link_name = "kill"]
+    fn libc_kill(pid: i32, sig: i32) -> i32;
+}

@@ -109,6 +109,12 @@ pub struct Executed {
 /// Runs `plan` into `layout`: datasets one after the other, then reward models and
 /// training runs, each `plan.parallel` at a time. `log` gets one line per job.
 pub fn execute(plan: &Plan, layout: &Layout, tools: &Tools, log: &(dyn Fn(&str) + Sync)) -> Result<Executed> {
+    for (i, d) in plan.datasets.iter().enumerate() {
+        let store = layout.store(plan, i);
+        if d.collect.is_none() && !store.exists() {
+            return Err(Error::Plan(format!("dataset '{}': store {} does not exist", d.name, store.display())));
+        }
+    }
     for sub in ["datasets", "prefs", "reward", "runs"] {
         let p = layout.root.join(sub);
         std::fs::create_dir_all(&p).map_err(|e| Error::Io(p, e))?;
@@ -120,13 +126,12 @@ pub fn execute(plan: &Plan, layout: &Layout, tools: &Tools, log: &(dyn Fn(&str) 
     // Datasets: a collection uses the cores itself (--workers).
     for (i, d) in plan.datasets.iter().enumerate() {
         let store = layout.store(plan, i);
-        match &d.collect {
-            _ if store.exists() => {
+        match (&d.collect, store.exists()) {
+            (_, true) | (None, false) => {
                 skipped.fetch_add(1, Ordering::Relaxed);
                 log(&format!("skip    dataset {} ({} exists)", d.name, store.display()));
             }
-            None => return Err(Error::Plan(format!("dataset '{}': store {} does not exist", d.name, store.display()))),
-            Some(c) => {
+            (Some(c), false) => {
                 log(&format!("collect dataset {} ({} on {})", d.name, c.recipe, d.env));
                 let t = Instant::now();
                 let mut cmd = Command::new(&tools.pbrl_data);
