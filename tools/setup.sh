@@ -2,7 +2,8 @@
 # Idempotent set-up for building and testing pbrl on a fresh Debian machine:
 #   * Debian packages the Rust crates link (libhdf5-dev for hdf5-metno, pkg-config) and the plots use (fonts-dejavu-core);
 #   * the Python venv tools/.venv with the pinned tools/requirements.txt
-#     (PBRL_VENV points elsewhere; FIXTURES=1 also installs what regenerating fixtures needs);
+#     (PBRL_VENV points elsewhere; FIXTURES=1 also installs what regenerating fixtures needs,
+#     BENCH=1 the full PyTorch of the benchmark baseline into tools/.venv-torch);
 #   * libtorch from the PyPI torch wheel in tools/.venv-libtorch (for pbrl-learn / pbrl);
 #   * the release build of the workspace.
 # Re-running it does only what is missing.
@@ -39,6 +40,10 @@ install_reqs tools/.venv-libtorch tools/requirements-libtorch.txt --no-deps
 if [ "${FIXTURES:-0}" = 1 ]; then
   install_reqs "$venv" tools/requirements-fixtures.txt
   install_reqs tools/.venv-np1 tools/requirements-np1.txt
+fi
+if [ "${BENCH:-0}" = 1 ]; then
+  # full PyTorch, the baseline of tools/bench_pvo.sh (4.7 GB with its CUDA libraries)
+  install_reqs tools/.venv-torch tools/requirements-torch.txt --no-deps
 fi
 
 if ! command -v cargo >/dev/null; then

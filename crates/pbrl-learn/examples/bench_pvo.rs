@@ -57,5 +57,7 @@ fn main() {
     let flops = 2.0 * bt * q + 3.0 * bt * v + bp * v + 2.0 * 3.0 * bp * q + bt * v + 3.0 * bt * pi;
     println!("PVO step (batch {b} + {p} pairs x 2 x {l}, hidden {h:?}, {threads} threads): {:.2} ms = {:.1} steps/s", step_s * 1e3, 1.0 / step_s);
     println!("matmul work per step {:.2} GFLOP; fp32 matmul throughput {gflops:.0} GFLOPS -> floor {:.2} ms", flops / 1e9, flops / gflops / 1e6);
-    println!("fraction of the FLOP bound: {:.0} %", 100.0 * flops / gflops / step_s / 1e9);
+    let fraction = flops / gflops / step_s / 1e9;
+    println!("fraction of the FLOP bound: {:.0} %", 100.0 * fraction);
+    println!("{{\"steps_per_second\": {}, \"ms_per_step\": {}, \"matmul_gflops\": {gflops}, \"flop_bound_fraction\": {fraction}, \"threads\": {threads}}}", 1.0 / step_s, step_s * 1e3);
 }
