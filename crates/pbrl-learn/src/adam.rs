@@ -7,6 +7,10 @@
 use tch::{nn, Tensor};
 
 /// Adam's hyperparameters (PyTorch defaults) and state for one variable store.
+///
+/// The store's trainable variables are moved into one flat buffer (each variable becomes a
+/// view of it), so that a step is a handful of element-wise operations over all parameters
+/// at once instead of several per tensor: the gradients are gathered by one `cat`.
 pub struct Adam {
     /// Learning rate.
     pub lr: f64,
@@ -15,8 +19,12 @@ pub struct Adam {
     eps: f64,
     /// Steps taken.
     pub t: i64,
-    /// Variables in a fixed (name) order with their first and second moments.
-    vars: Vec<(String, Tensor, Tensor, Tensor)>,
+    /// Variables in a fixed (name) order with their offsets into the flat buffers.
+    vars: Vec<(String, Tensor, i64)>,
+    /// All parameters, first and second moments, flat.
+    flat: Tensor,
+    m: Tensor,
+    v: Tensor,
 }
 
 impl Adam {
@@ -29,21 +37,34 @@ impl Adam {
     pub fn with_eps(vs: &nn::VarStore, lr: f64, eps: f64) -> Adam {
         let mut named: Vec<(String, Tensor)> = vs.variables().into_iter().filter(|(_, t)| t.requires_grad()).collect();
         named.sort_by(|a, b| a.0.cmp(&b.0));
-        let vars = named.into_iter().map(|(n, p)| {
-            let (m, v) = (p.zeros_like(), p.zeros_like());
-            (n, p, m, v)
-        }).collect();
-        Adam { lr, beta1: 0.9, beta2: 0.999, eps, t: 0, vars }
+        let total: i64 = named.iter().map(|(_, p)| p.numel() as i64).sum();
+        let opts = named.first().map(|(_, p)| (p.kind(), p.device())).unwrap_or((tch::Kind::Float, vs.device()));
+        let flat = Tensor::zeros([total], opts);
+        let mut vars = Vec::with_capacity(named.len());
+        let mut off = 0i64;
+        tch::no_grad(|| {
+            for (n, mut p) in named {
+                let k = p.numel() as i64;
+                let view = flat.narrow(0, off, k).view(p.size().as_slice());
+                view.shallow_clone().copy_(&p);
+                // Every handle of the variable (the store's, the modules') now reads the view.
+                p.set_data(&view);
+                vars.push((n, p, off));
+                off += k;
+            }
+        });
+        let (m, v) = (flat.zeros_like(), flat.zeros_like());
+        Adam { lr, beta1: 0.9, beta2: 0.999, eps, t: 0, vars, flat, m, v }
     }
 
     /// Clears the gradients.
     pub fn zero_grad(&mut self) {
-        for (_, p, _, _) in &mut self.vars {
+        for (_, p, _) in &mut self.vars {
             p.zero_grad();
         }
     }
 
-    /// One update from the current gradients.
+    /// One update from the current gradients (a variable without one counts as gradient 0).
     pub fn step(&mut self) {
         self.t += 1;
         let (b1, b2) = (self.beta1, self.beta2);
@@ -51,29 +72,32 @@ impl Adam {
         let bc2 = 1.0 - b2.powi(self.t as i32);
         let (lr, eps) = (self.lr, self.eps);
         tch::no_grad(|| {
-            for (_, p, m, v) in &mut self.vars {
+            let grads: Vec<Tensor> = self.vars.iter().map(|(_, p, _)| {
                 let g = p.grad();
-                if !g.defined() {
-                    continue;
-                }
-                // In place, like libtorch's own Adam: m ← lerp(m, g, 1 − β₁),
-                // v ← β₂v + (1 − β₂)g², p ← p − (lr/bc₁) · m / (√(v/bc₂) + ε).
-                let _ = m.lerp_(&g, 1.0 - b1);
-                let _ = v.g_mul_scalar_(b2);
-                let _ = v.addcmul_(&g, &(&g * (1.0 - b2)));
-                let mut denom = &*v / bc2;
-                let _ = denom.sqrt_();
-                let _ = denom.g_add_scalar_(eps);
-                let _ = p.addcdiv_(&(&*m * (-lr / bc1)), &denom);
-            }
+                if g.defined() { g.reshape([-1]) } else { p.zeros_like().reshape([-1]) }
+            }).collect();
+            let g = Tensor::cat(&grads, 0);
+            // In place, like libtorch's own Adam: m ← lerp(m, g, 1 − β₁),
+            // v ← β₂v + (1 − β₂)g², p ← p − (lr/bc₁) · m / (√(v/bc₂) + ε).
+            let _ = self.m.lerp_(&g, 1.0 - b1);
+            let _ = self.v.g_mul_scalar_(b2);
+            let _ = self.v.addcmul_(&g, &(&g * (1.0 - b2)));
+            let mut denom = &self.v / bc2;
+            let _ = denom.sqrt_();
+            let _ = denom.g_add_scalar_(eps);
+            let _ = self.flat.addcdiv_(&(&self.m * (-lr / bc1)), &denom);
         });
+    }
+
+    fn moment_view(&self, moment: &Tensor, p: &Tensor, off: i64) -> Tensor {
+        moment.narrow(0, off, p.numel() as i64).view(p.size().as_slice())
     }
 
     /// `(name, tensor)` of the moments, for a checkpoint: `{prefix}.m.{name}`, `{prefix}.v.{name}`.
     pub fn state(&self, prefix: &str) -> Vec<(String, Tensor)> {
         self.vars
             .iter()
-            .flat_map(|(n, _, m, v)| [(format!("{prefix}.m.{n}"), m.shallow_clone()), (format!("{prefix}.v.{n}"), v.shallow_clone())])
+            .flat_map(|(n, p, off)| [(format!("{prefix}.m.{n}"), self.moment_view(&self.m, p, *off)), (format!("{prefix}.v.{n}"), self.moment_view(&self.v, p, *off))])
             .collect()
     }
 
@@ -81,8 +105,9 @@ impl Adam {
     pub fn load_state(&mut self, prefix: &str, t: i64, tensors: &std::collections::HashMap<String, Tensor>) -> Result<(), String> {
         self.t = t;
         tch::no_grad(|| {
-            for (n, _, m, v) in &mut self.vars {
-                for (kind, dst) in [("m", &mut *m), ("v", &mut *v)] {
+            for (n, p, off) in &self.vars {
+                for (kind, moment) in [("m", &self.m), ("v", &self.v)] {
+                    let mut dst = self.moment_view(moment, p, *off);
                     let key = format!("{prefix}.{kind}.{n}");
                     let src = tensors.get(&key).ok_or_else(|| format!("checkpoint lacks '{key}'"))?;
                     if src.size() != dst.size() {
