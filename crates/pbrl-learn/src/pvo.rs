@@ -13,7 +13,7 @@
 //! This file holds the networks, the three losses and one training step; the run loop lives
 //! in [`crate::run`]. r̂ is the reward ensemble's mean, min-max scaled over the dataset to
 //! [0, 1] (LiRE's IQL does the same, so PVO and IQL see the same rewards).
-use crate::nets::mlp;
+use crate::nets::{mlp, TwinMlp};
 use crate::adam::Adam;
 use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
@@ -161,7 +161,7 @@ impl GaussianPolicy {
 pub struct Pvo {
     /// Configuration.
     pub cfg: PvoConfig,
-    /// Twin Q (`q1`, `q2`).
+    /// Twin Q, both members in each tensor (`w{i}` `[2, in, out]`, `b{i}` `[2, 1, out]`).
     pub q_vs: nn::VarStore,
     /// Target twin Q.
     pub q_target_vs: nn::VarStore,
@@ -169,8 +169,8 @@ pub struct Pvo {
     pub v_vs: nn::VarStore,
     /// π.
     pub pi_vs: nn::VarStore,
-    q: [nn::Sequential; 2],
-    q_target: [nn::Sequential; 2],
+    q: TwinMlp,
+    q_target: TwinMlp,
     v: nn::Sequential,
     /// The policy.
     pub pi: GaussianPolicy,
@@ -201,10 +201,6 @@ pub struct StepMetrics {
     pub weight_capped: f64,
 }
 
-fn twin(p: &nn::Path, dims: &[i64]) -> [nn::Sequential; 2] {
-    [mlp(&(p / "q1"), dims), mlp(&(p / "q2"), dims)]
-}
-
 impl Pvo {
     /// Fresh networks (seeded through `tch::manual_seed` by the caller).
     pub fn new(obs_dim: usize, action_dim: usize, cfg: PvoConfig, device: Device) -> tch::Result<Self> {
@@ -216,9 +212,9 @@ impl Pvo {
         vd.extend(&cfg.hidden);
         vd.push(1);
         let q_vs = nn::VarStore::new(device);
-        let q = twin(&q_vs.root(), &qd);
+        let q = TwinMlp::new(&q_vs.root(), &qd);
         let mut q_target_vs = nn::VarStore::new(device);
-        let q_target = twin(&q_target_vs.root(), &qd);
+        let q_target = TwinMlp::new(&q_target_vs.root(), &qd);
         q_target_vs.copy(&q_vs)?;
         q_target_vs.freeze();
         let v_vs = nn::VarStore::new(device);
@@ -239,7 +235,8 @@ impl Pvo {
     fn target_q(&self, obs: &Tensor, action: &Tensor) -> Tensor {
         tch::no_grad(|| {
             let x = Self::q_in(obs, action);
-            self.q_target[0].forward(&x).minimum(&self.q_target[1].forward(&x)).squeeze_dim(-1)
+            let q = self.q_target.forward(&x);
+            q.get(0).minimum(&q.get(1))
         })
     }
 
@@ -265,15 +262,15 @@ impl Pvo {
             QLoss::Pvo => {
                 let v_next = tch::no_grad(|| self.value(&p.next_obs));
                 let x = Self::q_in(&p.obs, &p.action);
-                let q1 = self.q[0].forward(&x).squeeze_dim(-1);
-                let q2 = self.q[1].forward(&x).squeeze_dim(-1);
-                value_alignment_loss(&q1, &v_next, &p.not_done, &p.reward_hat, cfg.gamma)
-                    + value_alignment_loss(&q2, &v_next, &p.not_done, &p.reward_hat, cfg.gamma)
+                let q = self.q.forward(&x);
+                value_alignment_loss(&q.get(0), &v_next, &p.not_done, &p.reward_hat, cfg.gamma)
+                    + value_alignment_loss(&q.get(1), &v_next, &p.not_done, &p.reward_hat, cfg.gamma)
             }
             QLoss::Iql => {
                 let target = tch::no_grad(|| &t.reward_hat + self.value(&t.next_obs) * &t.not_done * cfg.gamma);
                 let x = Self::q_in(&t.obs, &t.action);
-                crate::iql::td_loss(&self.q[0].forward(&x).squeeze_dim(-1), &target) + crate::iql::td_loss(&self.q[1].forward(&x).squeeze_dim(-1), &target)
+                let q = self.q.forward(&x);
+                crate::iql::td_loss(&q.get(0), &target) + crate::iql::td_loss(&q.get(1), &target)
             }
         };
         self.q_opt.zero_grad();

@@ -7,6 +7,31 @@ use tch::{Device, Tensor};
 mod common;
 use common::tensor;
 
+/// The reference's two Q networks (`q1.l{i}.weight` `[out, in]`, `q1.l{i}.bias`, `q2.…`)
+/// in the twin layout of `TwinMlp` (`w{i}` `[2, in, out]`, `b{i}` `[2, 1, out]`).
+fn twin(values: &serde_json::Value) -> serde_json::Value {
+    let mut out = serde_json::Map::new();
+    for i in 0.. {
+        let key = |k: usize, what: &str| format!("q{k}.l{i}.{what}");
+        if values.get(key(1, "weight")).is_none() {
+            break;
+        }
+        let w = |k| tensor(&values[key(k, "weight")]).tr();
+        let b = |k| tensor(&values[key(k, "bias")]).unsqueeze(0);
+        for (name, t) in [(format!("w{i}"), Tensor::stack(&[w(1), w(2)], 0)), (format!("b{i}"), Tensor::stack(&[b(1), b(2)], 0))] {
+            let shape = t.size();
+            let flat: Vec<f32> = Vec::try_from(t.contiguous().view([-1])).unwrap();
+            let nested = |flat: &[f32]| -> serde_json::Value {
+                // [2, r, c] as nested arrays
+                let (r, c) = (shape[1] as usize, shape[2] as usize);
+                (0..2).map(|k| (0..r).map(|j| flat[(k * r + j) * c..(k * r + j + 1) * c].to_vec()).collect::<Vec<_>>()).collect::<Vec<_>>().into()
+            };
+            out.insert(name, nested(&flat));
+        }
+    }
+    out.into()
+}
+
 fn set(vs: &tch::nn::VarStore, values: &serde_json::Value) {
     tch::no_grad(|| {
         for (name, v) in vs.variables() {
@@ -34,8 +59,8 @@ fn one_step_matches_the_numpy_reference() {
     let hidden: Vec<i64> = f["hidden"].as_array().unwrap().iter().map(|x| x.as_i64().unwrap()).collect();
     let cfg = PvoConfig { gamma: g("gamma"), expectile: g("expectile"), beta: g("beta"), lr: g("lr"), target_tau: g("target_tau"), hidden, batch: b as usize, pairs: p as usize, segment_len: l as u32, adam_eps: g("adam_eps"), ..Default::default() };
     let mut agent = Pvo::new(od as usize, ad as usize, cfg, Device::Cpu).unwrap();
-    set(&agent.q_vs, &f["init"]["q"]);
-    set(&agent.q_target_vs, &f["init"]["q"]);
+    set(&agent.q_vs, &twin(&f["init"]["q"]));
+    set(&agent.q_target_vs, &twin(&f["init"]["q"]));
     set(&agent.v_vs, &f["init"]["v"]);
     set(&agent.pi_vs, &f["init"]["pi"]);
     let t = TransitionBatch { obs: tensor(&f["batch_obs"]).view([b, od]), action: tensor(&f["batch_action"]).view([b, ad]), next_obs: Tensor::zeros([b, od], (tch::Kind::Float, Device::Cpu)), reward_hat: Tensor::zeros([b], (tch::Kind::Float, Device::Cpu)), not_done: Tensor::ones([b], (tch::Kind::Float, Device::Cpu)) };
@@ -51,8 +76,8 @@ fn one_step_matches_the_numpy_reference() {
         let want = f["losses"][key].as_f64().unwrap();
         assert!((got - want).abs() <= 1e-5 * want.abs().max(1.0), "{key} loss {got} vs {want}");
     }
-    check(&agent.q_vs, &f["after"]["q"], "Q");
-    check(&agent.q_target_vs, &f["after"]["q_target"], "target Q");
+    check(&agent.q_vs, &twin(&f["after"]["q"]), "Q");
+    check(&agent.q_target_vs, &twin(&f["after"]["q_target"]), "target Q");
     check(&agent.v_vs, &f["after"]["v"], "V");
     check(&agent.pi_vs, &f["after"]["pi"], "pi");
 }
