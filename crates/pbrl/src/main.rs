@@ -34,6 +34,7 @@ enum Command {
 
 /// Flags of `pbrl experiment`.
 #[derive(Args)]
+#[command(after_long_help = PLAN_HELP)]
 struct ExperimentArgs {
     /// The plan (TOML; see experiments/ for examples). Relative store paths are relative to it.
     plan: PathBuf,
@@ -48,6 +49,28 @@ struct ExperimentArgs {
     #[arg(long)]
     json: bool,
 }
+
+const PLAN_HELP: &str = r#"A plan (every key but the [[dataset]] tables, labels, algorithms and seeds has a default):
+
+  name = "Meta-World medium-expert"
+  labels = [500, 1000]              # preference labels per reward model
+  algorithms = ["iql", "pvo"]
+  seeds = [0, 1, 2]                 # pairs, reward model, training and evaluation seeds
+  steps = 6000                      # gradient steps per run (default 250000)
+  eval_every = 2000                 # evaluations (and checkpoints); steps must be a multiple
+  eval_episodes = 10
+  reward_epochs = 100               # default 300
+  segment_len = 25
+  teacher = "oracle"                # pbrl-data pairs --teacher
+  parallel = 2                      # jobs at once (torch threads: 1 each, else 2)
+  train_args = ["--beta", "3"]      # extra flags for pbrl train iql|pvo (also reward_args, pairs_args)
+
+  [[dataset]]
+  name = "drawer-open"
+  env = "metaworld:drawer-open-v3"  # where runs are evaluated
+  collect = { recipe = "medium-expert", episodes = 600, seed = 0 }   # or: store = "path/to/store"
+
+Reward models are shared by the algorithms of the same dataset, label count and seed."#;
 
 fn experiment(a: ExperimentArgs, quiet: bool) -> Result<()> {
     use pbrl_experiment::{plan::{Layout, Plan}, runner};
@@ -151,7 +174,7 @@ enum Train {
     /// Reward-model ensemble by Bradley-Terry MLE on a preference set (paper Table 7).
     Reward(RewardArgs),
     /// PVO (paper §3.4): Q by the value alignment loss on unlabelled segment pairs, V by
-    /// expectile regression, π by AWR. Keeps the store in memory (streaming replay to come).
+    /// expectile regression, π by AWR; streaming replay capped by --memory, checkpoints, --resume.
     Pvo(PvoArgs),
     /// IQL, the paper's main baseline: the same networks, batches and hyperparameters as PVO
     /// with Q trained by the TD loss on r̂ instead of the value alignment loss.
