@@ -272,3 +272,59 @@ impl Layout {
         self.root.join("runs").join(Self::run_name(plan, j))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const PLAN: &str = r#"
+labels = [500, 1000]
+algorithms = ["iql", "pvo"]
+seeds = [0, 1, 2]
+steps = 4000
+eval_every = 2000
+[[dataset]]
+name = "a"
+env = "metaworld:drawer-open-v3"
+store = "stores/a"
+[[dataset]]
+name = "b"
+env = "dmc:walker-walk"
+collect = { recipe = "random" }
+"#;
+
+    #[test]
+    fn expands_the_grid_in_plan_order_and_resolves_stores_beside_the_plan() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("p.toml");
+        std::fs::write(&path, PLAN).unwrap();
+        let plan = Plan::load(&path).unwrap();
+        assert_eq!(plan.reward_jobs().len(), 2 * 2 * 3);
+        let runs = plan.run_jobs();
+        assert_eq!(runs.len(), 2 * 2 * 2 * 3);
+        let layout = Layout { root: dir.path().join("out") };
+        let names: Vec<String> = runs.iter().take(4).map(|j| Layout::run_name(&plan, j)).collect();
+        assert_eq!(names, ["a-L500-iql-s0", "a-L500-iql-s1", "a-L500-iql-s2", "a-L500-pvo-s0"]);
+        assert_eq!(layout.store(&plan, 0), dir.path().join("stores/a"));
+        assert_eq!(layout.store(&plan, 1), dir.path().join("out/datasets/b"));
+        assert_eq!(layout.reward(&plan, &runs[0].reward), dir.path().join("out/reward/a-L500-s0.safetensors"));
+        assert_eq!((plan.threads(), plan.eval_episodes, plan.reward_epochs, plan.teacher.as_str()), (2, 10, 300, "oracle"));
+    }
+
+    #[test]
+    fn rejects_inconsistent_plans() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("p.toml");
+        for (from, to, msg) in [
+            ("seeds = [0, 1, 2]", "seeds = [0, 1, 1]", "must not repeat"),
+            ("name = \"b\"", "name = \"a\"", "appears twice"),
+            ("name = \"b\"", "name = \"b/c\"", "must be letters"),
+            ("collect = { recipe = \"random\" }", "", "give a store or a collect recipe"),
+            ("labels = [500, 1000]", "labels = [0]", "at least 1"),
+        ] {
+            std::fs::write(&path, PLAN.replace(from, to)).unwrap();
+            let e = Plan::load(&path).unwrap_err().to_string();
+            assert!(e.contains(msg) && e.contains("p.toml"), "{msg}: {e}");
+        }
+    }
+}

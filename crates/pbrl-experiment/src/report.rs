@@ -116,3 +116,16 @@ pub fn markdown(plan: &Plan, runs: &[RunResult]) -> String {
     s.push_str(&table(plan, runs, Score::FinalReturn));
     s
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mean_std_is_numpys_default() {
+        // numpy: np.mean([0.3, 0.9, 0.6]) = 0.6, np.std(...) = 0.2449489742783178
+        let (m, s) = mean_std(&[0.3, 0.9, 0.6]);
+        assert!((m - 0.6).abs() < 1e-12 && (s - 0.2449489742783178).abs() < 1e-12, "{m} {s}");
+        assert_eq!(mean_std(&[5.0]), (5.0, 0.0));
+    }
+}

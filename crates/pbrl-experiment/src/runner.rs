@@ -126,23 +126,20 @@ pub fn execute(plan: &Plan, layout: &Layout, tools: &Tools, log: &(dyn Fn(&str) 
     // Datasets: a collection uses the cores itself (--workers).
     for (i, d) in plan.datasets.iter().enumerate() {
         let store = layout.store(plan, i);
-        match (&d.collect, store.exists()) {
-            (_, true) | (None, false) => {
-                skipped.fetch_add(1, Ordering::Relaxed);
-                log(&format!("skip    dataset {} ({} exists)", d.name, store.display()));
+        if store.exists() {
+            skipped.fetch_add(1, Ordering::Relaxed);
+            log(&format!("skip    dataset {} ({} exists)", d.name, store.display()));
+        } else if let Some(c) = &d.collect {
+            log(&format!("collect dataset {} ({} on {})", d.name, c.recipe, d.env));
+            let t = Instant::now();
+            let mut cmd = Command::new(&tools.pbrl_data);
+            cmd.args(["collect", "--env", &d.env, "--recipe", &c.recipe, "--seed", &c.seed.to_string(), "--workers", &plan.parallel.max(plan.threads()).to_string(), "-q", "-o"]).arg(&store);
+            if let Some(n) = c.episodes {
+                cmd.args(["--episodes", &n.to_string()]);
             }
-            (Some(c), false) => {
-                log(&format!("collect dataset {} ({} on {})", d.name, c.recipe, d.env));
-                let t = Instant::now();
-                let mut cmd = Command::new(&tools.pbrl_data);
-                cmd.args(["collect", "--env", &d.env, "--recipe", &c.recipe, "--seed", &c.seed.to_string(), "--workers", &plan.parallel.max(plan.threads()).to_string(), "-q", "-o"]).arg(&store);
-                if let Some(n) = c.episodes {
-                    cmd.args(["--episodes", &n.to_string()]);
-                }
-                run_child(&format!("collect {}", d.name), &mut cmd)?;
-                ran.fetch_add(1, Ordering::Relaxed);
-                log(&format!("done    dataset {} in {:.0} s", d.name, t.elapsed().as_secs_f64()));
-            }
+            run_child(&format!("collect {}", d.name), &mut cmd)?;
+            ran.fetch_add(1, Ordering::Relaxed);
+            log(&format!("done    dataset {} in {:.0} s", d.name, t.elapsed().as_secs_f64()));
         }
     }
 
