@@ -1,6 +1,7 @@
 //! Learning on libtorch through tch.
 //!
-//! * [`nets`]: the `mlp` helper shared by every network.
+//! * [`nets`]: the `mlp` helper shared by every network, and the twin Q as one network.
+//! * [`adam`]: Adam over one flat parameter buffer, its state checkpointable.
 //! * [`iql`]: the IQL baseline's TD loss (everything else shared with PVO).
 //! * [`pvo`]: PVO's networks, losses (Eqs. 5–7) and training step; [`run`]: the run loop.
 //! * [`reward`]: the reward-model ensemble of the paper's Table 7, trained by Bradley-Terry

@@ -1,7 +1,7 @@
 //! The PVO run loop: replay, batches, metrics, policy export.
 //!
 //! Replay is [`StreamingReplay`]: memory bounded by `--memory`, not by the store.
-//! Checkpoints and `--resume` are still to come.
+//! Atomic checkpoints (networks, targets, Adam moments, RNG, replay state) and `--resume`.
 use crate::pvo::{Pvo, PvoConfig, SegmentPairBatch, TransitionBatch};
 use crate::reward::{RewardEnsemble, OBS_STD_EPS};
 use crate::{Error, Result};
