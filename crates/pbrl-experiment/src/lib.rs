@@ -62,9 +62,12 @@ pub struct Report {
     pub plots: Vec<PathBuf>,
 }
 
-fn write_atomic(path: &Path, text: &str) -> Result<()> {
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, text).map_err(|e| Error::Io(tmp.clone(), e))?;
+/// Writes `bytes` under `PATH.tmp`, then renames it to `path`: never a half-written file.
+pub(crate) fn write_atomic(path: &Path, bytes: impl AsRef<[u8]>) -> Result<()> {
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = PathBuf::from(tmp);
+    std::fs::write(&tmp, bytes).map_err(|e| Error::Io(tmp.clone(), e))?;
     std::fs::rename(&tmp, path).map_err(|e| Error::Io(path.to_path_buf(), e))
 }
 

@@ -4,7 +4,7 @@
 //! exists": a dataset store, a preference set, a reward model, a run's `result.json`. A run
 //! killed mid-way has checkpoints and no `result.json`; it is continued with `--resume`.
 use crate::plan::{Layout, Plan, RewardJob, RunJob};
-use crate::{Error, Result};
+use crate::{write_atomic, Error, Result};
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
@@ -89,12 +89,6 @@ fn run_child(what: &str, cmd: &mut Command) -> Result<String> {
         return Err(Error::Run(format!("{what}: {last}")));
     }
     Ok(String::from_utf8_lossy(&o.stdout).into_owned())
-}
-
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let tmp = path.with_extension("json.tmp");
-    std::fs::write(&tmp, bytes).map_err(|e| Error::Io(tmp.clone(), e))?;
-    std::fs::rename(&tmp, path).map_err(|e| Error::Io(path.to_path_buf(), e))
 }
 
 /// What a call of [`execute`] did.
@@ -216,7 +210,7 @@ pub fn execute(plan: &Plan, layout: &Layout, tools: &Tools, log: &(dyn Fn(&str) 
             resumed,
             curve,
         };
-        write_atomic(&dir.join("result.json"), serde_json::to_string_pretty(&result).expect("serialisable").as_bytes())?;
+        write_atomic(&dir.join("result.json"), serde_json::to_string_pretty(&result).expect("serialisable"))?;
         ran.fetch_add(1, Ordering::Relaxed);
         log(&format!("done    {what}: final success {:.2}, best {:.2}, return {:.1} ({wall:.0} s)", result.final_success, result.best_success, result.final_return));
         Ok(())

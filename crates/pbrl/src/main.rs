@@ -181,6 +181,25 @@ enum Train {
     Iql(PvoArgs),
 }
 
+/// Where a training command computes: `--threads`, `--device`.
+#[derive(Args)]
+struct Compute {
+    /// Torch threads (1 when another process shares the cores).
+    #[arg(long, default_value_t = 2)]
+    threads: i32,
+    /// cpu, cuda or cuda:N.
+    #[arg(long, default_value = "cpu")]
+    device: String,
+}
+
+impl Compute {
+    /// Sets libtorch's thread count and parses the device.
+    fn apply(&self) -> Result<tch::Device> {
+        tch::set_num_threads(self.threads.max(1));
+        Ok(pbrl_learn::parse_device(&self.device)?)
+    }
+}
+
 /// Flags of `pbrl train pvo`.
 #[derive(Args)]
 struct PvoArgs {
@@ -232,12 +251,8 @@ struct PvoArgs {
     /// Seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Torch threads.
-    #[arg(long, default_value_t = 2)]
-    threads: i32,
-    /// cpu, cuda or cuda:N.
-    #[arg(long, default_value = "cpu")]
-    device: String,
+    #[command(flatten)]
+    compute: Compute,
     /// An atomic checkpoint (networks, targets, Adam state, RNG, replay) every this many steps.
     #[arg(long, default_value_t = 10_000)]
     checkpoint_every: usize,
@@ -271,8 +286,7 @@ fn train_pvo(a: PvoArgs, quiet: bool, q_loss: pbrl_learn::pvo::QLoss) -> Result<
     if a.steps == 0 || a.batch == 0 || a.pairs == 0 || a.segment_len == 0 {
         bail!("--steps, --batch, --pairs and --segment-len must be at least 1");
     }
-    tch::set_num_threads(a.threads.max(1));
-    let device = pbrl_learn::parse_device(&a.device)?;
+    let device = a.compute.apply()?;
     let reader = StoreReader::open(&a.store).with_context(|| format!("failed to open store '{}'", a.store.display()))?;
     let reward = RewardEnsemble::load(&a.reward, device).with_context(|| format!("failed to load reward model '{}'", a.reward.display()))?;
     let cfg = pbrl_learn::pvo::PvoConfig { q_loss, gamma: a.gamma, expectile: a.expectile, beta: a.beta, lr: a.lr, target_tau: 0.005, hidden: a.hidden.clone(), batch: a.batch, pairs: a.pairs, segment_len: a.segment_len, adam_eps: 1e-8 };
@@ -357,12 +371,8 @@ struct RewardArgs {
     /// Seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Torch threads (1 when another process shares the cores).
-    #[arg(long, default_value_t = 2)]
-    threads: i32,
-    /// cpu, cuda or cuda:N.
-    #[arg(long, default_value = "cpu")]
-    device: String,
+    #[command(flatten)]
+    compute: Compute,
     /// Overwrite OUTPUT if it exists.
     #[arg(long)]
     force: bool,
@@ -385,8 +395,7 @@ fn train_reward(a: RewardArgs, quiet: bool) -> Result<()> {
     if a.ensemble == 0 || a.hidden.iter().any(|&h| h <= 0) {
         bail!("--ensemble and every --hidden width must be at least 1");
     }
-    tch::set_num_threads(a.threads.max(1));
-    let device = pbrl_learn::parse_device(&a.device)?;
+    let device = a.compute.apply()?;
     let reader = StoreReader::open(&a.store).with_context(|| format!("failed to open store '{}'", a.store.display()))?;
     let (meta, rows) = reward::load_prefs(&reader, &a.prefs).with_context(|| format!("failed to read preference set '{}'", a.prefs.display()))?;
     let m = reader.manifest();
