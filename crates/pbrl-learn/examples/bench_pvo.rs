@@ -15,7 +15,7 @@ fn main() {
     let args: Vec<String> = std::env::args().collect();
     let steps: usize = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(300);
     let threads: i32 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(2);
-    tch::set_num_threads(threads);
+    pbrl_learn::configure_cpu(threads);
     tch::manual_seed(0);
     let (od, ad) = (39i64, 4i64);
     let cfg = PvoConfig::default();

@@ -48,6 +48,26 @@ pub enum Error {
 /// Result alias of this crate.
 pub type Result<T, E = Error> = std::result::Result<T, E>;
 
+/// Sets libtorch's intra-op thread count and keeps freed tensor memory mapped in the process.
+///
+/// A training step allocates and frees dozens of activation and gradient buffers of
+/// 0.1–2 MB. glibc serves blocks above its mmap threshold with fresh mappings and hands
+/// freed heap tops back to the kernel, so each PVO step page-faulted about 1400 times
+/// (`/usr/bin/time -v`: 677k minor faults for 420 steps, against 24k with the thresholds
+/// below) and ran 15–20 % slower. Blocks up to 32 MiB now come from the heap and up to
+/// 128 MiB of free heap top is kept; peak memory is unchanged (the same blocks are reused
+/// every step). No effect outside glibc.
+pub fn configure_cpu(threads: i32) {
+    tch::set_num_threads(threads.max(1));
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only changes allocator parameters; it is called before the training
+    // threads start and glibc serialises it against concurrent allocation anyway.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 128 << 20);
+    }
+}
+
 /// Parses `cpu`, `cuda` or `cuda:N`.
 pub fn parse_device(s: &str) -> Result<tch::Device> {
     match s {

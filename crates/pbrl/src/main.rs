@@ -138,7 +138,7 @@ fn eval(a: EvalArgs, _quiet: bool) -> Result<()> {
     if a.episodes == 0 {
         bail!("--episodes must be at least 1");
     }
-    tch::set_num_threads(a.threads.max(1));
+    pbrl_learn::configure_cpu(a.threads);
     let task = a.env.split_once(':').map(|(_, t)| t.to_string()).unwrap_or_default();
     let loc = pbrl_sim::bridge::BridgeLocation::find()?;
     let mut rng = pbrl_pairs::rng::Rng::new(a.seed ^ 0x5EED);
@@ -193,9 +193,10 @@ struct Compute {
 }
 
 impl Compute {
-    /// Sets libtorch's thread count and parses the device.
+    /// Sets libtorch's thread count (and the allocator, see `pbrl_learn::configure_cpu`)
+    /// and parses the device.
     fn apply(&self) -> Result<tch::Device> {
-        tch::set_num_threads(self.threads.max(1));
+        pbrl_learn::configure_cpu(self.threads);
         Ok(pbrl_learn::parse_device(&self.device)?)
     }
 }
