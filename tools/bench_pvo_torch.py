@@ -87,8 +87,12 @@ def step():
 
 for _ in range(20):
     step()
-t0 = time.perf_counter()
-for _ in range(STEPS):
-    step()
-dt = (time.perf_counter() - t0) / STEPS
+# Timed in chunks of 10 steps; the median chunk is the figure, as in the Rust bench.
+chunks = []
+for _ in range((STEPS + 9) // 10):
+    t0 = time.perf_counter()
+    for _ in range(10):
+        step()
+    chunks.append((time.perf_counter() - t0) / 10)
+dt = sorted(chunks)[len(chunks) // 2]
 print(json.dumps({"steps_per_second": 1 / dt, "ms_per_step": dt * 1e3, "threads": THREADS, "torch": torch.__version__}))

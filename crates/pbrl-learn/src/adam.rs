@@ -6,11 +6,55 @@
 //! `p ← p − lr · (m / (1−β₁ᵗ)) / (√(v / (1−β₂ᵗ)) + ε)`.
 use tch::{nn, Tensor};
 
+/// Variables of a store moved into one flat buffer: each variable becomes a view of it
+/// (every handle of the variable, the store's and the modules', reads the view), so that an
+/// update of all of them is one element-wise operation over the buffer.
+pub struct FlatVars {
+    /// Variables in name order with their offsets into `flat`.
+    vars: Vec<(String, Tensor, i64)>,
+    /// All of them, flat.
+    flat: Tensor,
+}
+
+impl FlatVars {
+    /// The variables of `vs` (only the trainable ones with `trainable_only`), sorted by name.
+    pub fn new(vs: &nn::VarStore, trainable_only: bool) -> FlatVars {
+        let mut named: Vec<(String, Tensor)> = vs.variables().into_iter().filter(|(_, t)| !trainable_only || t.requires_grad()).collect();
+        named.sort_by(|a, b| a.0.cmp(&b.0));
+        let total: i64 = named.iter().map(|(_, p)| p.numel() as i64).sum();
+        let opts = named.first().map(|(_, p)| (p.kind(), p.device())).unwrap_or((tch::Kind::Float, vs.device()));
+        let flat = Tensor::zeros([total], opts);
+        let mut vars = Vec::with_capacity(named.len());
+        let mut off = 0i64;
+        tch::no_grad(|| {
+            for (n, mut p) in named {
+                let k = p.numel() as i64;
+                let view = flat.narrow(0, off, k).view(p.size().as_slice());
+                view.shallow_clone().copy_(&p);
+                p.set_data(&view);
+                vars.push((n, p, off));
+                off += k;
+            }
+        });
+        FlatVars { vars, flat }
+    }
+
+    /// The flat buffer (a handle to the same storage).
+    pub fn flat(&self) -> &Tensor {
+        &self.flat
+    }
+
+    /// `(name, size)` of the variables in buffer order.
+    pub fn layout(&self) -> Vec<(&str, Vec<i64>)> {
+        self.vars.iter().map(|(n, p, _)| (n.as_str(), p.size())).collect()
+    }
+}
+
 /// Adam's hyperparameters (PyTorch defaults) and state for one variable store.
 ///
-/// The store's trainable variables are moved into one flat buffer (each variable becomes a
-/// view of it), so that a step is a handful of element-wise operations over all parameters
-/// at once instead of several per tensor: the gradients are gathered by one `cat`.
+/// The store's trainable variables live in one [`FlatVars`] buffer and the moments in two
+/// more of the same length, so that a step is a handful of element-wise operations over all
+/// parameters at once instead of several per tensor.
 pub struct Adam {
     /// Learning rate.
     pub lr: f64,
@@ -19,10 +63,7 @@ pub struct Adam {
     eps: f64,
     /// Steps taken.
     pub t: i64,
-    /// Variables in a fixed (name) order with their offsets into the flat buffers.
-    vars: Vec<(String, Tensor, i64)>,
-    /// All parameters, first and second moments, flat.
-    flat: Tensor,
+    params: FlatVars,
     m: Tensor,
     v: Tensor,
 }
@@ -35,48 +76,52 @@ impl Adam {
 
     /// Adam with a given ε.
     pub fn with_eps(vs: &nn::VarStore, lr: f64, eps: f64) -> Adam {
-        let mut named: Vec<(String, Tensor)> = vs.variables().into_iter().filter(|(_, t)| t.requires_grad()).collect();
-        named.sort_by(|a, b| a.0.cmp(&b.0));
-        let total: i64 = named.iter().map(|(_, p)| p.numel() as i64).sum();
-        let opts = named.first().map(|(_, p)| (p.kind(), p.device())).unwrap_or((tch::Kind::Float, vs.device()));
-        let flat = Tensor::zeros([total], opts);
-        let mut vars = Vec::with_capacity(named.len());
-        let mut off = 0i64;
-        tch::no_grad(|| {
-            for (n, mut p) in named {
-                let k = p.numel() as i64;
-                let view = flat.narrow(0, off, k).view(p.size().as_slice());
-                view.shallow_clone().copy_(&p);
-                // Every handle of the variable (the store's, the modules') now reads the view.
-                p.set_data(&view);
-                vars.push((n, p, off));
-                off += k;
-            }
-        });
-        let (m, v) = (flat.zeros_like(), flat.zeros_like());
-        Adam { lr, beta1: 0.9, beta2: 0.999, eps, t: 0, vars, flat, m, v }
+        let params = FlatVars::new(vs, true);
+        let (m, v) = (params.flat.zeros_like(), params.flat.zeros_like());
+        Adam { lr, beta1: 0.9, beta2: 0.999, eps, t: 0, params, m, v }
+    }
+
+    /// The parameters (the optimised variables, flat).
+    pub fn params(&self) -> &FlatVars {
+        &self.params
     }
 
     /// Clears the gradients.
     pub fn zero_grad(&mut self) {
-        for (_, p, _) in &mut self.vars {
+        for (_, p, _) in &mut self.params.vars {
             p.zero_grad();
         }
     }
 
-    /// One update from the current gradients (a variable without one counts as gradient 0).
+    /// One update from the gradients accumulated by `backward` (a variable without one
+    /// counts as gradient 0).
     pub fn step(&mut self) {
+        let grads: Vec<Tensor> = self.params.vars.iter().map(|(_, p, _)| p.grad()).collect();
+        self.update(grads);
+    }
+
+    /// The gradients of `loss` with respect to the parameters, then one update: the same as
+    /// `zero_grad`, `loss.backward()`, `step`, without writing (zeroing, accumulating) the
+    /// variables' `.grad`.
+    pub fn minimize(&mut self, loss: &Tensor) {
+        let params: Vec<&Tensor> = self.params.vars.iter().map(|(_, p, _)| p).collect();
+        let grads = Tensor::run_backward(&[loss], &params, false, false);
+        self.update(grads);
+    }
+
+    fn update(&mut self, grads: Vec<Tensor>) {
         self.t += 1;
         let (b1, b2) = (self.beta1, self.beta2);
         let bc1 = 1.0 - b1.powi(self.t as i32);
         let bc2 = 1.0 - b2.powi(self.t as i32);
         let (lr, eps) = (self.lr, self.eps);
         tch::no_grad(|| {
-            let grads: Vec<Tensor> = self.vars.iter().map(|(_, p, _)| {
-                let g = p.grad();
-                if g.defined() { g.reshape([-1]) } else { p.zeros_like().reshape([-1]) }
-            }).collect();
-            let g = Tensor::cat(&grads, 0);
+            let flat: Vec<Tensor> = grads
+                .iter()
+                .zip(&self.params.vars)
+                .map(|(g, (_, p, _))| if g.defined() { g.reshape([-1]) } else { p.zeros_like().reshape([-1]) })
+                .collect();
+            let g = Tensor::cat(&flat, 0);
             // In place, like libtorch's own Adam: m ← lerp(m, g, 1 − β₁),
             // v ← β₂v + (1 − β₂)g², p ← p − (lr/bc₁) · m / (√(v/bc₂) + ε).
             let _ = self.m.lerp_(&g, 1.0 - b1);
@@ -85,7 +130,7 @@ impl Adam {
             let mut denom = &self.v / bc2;
             let _ = denom.sqrt_();
             let _ = denom.g_add_scalar_(eps);
-            let _ = self.flat.addcdiv_(&(&self.m * (-lr / bc1)), &denom);
+            let _ = self.params.flat.addcdiv_(&(&self.m * (-lr / bc1)), &denom);
         });
     }
 
@@ -95,7 +140,8 @@ impl Adam {
 
     /// `(name, tensor)` of the moments, for a checkpoint: `{prefix}.m.{name}`, `{prefix}.v.{name}`.
     pub fn state(&self, prefix: &str) -> Vec<(String, Tensor)> {
-        self.vars
+        self.params
+            .vars
             .iter()
             .flat_map(|(n, p, off)| [(format!("{prefix}.m.{n}"), self.moment_view(&self.m, p, *off)), (format!("{prefix}.v.{n}"), self.moment_view(&self.v, p, *off))])
             .collect()
@@ -105,7 +151,7 @@ impl Adam {
     pub fn load_state(&mut self, prefix: &str, t: i64, tensors: &std::collections::HashMap<String, Tensor>) -> Result<(), String> {
         self.t = t;
         tch::no_grad(|| {
-            for (n, p, off) in &self.vars {
+            for (n, p, off) in &self.params.vars {
                 for (kind, moment) in [("m", &self.m), ("v", &self.v)] {
                     let mut dst = self.moment_view(moment, p, *off);
                     let key = format!("{prefix}.{kind}.{n}");

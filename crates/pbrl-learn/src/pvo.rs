@@ -14,7 +14,7 @@
 //! in [`crate::run`]. r̂ is the reward ensemble's mean, min-max scaled over the dataset to
 //! [0, 1] (LiRE's IQL does the same, so PVO and IQL see the same rewards).
 use crate::nets::{mlp, TwinMlp};
-use crate::adam::Adam;
+use crate::adam::{Adam, FlatVars};
 use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
 
@@ -165,6 +165,9 @@ pub struct Pvo {
     pub q_vs: nn::VarStore,
     /// Target twin Q.
     pub q_target_vs: nn::VarStore,
+    /// The target's variables, flat and in the same order as `q_opt`'s parameters, so that
+    /// the Polyak update is one `lerp_`.
+    q_target_flat: FlatVars,
     /// V.
     pub v_vs: nn::VarStore,
     /// π.
@@ -222,9 +225,11 @@ impl Pvo {
         let pi_vs = nn::VarStore::new(device);
         let pi = GaussianPolicy::new(&pi_vs.root(), od, ad, &cfg.hidden);
         let q_opt = Adam::with_eps(&q_vs, cfg.lr, cfg.adam_eps);
+        let q_target_flat = FlatVars::new(&q_target_vs, false);
+        assert_eq!(q_target_flat.layout(), q_opt.params().layout(), "target and online Q have the same variables");
         let v_opt = Adam::with_eps(&v_vs, cfg.lr, cfg.adam_eps);
         let pi_opt = Adam::with_eps(&pi_vs, cfg.lr, cfg.adam_eps);
-        Ok(Pvo { cfg, q_vs, q_target_vs, v_vs, pi_vs, q, q_target, v, pi, q_opt, v_opt, pi_opt })
+        Ok(Pvo { cfg, q_vs, q_target_vs, q_target_flat, v_vs, pi_vs, q, q_target, v, pi, q_opt, v_opt, pi_opt })
     }
 
     fn q_in(obs: &Tensor, action: &Tensor) -> Tensor {
@@ -252,37 +257,44 @@ impl Pvo {
         let q_t = self.target_q(&t.obs, &t.action);
         let v = self.value(&t.obs);
         let v_loss = expectile_loss(&(&q_t - &v), cfg.expectile);
-        self.v_opt.zero_grad();
-        v_loss.backward();
-        self.v_opt.step();
+        self.v_opt.minimize(&v_loss);
+
+        // The updated V, detached, wherever the Q and π losses need it: on the next states
+        // (of the pairs for PVO, of the transitions for IQL) and on the batch's states (the
+        // advantage), in one forward pass.
+        let next_obs = match cfg.q_loss {
+            QLoss::Pvo => p.next_obs.reshape([-1, *p.next_obs.size().last().expect("obs dimension")]),
+            QLoss::Iql => t.next_obs.shallow_clone(),
+        };
+        let n_next = next_obs.size()[0];
+        let (v_next, v_new) = tch::no_grad(|| {
+            let all = self.value(&Tensor::cat(&[&next_obs, &t.obs], 0));
+            (all.narrow(0, 0, n_next), all.narrow(0, n_next, t.obs.size()[0]))
+        });
 
         // Q: PVO's value alignment loss on the unlabelled pairs, or IQL's TD loss on the
-        // transitions; V on the next states detached in both.
+        // transitions.
         let q_loss = match cfg.q_loss {
             QLoss::Pvo => {
-                let v_next = tch::no_grad(|| self.value(&p.next_obs));
+                let v_next = v_next.view_as(&p.not_done);
                 let x = Self::q_in(&p.obs, &p.action);
                 let q = self.q.forward(&x);
                 value_alignment_loss(&q.get(0), &v_next, &p.not_done, &p.reward_hat, cfg.gamma)
                     + value_alignment_loss(&q.get(1), &v_next, &p.not_done, &p.reward_hat, cfg.gamma)
             }
             QLoss::Iql => {
-                let target = tch::no_grad(|| &t.reward_hat + self.value(&t.next_obs) * &t.not_done * cfg.gamma);
+                let target = tch::no_grad(|| &t.reward_hat + v_next * &t.not_done * cfg.gamma);
                 let x = Self::q_in(&t.obs, &t.action);
                 let q = self.q.forward(&x);
                 crate::iql::td_loss(&q.get(0), &target) + crate::iql::td_loss(&q.get(1), &target)
             }
         };
-        self.q_opt.zero_grad();
-        q_loss.backward();
-        self.q_opt.step();
+        self.q_opt.minimize(&q_loss);
 
         // π by AWR with the advantage of the updated V.
-        let adv = tch::no_grad(|| &q_t - self.value(&t.obs));
+        let adv = tch::no_grad(|| &q_t - v_new);
         let pi_loss = awr_loss(&adv, &self.pi.log_prob(&t.obs, &t.action), cfg.beta);
-        self.pi_opt.zero_grad();
-        pi_loss.backward();
-        self.pi_opt.step();
+        self.pi_opt.minimize(&pi_loss);
 
         self.soft_update();
         let capped = tch::no_grad(|| (&adv * cfg.beta).exp().ge(EXP_ADV_MAX).to_kind(Kind::Float).mean(Kind::Float).double_value(&[]));
@@ -297,14 +309,11 @@ impl Pvo {
         }
     }
 
+    /// `Q̄ ← Q̄ + τ (Q − Q̄)` over all target variables at once.
     fn soft_update(&mut self) {
         let tau = self.cfg.target_tau;
-        let src = self.q_vs.variables();
         tch::no_grad(|| {
-            for (name, mut t) in self.q_target_vs.variables() {
-                let s = &src[&name];
-                t.copy_(&(&t * (1.0 - tau) + s * tau));
-            }
+            let _ = self.q_target_flat.flat().shallow_clone().lerp_(self.q_opt.params().flat(), tau);
         });
     }
 }
