@@ -6,9 +6,11 @@ network, torch.optim.Adam, one forward per twin), at the paper's batch: 256 tran
 16 pairs x 2 x 25 steps, Q/V/pi 3x256, obs 39, action 4.
 
     tools/.venv-torch/bin/python tools/bench_pvo_torch.py [STEPS] [THREADS]
+    tools/.venv-torch/bin/python tools/bench_pvo_torch.py serve [THREADS]
 
 Prints one JSON line: {"steps_per_second": ..., "ms_per_step": ..., "threads": ...}.
-tools/bench_pvo.sh runs it beside the Rust bench and prints the ratio.
+`serve` prints `ready` after the warm-up, then answers each `step` read from stdin with the
+seconds per step over 10 steps (tools/bench_pvo.py interleaves it with the Rust bench).
 """
 import json
 import sys
@@ -17,7 +19,8 @@ import time
 import torch
 from torch import nn
 
-STEPS = int(sys.argv[1]) if len(sys.argv) > 1 else 300
+SERVE = len(sys.argv) > 1 and sys.argv[1] == "serve"
+STEPS = 0 if SERVE else int(sys.argv[1]) if len(sys.argv) > 1 else 300
 THREADS = int(sys.argv[2]) if len(sys.argv) > 2 else 2
 torch.set_num_threads(THREADS)
 torch.manual_seed(0)
@@ -87,12 +90,22 @@ def step():
 
 for _ in range(20):
     step()
-# Timed in chunks of 10 steps; the median chunk is the figure, as in the Rust bench.
-chunks = []
-for _ in range((STEPS + 9) // 10):
+def chunk():
     t0 = time.perf_counter()
     for _ in range(10):
         step()
-    chunks.append((time.perf_counter() - t0) / 10)
+    return (time.perf_counter() - t0) / 10
+
+
+if SERVE:
+    print("ready", flush=True)
+    for line in sys.stdin:
+        if line.strip() != "step":
+            sys.exit(f"bench_pvo_torch serve: unknown command {line.strip()!r} (step)")
+        print(chunk(), flush=True)
+    sys.exit(0)
+
+# Timed in chunks of 10 steps; the median chunk is the figure, as in the Rust bench.
+chunks = [chunk() for _ in range((STEPS + 9) // 10)]
 dt = sorted(chunks)[len(chunks) // 2]
 print(json.dumps({"steps_per_second": 1 / dt, "ms_per_step": dt * 1e3, "threads": THREADS, "torch": torch.__version__}))
