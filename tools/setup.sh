@@ -4,7 +4,8 @@
 #   * the Python venv tools/.venv with the pinned tools/requirements.txt
 #     (PBRL_VENV points elsewhere; FIXTURES=1 also installs what regenerating fixtures needs,
 #     BENCH=1 the full PyTorch of the benchmark baseline into tools/.venv-torch);
-#   * libtorch from the PyPI torch wheel in tools/.venv-libtorch (for pbrl-learn / pbrl);
+#   * libtorch from the PyPI torch wheel in tools/.venv-libtorch (for pbrl-learn / pbrl;
+#     CUDA=1 adds the CUDA libraries its GPU backend needs, for `--device cuda`);
 #   * the release build of the workspace.
 # Re-running it does only what is missing.
 set -euo pipefail
@@ -37,6 +38,10 @@ install_reqs "$venv" tools/requirements.txt
 # libtorch (≈1.25 GB): the shared libraries of the PyPI torch wheel, found by the build
 # through LIBTORCH in .cargo/config.toml; binaries get an rpath to it (crates/*/build.rs).
 install_reqs tools/.venv-libtorch tools/requirements-libtorch.txt --no-deps
+if [ "${CUDA:-0}" = 1 ]; then
+  # libtorch_cuda.so's libraries (≈ 3 GB); the binaries load that backend on `--device cuda`
+  install_reqs tools/.venv-libtorch tools/requirements-libtorch-cuda.txt --no-deps
+fi
 if [ "${FIXTURES:-0}" = 1 ]; then
   install_reqs "$venv" tools/requirements-fixtures.txt
   install_reqs tools/.venv-np1 tools/requirements-np1.txt

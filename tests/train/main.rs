@@ -187,12 +187,25 @@ fn pvo_errors() {
         (vec![&"train", &"pvo", &"--store", &s, &"--reward", &bad, &"-o", &out, &"--steps", &"5"], "failed to load reward model"),
         (vec![&"train", &"pvo", &"--store", &s, &"--reward", &rm, &"-o", &out, &"--steps", &"5", &"--segment-len", &"600"], "no episode holds a segment of 600 steps"),
         (vec![&"train", &"pvo", &"--store", &s, &"--reward", &rm, &"-o", &out, &"--steps", &"0"], "at least 1"),
+        (vec![&"train", &"pvo", &"--store", &s, &"--reward", &rm, &"-o", &out, &"--steps", &"5", &"--device", &"tpu"], "unknown device 'tpu' (cpu, cuda, cuda:N)"),
     ] {
         let o = run("pbrl", &args);
         let e = String::from_utf8_lossy(&o.stderr).into_owned();
         assert_eq!(o.status.code(), Some(1), "{e}");
         assert!(e.contains(want), "expected '{want}' in {e}");
         assert!(!e.contains("panicked"), "{e}");
+        assert!(!out.exists());
+    }
+    // --device cuda: the CUDA backend is loaded on demand; without its libraries or without a
+    // GPU that is a one-line error (with both, the run simply works).
+    let o = run("pbrl", &[&"train", &"pvo", &"--store", &s, &"--reward", &rm, &"-o", &out, &"--steps", &"5", &"--device", &"cuda"]);
+    let e = String::from_utf8_lossy(&o.stderr).into_owned();
+    if o.status.success() {
+        assert!(out.join("policy.safetensors").exists());
+    } else {
+        assert_eq!(o.status.code(), Some(1), "{e}");
+        assert!(e.contains("--device cuda: libtorch's CUDA backend did not load (") || e.contains("--device cuda: libtorch sees no CUDA device"), "{e}");
+        assert_eq!(e.trim().lines().count(), 1, "{e}");
         assert!(!out.exists());
     }
 }

@@ -68,8 +68,37 @@ pub fn configure_cpu(threads: i32) {
     }
 }
 
-/// Parses `cpu`, `cuda` or `cuda:N`.
+/// Loads libtorch's CUDA backend, `libtorch_cuda.so` beside the libtorch this crate was built
+/// against (once; later calls return the first outcome).
+///
+/// The binaries link libtorch_cpu only, so that they start where the CUDA libraries are not
+/// installed (they are ≈ 3 GB: `CUDA=1 bash tools/setup.sh`). The backend registers itself
+/// with libtorch when loaded, which must happen before libtorch is first asked about CUDA.
+pub fn load_cuda_backend() -> Result<()> {
+    static LOADED: std::sync::OnceLock<std::result::Result<(), String>> = std::sync::OnceLock::new();
+    LOADED
+        .get_or_init(|| {
+            use std::os::unix::ffi::OsStrExt;
+            let path = std::path::Path::new(env!("PBRL_LIBTORCH_LIB")).join("libtorch_cuda.so");
+            let c = std::ffi::CString::new(path.as_os_str().as_bytes()).map_err(|e| e.to_string())?;
+            // SAFETY: dlopen with a NUL-terminated path; dlerror's message is copied at once.
+            unsafe {
+                if libc::dlopen(c.as_ptr(), libc::RTLD_NOW | libc::RTLD_GLOBAL).is_null() {
+                    let e = libc::dlerror();
+                    return Err(if e.is_null() { format!("{}: not loadable", path.display()) } else { std::ffi::CStr::from_ptr(e).to_string_lossy().into_owned() });
+                }
+            }
+            Ok(())
+        })
+        .clone()
+        .map_err(|e| Error::Invalid(format!("--device cuda: libtorch's CUDA backend did not load ({e}); `CUDA=1 bash tools/setup.sh` installs the libraries it needs")))
+}
+
+/// Parses `cpu`, `cuda` or `cuda:N` (loading the CUDA backend for the latter two).
 pub fn parse_device(s: &str) -> Result<tch::Device> {
+    if s == "cuda" || s.starts_with("cuda:") {
+        load_cuda_backend()?;
+    }
     match s {
         "cpu" => Ok(tch::Device::Cpu),
         "cuda" => {

@@ -187,7 +187,7 @@ struct Compute {
     /// Torch threads (1 when another process shares the cores).
     #[arg(long, default_value_t = 2)]
     threads: i32,
-    /// cpu, cuda or cuda:N.
+    /// cpu, cuda or cuda:N (CUDA needs its libraries: `CUDA=1 bash tools/setup.sh`).
     #[arg(long, default_value = "cpu")]
     device: String,
 }
