@@ -66,6 +66,9 @@ pub struct Adam {
     params: FlatVars,
     m: Tensor,
     v: Tensor,
+    /// Gradients in the parameters' layout, written by hand-differentiated networks
+    /// through [`Adam::grad_view`] and consumed by [`Adam::step_from_grad_views`].
+    grad: Tensor,
 }
 
 impl Adam {
@@ -77,8 +80,8 @@ impl Adam {
     /// Adam with a given ε.
     pub fn with_eps(vs: &nn::VarStore, lr: f64, eps: f64) -> Adam {
         let params = FlatVars::new(vs, true);
-        let (m, v) = (params.flat.zeros_like(), params.flat.zeros_like());
-        Adam { lr, beta1: 0.9, beta2: 0.999, eps, t: 0, params, m, v }
+        let (m, v, grad) = (params.flat.zeros_like(), params.flat.zeros_like(), params.flat.zeros_like());
+        Adam { lr, beta1: 0.9, beta2: 0.999, eps, t: 0, params, m, v, grad }
     }
 
     /// The parameters (the optimised variables, flat).
@@ -100,33 +103,41 @@ impl Adam {
         self.update(grads);
     }
 
-    /// The gradients of `loss` with respect to the parameters, then one update: the same as
-    /// `zero_grad`, `loss.backward()`, `step`, without writing (zeroing, accumulating) the
-    /// variables' `.grad`.
-    pub fn minimize(&mut self, loss: &Tensor) {
-        let params: Vec<&Tensor> = self.params.vars.iter().map(|(_, p, _)| p).collect();
-        let grads = Tensor::run_backward(&[loss], &params, false, false);
-        self.update(grads);
+    /// The view of the gradient buffer that holds `var`'s gradient (`var` is one of the
+    /// optimised variables, or a handle to one). A backward pass must overwrite every view
+    /// before [`Adam::step_from_grad_views`].
+    pub fn grad_view(&self, var: &Tensor) -> Tensor {
+        let (_, p, off) = self.params.vars.iter().find(|(_, p, _)| p.data_ptr() == var.data_ptr()).expect("a variable of this optimiser");
+        self.grad.narrow(0, *off, p.numel() as i64).view(p.size().as_slice())
+    }
+
+    /// One update from the gradients written into the [`Adam::grad_view`]s.
+    pub fn step_from_grad_views(&mut self) {
+        let g = self.grad.shallow_clone();
+        self.update_flat(&g);
     }
 
     fn update(&mut self, grads: Vec<Tensor>) {
+        let flat: Vec<Tensor> = grads
+            .iter()
+            .zip(&self.params.vars)
+            .map(|(g, (_, p, _))| if g.defined() { g.reshape([-1]) } else { p.zeros_like().reshape([-1]) })
+            .collect();
+        self.update_flat(&Tensor::cat(&flat, 0));
+    }
+
+    fn update_flat(&mut self, g: &Tensor) {
         self.t += 1;
         let (b1, b2) = (self.beta1, self.beta2);
         let bc1 = 1.0 - b1.powi(self.t as i32);
         let bc2 = 1.0 - b2.powi(self.t as i32);
         let (lr, eps) = (self.lr, self.eps);
         tch::no_grad(|| {
-            let flat: Vec<Tensor> = grads
-                .iter()
-                .zip(&self.params.vars)
-                .map(|(g, (_, p, _))| if g.defined() { g.reshape([-1]) } else { p.zeros_like().reshape([-1]) })
-                .collect();
-            let g = Tensor::cat(&flat, 0);
             // In place, like libtorch's own Adam: m ← lerp(m, g, 1 − β₁),
             // v ← β₂v + (1 − β₂)g², p ← p − (lr/bc₁) · m / (√(v/bc₂) + ε).
-            let _ = self.m.lerp_(&g, 1.0 - b1);
+            let _ = self.m.lerp_(g, 1.0 - b1);
             let _ = self.v.g_mul_scalar_(b2);
-            let _ = self.v.addcmul_(&g, &(&g * (1.0 - b2)));
+            let _ = self.v.addcmul_(g, &(g * (1.0 - b2)));
             let mut denom = &self.v / bc2;
             let _ = denom.sqrt_();
             let _ = denom.g_add_scalar_(eps);

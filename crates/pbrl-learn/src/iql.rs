@@ -4,9 +4,12 @@
 //! `L_Q = E[(Q(s, a) − (r̂(s, a) + γ (1 − terminated) V(s′)))²]`, V detached.
 use tch::{Kind, Tensor};
 
-/// `mean((q − target)²)`, the target computed without gradient by the caller.
-pub fn td_loss(q: &Tensor, target: &Tensor) -> Tensor {
-    (q - target).square().mean(Kind::Float)
+/// The TD loss of both members of the twin, summed: `q [2, B]`, `target [B]` (computed
+/// without gradient by the caller): `Σ_k mean_b (q_{k,b} − target_b)²` and `∂L/∂q`.
+pub fn td_loss(q: &Tensor, target: &Tensor) -> (Tensor, Tensor) {
+    let d = q - target;
+    let n = target.numel() as f64;
+    (d.square().sum(Kind::Float) / n, d * (2.0 / n))
 }
 
 #[cfg(test)]

@@ -13,9 +13,9 @@
 //! This file holds the networks, the three losses and one training step; the run loop lives
 //! in [`crate::run`]. r̂ is the reward ensemble's mean, min-max scaled over the dataset to
 //! [0, 1] (LiRE's IQL does the same, so PVO and IQL see the same rewards).
-use crate::nets::{mlp, TwinMlp};
+use crate::nets::{LayerGrads, Mlp, Trace, TwinMlp};
 use crate::adam::{Adam, FlatVars};
-use tch::nn::{self, Module};
+use tch::nn;
 use tch::{Device, Kind, Tensor};
 
 /// Cap on the AWR weights (IQL's `EXP_ADV_MAX`): exp(β·A) overflows quickly otherwise.
@@ -108,30 +108,48 @@ pub struct SegmentPairBatch {
     pub reward_hat: Tensor,
 }
 
-/// `L₂^τ(u) = |τ − 1{u < 0}| u²`, averaged (Eq. 5).
-pub fn expectile_loss(u: &Tensor, tau: f64) -> Tensor {
-    let weight = (u.lt(0.0).to_kind(Kind::Float) * -1.0 + tau).abs();
-    (weight * u.square()).mean(Kind::Float)
+/// `L₂^τ(u) = |τ − 1{u < 0}| u²`, averaged (Eq. 5), and its gradient `∂L/∂u`.
+pub fn expectile_loss(u: &Tensor, tau: f64) -> (Tensor, Tensor) {
+    let weight = u.lt(0.0).to_kind(Kind::Float) * (1.0 - 2.0 * tau) + tau;
+    let wu = &weight * u;
+    let n = u.numel() as f64;
+    ((&wu * u).mean(Kind::Float), wu * (2.0 / n))
 }
 
-/// Eq. 6 for one Q: `q [P, 2, L]`, `v_next [P, 2, L]` (detached), `not_done`, `r_hat`.
-pub fn value_alignment_loss(q: &Tensor, v_next: &Tensor, not_done: &Tensor, r_hat: &Tensor, gamma: f64) -> Tensor {
-    let r_qv = (q - v_next * not_done * gamma).sum_dim_intlist(-1, false, Kind::Float); // [P, 2]
-    let r_h = r_hat.sum_dim_intlist(-1, false, Kind::Float);
-    let d = (r_qv.select(-1, 0) - r_qv.select(-1, 1)) - (r_h.select(-1, 0) - r_h.select(-1, 1));
-    d.square().mean(Kind::Float)
+/// Eq. 6 for both members of the twin, summed: `q [2, P, 2, L]`, `v_next [P, 2, L]`,
+/// `not_done`, `r_hat` `[P, 2, L]`; returns the loss and `∂L/∂q`.
+/// `r_QV(σ) = Σ_l (q_l − γ V(s_{l+1}) (1 − terminated_l))`,
+/// `L = Σ_k mean_p (r_QV(σ⁰) − r_QV(σ¹) − r̂(σ⁰) + r̂(σ¹))²`, so that
+/// `∂L/∂q_{k,p,s,l} = ±2 d_{k,p} / P` (+ for σ⁰, − for σ¹).
+pub fn value_alignment_loss(q: &Tensor, v_next: &Tensor, not_done: &Tensor, r_hat: &Tensor, gamma: f64) -> (Tensor, Tensor) {
+    let r_qv = (q - v_next * not_done * gamma).sum_dim_intlist(-1, false, Kind::Float); // [2, P, 2]
+    let r_h = r_hat.sum_dim_intlist(-1, false, Kind::Float); // [P, 2]
+    let d = (r_qv.select(-1, 0) - r_qv.select(-1, 1)) - (r_h.select(-1, 0) - r_h.select(-1, 1)); // [2, P]
+    let pairs = d.size()[1] as f64;
+    let loss = d.square().sum(Kind::Float) / pairs;
+    let sign = Tensor::from_slice(&[1f32, -1.0]).to_device(q.device()).view([1, 1, 2, 1]);
+    let grad = (d * (2.0 / pairs)).unsqueeze(-1).unsqueeze(-1) * sign; // [2, P, 2, 1]
+    (loss, grad.expand_as(q))
 }
 
-/// Eq. 7: `−mean(min(exp(β·adv), EXP_ADV_MAX) · log π(a|s))` with `adv` detached.
-pub fn awr_loss(adv: &Tensor, log_prob: &Tensor, beta: f64) -> Tensor {
-    let w = (adv * beta).exp().clamp_max(EXP_ADV_MAX).detach();
-    -(w * log_prob).mean(Kind::Float)
+/// The AWR weights of Eq. 7: `min(exp(β·adv), EXP_ADV_MAX)`.
+pub fn awr_weights(adv: &Tensor, beta: f64) -> Tensor {
+    (adv * beta).exp().clamp_max(EXP_ADV_MAX)
 }
 
 /// Diagonal Gaussian policy with a tanh-squashed mean and a state-independent log std.
 pub struct GaussianPolicy {
-    net: nn::Sequential,
+    net: Mlp,
     log_std: Tensor,
+}
+
+/// Eq. 7's loss and where its gradient goes: into the mean network's output and `log_std`.
+pub struct AwrGrads {
+    /// `−mean(w · log π(a|s))`.
+    pub loss: Tensor,
+    trace: Trace,
+    d_pre: Tensor,
+    d_log_std: Tensor,
 }
 
 impl GaussianPolicy {
@@ -140,7 +158,7 @@ impl GaussianPolicy {
         let mut dims = vec![obs_dim];
         dims.extend(hidden);
         dims.push(action_dim);
-        GaussianPolicy { net: mlp(&(p / "mean"), &dims), log_std: p.zeros("log_std", &[action_dim]) }
+        GaussianPolicy { net: Mlp::new(&(p / "mean"), &dims), log_std: p.zeros("log_std", &[action_dim]) }
     }
 
     /// Deterministic action: the mean.
@@ -150,10 +168,28 @@ impl GaussianPolicy {
 
     /// `log π(a|s)`, summed over action dimensions.
     pub fn log_prob(&self, obs: &Tensor, action: &Tensor) -> Tensor {
-        let mu = self.mean(obs);
         let log_std = self.log_std.clamp(LOG_STD_MIN, LOG_STD_MAX);
-        let z = (action - mu) / log_std.exp();
+        let z = (action - self.mean(obs)) / log_std.exp();
         (z.square() * -0.5 - &log_std - 0.5 * (2.0 * std::f64::consts::PI).ln()).sum_dim_intlist(-1, false, Kind::Float)
+    }
+
+    /// Eq. 7 with AWR weights `w [B]` (no gradient through them) and its gradients:
+    /// with `μ = tanh(pre)`, `σ = exp(clamp(log_std))`, `z = (a − μ)/σ`,
+    /// `∂L/∂pre = −(w/B) (z/σ) (1 − μ²)`, `∂L/∂log_std = −Σ_b (w_b/B)(z_b² − 1)` inside the
+    /// clamp's range, 0 outside (as PyTorch's clamp passes it).
+    pub fn awr_loss(&self, obs: &Tensor, action: &Tensor, w: &Tensor) -> AwrGrads {
+        let (pre, trace) = self.net.forward_traced(obs);
+        let mu = pre.tanh();
+        let log_std = self.log_std.clamp(LOG_STD_MIN, LOG_STD_MAX);
+        let inv_std = (-&log_std).exp();
+        let z = (action - &mu) * &inv_std;
+        let log_prob = (z.square() * -0.5 - &log_std - 0.5 * (2.0 * std::f64::consts::PI).ln()).sum_dim_intlist(-1, false, Kind::Float);
+        let loss = -(w * log_prob).mean(Kind::Float);
+        let wb = (w * (-1.0 / w.numel() as f64)).unsqueeze(-1); // ∂L/∂log π, [B, 1]
+        let d_pre = &wb * &z * inv_std * (-mu.square() + 1.0);
+        let inside = self.log_std.ge(LOG_STD_MIN).logical_and(&self.log_std.le(LOG_STD_MAX)).to_kind(Kind::Float);
+        let d_log_std = (wb * (z.square() - 1.0)).sum_dim_intlist(0, false, Kind::Float) * inside;
+        AwrGrads { loss, trace, d_pre, d_log_std }
     }
 }
 
@@ -174,7 +210,7 @@ pub struct Pvo {
     pub pi_vs: nn::VarStore,
     q: TwinMlp,
     q_target: TwinMlp,
-    v: nn::Sequential,
+    v: Mlp,
     /// The policy.
     pub pi: GaussianPolicy,
     /// Adam of the twin Q.
@@ -183,6 +219,19 @@ pub struct Pvo {
     pub v_opt: Adam,
     /// Adam of π.
     pub pi_opt: Adam,
+    /// Where the hand-written backward passes write: views of each Adam's gradient buffer.
+    grads: Grads,
+}
+
+struct Grads {
+    q: Vec<LayerGrads>,
+    v: Vec<LayerGrads>,
+    pi: Vec<LayerGrads>,
+    log_std: Tensor,
+}
+
+fn bind(opt: &Adam, vars: Vec<(&Tensor, &Tensor)>) -> Vec<LayerGrads> {
+    vars.into_iter().map(|(w, b)| LayerGrads { weight: opt.grad_view(w), bias: opt.grad_view(b) }).collect()
 }
 
 /// Losses and diagnostics of one step.
@@ -221,7 +270,7 @@ impl Pvo {
         q_target_vs.copy(&q_vs)?;
         q_target_vs.freeze();
         let v_vs = nn::VarStore::new(device);
-        let v = mlp(&v_vs.root(), &vd);
+        let v = Mlp::new(&v_vs.root(), &vd);
         let pi_vs = nn::VarStore::new(device);
         let pi = GaussianPolicy::new(&pi_vs.root(), od, ad, &cfg.hidden);
         let q_opt = Adam::with_eps(&q_vs, cfg.lr, cfg.adam_eps);
@@ -229,7 +278,8 @@ impl Pvo {
         assert_eq!(q_target_flat.layout(), q_opt.params().layout(), "target and online Q have the same variables");
         let v_opt = Adam::with_eps(&v_vs, cfg.lr, cfg.adam_eps);
         let pi_opt = Adam::with_eps(&pi_vs, cfg.lr, cfg.adam_eps);
-        Ok(Pvo { cfg, q_vs, q_target_vs, q_target_flat, v_vs, pi_vs, q, q_target, v, pi, q_opt, v_opt, pi_opt })
+        let grads = Grads { q: bind(&q_opt, q.variables()), v: bind(&v_opt, v.variables()), pi: bind(&pi_opt, pi.net.variables()), log_std: pi_opt.grad_view(&pi.log_std) };
+        Ok(Pvo { cfg, q_vs, q_target_vs, q_target_flat, v_vs, pi_vs, q, q_target, v, pi, q_opt, v_opt, pi_opt, grads })
     }
 
     fn q_in(obs: &Tensor, action: &Tensor) -> Tensor {
@@ -251,57 +301,69 @@ impl Pvo {
     }
 
     /// One gradient step of V (Eq. 5), each Q (Eq. 6), π (Eq. 7), then the target update.
+    ///
+    /// The networks are differentiated by hand (no autograd graph): each loss returns its
+    /// gradient with respect to the network's output, the network's backward pass writes
+    /// the parameter gradients into the optimiser's buffer, the optimiser steps. The
+    /// `pvo_parity` test holds this to a numpy reference of Eqs. 5–7, the unit tests below
+    /// to libtorch's autograd of the same losses.
     pub fn train_step(&mut self, t: &TransitionBatch, p: &SegmentPairBatch) -> StepMetrics {
-        let cfg = self.cfg.clone();
-        // V towards the twin target Q (targets without gradient → loss → step).
-        let q_t = self.target_q(&t.obs, &t.action);
-        let v = self.value(&t.obs);
-        let v_loss = expectile_loss(&(&q_t - &v), cfg.expectile);
-        self.v_opt.minimize(&v_loss);
+        tch::no_grad(|| self.train_step_by_hand(t, p))
+    }
 
-        // The updated V, detached, wherever the Q and π losses need it: on the next states
-        // (of the pairs for PVO, of the transitions for IQL) and on the batch's states (the
+    fn train_step_by_hand(&mut self, t: &TransitionBatch, p: &SegmentPairBatch) -> StepMetrics {
+        let cfg = self.cfg.clone();
+        // V towards the twin target Q.
+        let q_t = self.target_q(&t.obs, &t.action);
+        let (v_out, v_trace) = self.v.forward_traced(&t.obs);
+        let v = v_out.squeeze_dim(-1);
+        let (v_loss, d_u) = expectile_loss(&(&q_t - &v), cfg.expectile);
+        self.v.backward(&v_trace, &(-d_u).unsqueeze(-1), &self.grads.v);
+        self.v_opt.step_from_grad_views();
+
+        // The updated V wherever the Q and π losses need it: on the next states (of the
+        // pairs for PVO, of the transitions for IQL) and on the batch's states (the
         // advantage), in one forward pass.
         let next_obs = match cfg.q_loss {
             QLoss::Pvo => p.next_obs.reshape([-1, *p.next_obs.size().last().expect("obs dimension")]),
             QLoss::Iql => t.next_obs.shallow_clone(),
         };
         let n_next = next_obs.size()[0];
-        let (v_next, v_new) = tch::no_grad(|| {
-            let all = self.value(&Tensor::cat(&[&next_obs, &t.obs], 0));
-            (all.narrow(0, 0, n_next), all.narrow(0, n_next, t.obs.size()[0]))
-        });
+        let all = self.value(&Tensor::cat(&[&next_obs, &t.obs], 0));
+        let (v_next, v_new) = (all.narrow(0, 0, n_next), all.narrow(0, n_next, t.obs.size()[0]));
 
         // Q: PVO's value alignment loss on the unlabelled pairs, or IQL's TD loss on the
         // transitions.
-        let q_loss = match cfg.q_loss {
+        let (q_loss, q_trace, d_q) = match cfg.q_loss {
             QLoss::Pvo => {
-                let v_next = v_next.view_as(&p.not_done);
-                let x = Self::q_in(&p.obs, &p.action);
-                let q = self.q.forward(&x);
-                value_alignment_loss(&q.get(0), &v_next, &p.not_done, &p.reward_hat, cfg.gamma)
-                    + value_alignment_loss(&q.get(1), &v_next, &p.not_done, &p.reward_hat, cfg.gamma)
+                let (q, trace) = self.q.forward_traced(&Self::q_in(&p.obs, &p.action));
+                let q = q.view([&[2i64][..], &p.not_done.size()[..]].concat().as_slice());
+                let (loss, d_q) = value_alignment_loss(&q, &v_next.view_as(&p.not_done), &p.not_done, &p.reward_hat, cfg.gamma);
+                (loss, trace, d_q.reshape([2, -1, 1]))
             }
             QLoss::Iql => {
-                let target = tch::no_grad(|| &t.reward_hat + v_next * &t.not_done * cfg.gamma);
-                let x = Self::q_in(&t.obs, &t.action);
-                let q = self.q.forward(&x);
-                crate::iql::td_loss(&q.get(0), &target) + crate::iql::td_loss(&q.get(1), &target)
+                let target = &t.reward_hat + v_next * &t.not_done * cfg.gamma;
+                let (q, trace) = self.q.forward_traced(&Self::q_in(&t.obs, &t.action));
+                let (loss, d_q) = crate::iql::td_loss(&q.squeeze_dim(-1), &target);
+                (loss, trace, d_q.unsqueeze(-1))
             }
         };
-        self.q_opt.minimize(&q_loss);
+        self.q.backward(&q_trace, &d_q, &self.grads.q);
+        self.q_opt.step_from_grad_views();
 
         // π by AWR with the advantage of the updated V.
-        let adv = tch::no_grad(|| &q_t - v_new);
-        let pi_loss = awr_loss(&adv, &self.pi.log_prob(&t.obs, &t.action), cfg.beta);
-        self.pi_opt.minimize(&pi_loss);
+        let adv = &q_t - v_new;
+        let awr = self.pi.awr_loss(&t.obs, &t.action, &awr_weights(&adv, cfg.beta));
+        self.pi.net.backward(&awr.trace, &awr.d_pre, &self.grads.pi);
+        self.grads.log_std.copy_(&awr.d_log_std);
+        self.pi_opt.step_from_grad_views();
 
         self.soft_update();
-        let capped = tch::no_grad(|| (&adv * cfg.beta).exp().ge(EXP_ADV_MAX).to_kind(Kind::Float).mean(Kind::Float).double_value(&[]));
+        let capped = (&adv * cfg.beta).exp().ge(EXP_ADV_MAX).to_kind(Kind::Float).mean(Kind::Float).double_value(&[]);
         StepMetrics {
             v_loss: v_loss.double_value(&[]),
             q_loss: q_loss.double_value(&[]),
-            pi_loss: pi_loss.double_value(&[]),
+            pi_loss: awr.loss.double_value(&[]),
             q_mean: q_t.mean(Kind::Float).double_value(&[]),
             v_mean: v.mean(Kind::Float).double_value(&[]),
             adv_mean: adv.mean(Kind::Float).double_value(&[]),
@@ -326,39 +388,110 @@ mod tests {
         Tensor::from_slice(v)
     }
 
-    #[test]
-    fn expectile_weights_the_two_sides() {
-        // u = [2, -1]: 0.7·4 and 0.3·1, mean 1.55
-        let l = expectile_loss(&t(&[2.0, -1.0]), 0.7).double_value(&[]);
-        assert!((l - 1.55).abs() < 1e-6, "{l}");
+    fn max_diff(a: &Tensor, b: &Tensor) -> f64 {
+        (a - b).abs().max().double_value(&[])
+    }
+
+    /// ∂f(x)/∂x by libtorch's autograd, the reference the hand-written gradients meet.
+    fn autograd(x: &Tensor, f: impl Fn(&Tensor) -> Tensor) -> (f64, Tensor) {
+        let x = x.detach().set_requires_grad(true);
+        let y = f(&x);
+        let g = Tensor::run_backward(&[&y], &[&x], false, false).remove(0);
+        (y.double_value(&[]), g)
     }
 
     #[test]
-    fn value_alignment_matches_a_hand_computation() {
+    fn expectile_weights_the_two_sides() {
+        // u = [2, -1]: 0.7·4 and 0.3·1, mean 1.55; ∂/∂u = [0.7·2·2, 0.3·2·(−1)]/2
+        let (l, g) = expectile_loss(&t(&[2.0, -1.0]), 0.7);
+        assert!((l.double_value(&[]) - 1.55).abs() < 1e-6);
+        assert!(max_diff(&g, &t(&[1.4, -0.3])) < 1e-6, "{g}");
+        let u = Tensor::randn([64], (Kind::Float, Device::Cpu));
+        let (want_l, want_g) = autograd(&u, |u| ((u.lt(0.0).to_kind(Kind::Float) * -1.0 + 0.7).abs() * u.square()).mean(Kind::Float));
+        let (l, g) = expectile_loss(&u, 0.7);
+        assert!((l.double_value(&[]) - want_l).abs() < 1e-6 && max_diff(&g, &want_g) < 1e-6);
+    }
+
+    #[test]
+    fn value_alignment_matches_a_hand_computation_and_autograd() {
         // one pair, L = 2; Q = [[1, 2], [0, 1]], V(next) = [[1, 1], [2, 2]], the last step of
         // segment 1 terminated; r̂ = [[0.5, 0.5], [0, 1]], γ = 0.5
         // r_QV(σ0) = (1 − 0.5) + (2 − 0.5) = 2; r_QV(σ1) = (0 − 1) + (1 − 0) = 0
-        // r̂(σ0) = 1, r̂(σ1) = 1 → (2 − 0 − 1 + 1)² = 4
-        let q = t(&[1.0, 2.0, 0.0, 1.0]).view([1, 2, 2]);
+        // r̂(σ0) = 1, r̂(σ1) = 1 → d = 2, (2 − 0 − 1 + 1)² = 4 per member; ∂/∂q = ±2·2
+        let q1 = t(&[1.0, 2.0, 0.0, 1.0]).view([1, 1, 2, 2]);
+        let q = Tensor::cat(&[&q1, &q1], 0);
         let v = t(&[1.0, 1.0, 2.0, 2.0]).view([1, 2, 2]);
         let nd = t(&[1.0, 1.0, 1.0, 0.0]).view([1, 2, 2]);
         let r = t(&[0.5, 0.5, 0.0, 1.0]).view([1, 2, 2]);
-        let l = value_alignment_loss(&q, &v, &nd, &r, 0.5).double_value(&[]);
-        assert!((l - 4.0).abs() < 1e-6, "{l}");
+        let (l, g) = value_alignment_loss(&q, &v, &nd, &r, 0.5);
+        assert!((l.double_value(&[]) - 8.0).abs() < 1e-6, "{l}");
+        assert!(max_diff(&g, &t(&[4.0, 4.0, -4.0, -4.0, 4.0, 4.0, -4.0, -4.0]).view([2, 1, 2, 2])) < 1e-6, "{g}");
         // blind to a constant shift of r̂ over both segments
-        let l2 = value_alignment_loss(&q, &v, &nd, &(&r + 3.0), 0.5).double_value(&[]);
-        assert!((l - l2).abs() < 1e-6);
+        let (l2, _) = value_alignment_loss(&q, &v, &nd, &(&r + 3.0), 0.5);
+        assert!((l.double_value(&[]) - l2.double_value(&[])).abs() < 1e-6);
+        // random batch against autograd of Eq. 6 written plainly
+        let o = (Kind::Float, Device::Cpu);
+        let (p, len) = (5, 7);
+        let (q, v, r) = (Tensor::randn([2, p, 2, len], o), Tensor::randn([p, 2, len], o), Tensor::rand([p, 2, len], o));
+        let nd = Tensor::rand([p, 2, len], o).gt(0.2).to_kind(Kind::Float);
+        let (want_l, want_g) = autograd(&q, |q| {
+            let r_qv = (q - &v * &nd * 0.99).sum_dim_intlist(-1, false, Kind::Float);
+            let r_h = r.sum_dim_intlist(-1, false, Kind::Float);
+            let d = (r_qv.select(-1, 0) - r_qv.select(-1, 1)) - (r_h.select(-1, 0) - r_h.select(-1, 1));
+            d.get(0).square().mean(Kind::Float) + d.get(1).square().mean(Kind::Float)
+        });
+        let (l, g) = value_alignment_loss(&q, &v, &nd, &r, 0.99);
+        assert!((l.double_value(&[]) - want_l).abs() < 1e-4 * want_l.abs().max(1.0));
+        assert!(max_diff(&g, &want_g) < 1e-5);
     }
 
     #[test]
-    fn awr_weights_are_capped_and_detached() {
-        let adv = t(&[0.0, 1.0]).set_requires_grad(true);
-        let logp = t(&[-1.0, -2.0]).set_requires_grad(true);
-        // β = 10: weights 1 and min(e^10, 100) = 100 → −(−1·1 + −2·100)/2 = 100.5
-        let l = awr_loss(&adv, &logp, 10.0);
-        assert!((l.double_value(&[]) - 100.5).abs() < 1e-4);
-        l.backward();
-        assert!(!adv.grad().defined() || adv.grad().abs().sum(Kind::Float).double_value(&[]) == 0.0, "no gradient into the advantage");
-        assert!((logp.grad().double_value(&[1]) + 50.0).abs() < 1e-4);
+    fn awr_weights_are_capped() {
+        // β = 10: weights 1 and min(e^10, 100) = 100
+        assert!(max_diff(&awr_weights(&t(&[0.0, 1.0]), 10.0), &t(&[1.0, 100.0])) < 1e-4);
+    }
+
+    #[test]
+    fn awr_gradients_match_autograd_inside_and_outside_the_log_std_clamp() {
+        let o = (Kind::Float, Device::Cpu);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let pi = GaussianPolicy::new(&vs.root(), 5, 3, &[8, 8]);
+        // one log std above the clamp: its gradient is cut, as PyTorch's clamp cuts it
+        tch::no_grad(|| pi.log_std.shallow_clone().copy_(&t(&[0.3, -0.5, 2.5])));
+        let (obs, act) = (Tensor::randn([16, 5], o), Tensor::rand([16, 3], o) * 1.8 - 0.9);
+        let w = awr_weights(&Tensor::randn([16], o), 3.0);
+        let awr = tch::no_grad(|| pi.awr_loss(&obs, &act, &w));
+        let want = -(&w * pi.log_prob(&obs, &act)).mean(Kind::Float);
+        assert!((awr.loss.double_value(&[]) - want.double_value(&[])).abs() < 1e-5);
+        let mut vars: Vec<&Tensor> = pi.net.variables().into_iter().flat_map(|(w, b)| [w, b]).collect();
+        vars.push(&pi.log_std);
+        let want_g = Tensor::run_backward(&[&want], &vars, false, false);
+        let got: Vec<LayerGrads> = pi.net.variables().iter().map(|(w, b)| LayerGrads { weight: w.zeros_like(), bias: b.zeros_like() }).collect();
+        tch::no_grad(|| pi.net.backward(&awr.trace, &awr.d_pre, &got));
+        for (k, g) in got.iter().flat_map(|g| [&g.weight, &g.bias]).enumerate() {
+            assert!(max_diff(g, &want_g[k]) < 1e-5, "parameter {k}: {}", max_diff(g, &want_g[k]));
+        }
+        assert!(max_diff(&awr.d_log_std, want_g.last().unwrap()) < 1e-5, "{} vs {}", awr.d_log_std, want_g.last().unwrap());
+        assert_eq!(awr.d_log_std.double_value(&[2]), 0.0);
+    }
+
+    #[test]
+    fn twin_backward_matches_autograd() {
+        let o = (Kind::Float, Device::Cpu);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let twin = TwinMlp::new(&vs.root(), &[6, 9, 7, 1]);
+        let x = Tensor::randn([11, 6], o);
+        let g_out = Tensor::randn([2, 11, 1], o);
+        let y = twin.forward(&x).view([2, 11, 1]);
+        let loss = (&y * &g_out).sum(Kind::Float);
+        let vars: Vec<&Tensor> = twin.variables().into_iter().flat_map(|(w, b)| [w, b]).collect();
+        let want = Tensor::run_backward(&[&loss], &vars, false, false);
+        let got: Vec<LayerGrads> = twin.variables().iter().map(|(w, b)| LayerGrads { weight: w.zeros_like(), bias: b.zeros_like() }).collect();
+        let (y2, trace) = tch::no_grad(|| twin.forward_traced(&x));
+        assert!(max_diff(&y2, &y) < 1e-6);
+        tch::no_grad(|| twin.backward(&trace, &g_out, &got));
+        for (k, g) in got.iter().flat_map(|g| [&g.weight, &g.bias]).enumerate() {
+            assert!(max_diff(g, &want[k]) < 1e-5, "parameter {k}");
+        }
     }
 }
