@@ -12,7 +12,8 @@ per-round ratio is far steadier than the ratio of two separate runs.
     python3 tools/bench_pvo.py [ROUNDS] [THREADS]
 
 Prints a summary and one JSON line (medians over rounds; ratio = PyTorch's seconds per step
-over pbrl's in the same round; FLOP-bound fractions against the best bound of the run).
+over pbrl's in the same round; FLOP-bound fractions against the best bound of the run, and
+against each round's own bound measurement).
 """
 import json
 import os
@@ -73,12 +74,17 @@ q1, q3 = quartiles([r["ratio"] for r in rows])
 pbrl_s, torch_s, prod_s = (median([r[k] for r in rows]) for k in ("pbrl_s", "torch_s", "products_s"))
 step_frac = median([flops / (bound * 1e9) / r["pbrl_s"] for r in rows])
 prod_frac = median([flops / (bound * 1e9) / r["products_s"] for r in rows])
+# The same against each round's own bound measurement (the machine as the step saw it).
+step_frac_round = median([flops / (r["bound_gflops"] * 1e9) / r["pbrl_s"] for r in rows])
+prod_frac_round = median([flops / (r["bound_gflops"] * 1e9) / r["products_s"] for r in rows])
 print(f"{ROUNDS} rounds of 10 steps each, {THREADS} threads, interleaved:")
 print(f"  pbrl    {1 / pbrl_s:6.1f} steps/s ({pbrl_s * 1e3:.2f} ms)")
 print(f"  PyTorch {1 / torch_s:6.1f} steps/s ({torch_s * 1e3:.2f} ms)")
 print(f"  ratio   {ratio:.2f}x (median of per-round ratios; quartiles {q1:.2f}-{q3:.2f})")
 print(f"  FLOP bound {bound:.0f} GFLOPS (best of the run); the step's {flops / 1e9:.2f} GFLOP of products: "
       f"step {100 * step_frac:.0f} %, the products alone {100 * prod_frac:.0f} % of it ({prod_s * 1e3:.2f} ms)")
+print(f"  against each round's own bound: step {100 * step_frac_round:.0f} %, the products alone {100 * prod_frac_round:.0f} %")
 print(json.dumps({"rounds": ROUNDS, "threads": int(THREADS), "pbrl_steps_per_second": 1 / pbrl_s, "torch_steps_per_second": 1 / torch_s,
                   "ratio": ratio, "ratio_quartiles": [q1, q3], "bound_gflops": bound, "flop_bound_fraction": step_frac,
-                  "products_flop_bound_fraction": prod_frac}))
+                  "products_flop_bound_fraction": prod_frac, "flop_bound_fraction_same_round": step_frac_round,
+                  "products_flop_bound_fraction_same_round": prod_frac_round}))

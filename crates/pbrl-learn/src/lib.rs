@@ -1,9 +1,12 @@
 //! Learning on libtorch through tch.
 //!
-//! * [`nets`]: the `mlp` helper shared by every network, and the twin Q as one network.
-//! * [`adam`]: Adam over one flat parameter buffer, its state checkpointable.
+//! * [`nets`]: the `mlp` helper (the reward model, trained through autograd), and the
+//!   hand-differentiated `Mlp` and twin Q (`TwinMlp`, both members in one set of tensors)
+//!   of the PVO / IQL agents, whose backward passes write into the optimiser's buffer.
+//! * [`adam`]: Adam over one flat parameter (and gradient) buffer, its state checkpointable.
 //! * [`iql`]: the IQL baseline's TD loss (everything else shared with PVO).
-//! * [`pvo`]: PVO's networks, losses (Eqs. 5–7) and training step; [`run`]: the run loop.
+//! * [`pvo`]: PVO's networks, losses (Eqs. 5–7, each with its gradient) and training step;
+//!   [`run`]: the run loop.
 //! * [`reward`]: the reward-model ensemble of the paper's Table 7, trained by Bradley-Terry
 //!   maximum likelihood with soft labels on a preference set and its store.
 //!
