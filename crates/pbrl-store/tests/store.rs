@@ -119,3 +119,40 @@ fn reader_rejects_inconsistent_stores() {
     let e = StoreReader::open(&path).err().unwrap().to_string();
     assert!(e.contains("part-00000.parquet"), "{e}");
 }
+
+#[test]
+fn parquet_pages_are_small_and_indexed_so_one_episode_reads_little() {
+    use parquet::file::metadata::{PageIndexPolicy, ParquetMetaDataReader};
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("p");
+    // Long episodes in big row groups: a random read must skip pages inside a group.
+    let eps: Vec<Episode> = episodes(200, 5, 2).into_iter().filter(|e| e.len() > 60).take(40).collect();
+    let opts = StoreWriterOptions::new(5, 2).with_group_target_rows(1500).with_file_target_rows(100_000);
+    let mut w = StoreWriter::create_kind(&path, StoreKind::Parquet, opts).unwrap();
+    for e in &eps {
+        w.write_episode(e).unwrap();
+    }
+    w.finish().unwrap();
+    let r = StoreReader::open(&path).unwrap();
+    for i in (0..eps.len()).rev() {
+        assert_eq!(r.read_episode(eps[i].episode_id).unwrap(), eps[i], "episode {i}");
+    }
+    // Every column chunk has an offset index, with pages of about 512 rows (the writer's
+    // limit is checked after each write, so a page may run a little over, never to 1024).
+    let part = std::fs::read_dir(path.join("transitions")).unwrap().next().unwrap().unwrap().path();
+    let f = std::fs::File::open(&part).unwrap();
+    let meta = ParquetMetaDataReader::new().with_offset_index_policy(PageIndexPolicy::Required).parse_and_finish(&f).unwrap();
+    let mut multi_page_chunks = 0;
+    for (g, rg) in meta.row_groups().iter().enumerate() {
+        let index = meta.page_index_for_row_group(g);
+        for c in 0..rg.num_columns() {
+            let pages = index.page_locations(c).unwrap_or_else(|| panic!("row group {g} column {c}: no offset index"));
+            let firsts: Vec<i64> = pages.iter().map(|p| p.first_row_index).collect();
+            let mut bounds = firsts.clone();
+            bounds.push(rg.num_rows());
+            assert!(bounds.windows(2).all(|w| w[1] - w[0] < 1024), "row group {g} column {c}: pages start at {firsts:?} of {} rows", rg.num_rows());
+            multi_page_chunks += usize::from(firsts.len() > 1);
+        }
+    }
+    assert!(multi_page_chunks > 0, "row groups of 1500 rows should span several pages");
+}
