@@ -10,7 +10,7 @@
 #   6. evaluate the final policy in the simulator on 10 episodes and print its success rate.
 # Seed 0, one torch thread and the budget of the seed-0 runs of
 # experiments/metaworld-medium-expert.toml (docs/results/metaworld-medium-expert.md); the
-# result is deterministic (measured here: success 0.8, 4.5 minutes on 2 cores). Outputs go to out/demo/ (replaced on each run); tools/setup.sh installs what it
+# result is deterministic (measured here: success 1.0, 4.8 minutes on 2 cores; 0.8 before the step was differentiated by hand, which rounds differently). Outputs go to out/demo/ (replaced on each run); tools/setup.sh installs what it
 # needs first.
 set -euo pipefail
 cd "$(dirname "$0")/.."
