@@ -392,6 +392,12 @@ mod tests {
         (a - b).abs().max().double_value(&[])
     }
 
+    /// `a` equals `b` to `1e-5` relative to `b`'s largest entry (float32 sums of random
+    /// batches reach tens, where an absolute 1e-5 is a few ulps).
+    fn close(a: &Tensor, b: &Tensor) -> bool {
+        max_diff(a, b) <= 1e-5 * b.abs().max().double_value(&[]).max(1.0)
+    }
+
     /// ∂f(x)/∂x by libtorch's autograd, the reference the hand-written gradients meet.
     fn autograd(x: &Tensor, f: impl Fn(&Tensor) -> Tensor) -> (f64, Tensor) {
         let x = x.detach().set_requires_grad(true);
@@ -409,7 +415,7 @@ mod tests {
         let u = Tensor::randn([64], (Kind::Float, Device::Cpu));
         let (want_l, want_g) = autograd(&u, |u| ((u.lt(0.0).to_kind(Kind::Float) * -1.0 + 0.7).abs() * u.square()).mean(Kind::Float));
         let (l, g) = expectile_loss(&u, 0.7);
-        assert!((l.double_value(&[]) - want_l).abs() < 1e-6 && max_diff(&g, &want_g) < 1e-6);
+        assert!((l.double_value(&[]) - want_l).abs() <= 1e-5 * want_l.abs().max(1.0) && close(&g, &want_g));
     }
 
     #[test]
@@ -442,7 +448,7 @@ mod tests {
         });
         let (l, g) = value_alignment_loss(&q, &v, &nd, &r, 0.99);
         assert!((l.double_value(&[]) - want_l).abs() < 1e-4 * want_l.abs().max(1.0));
-        assert!(max_diff(&g, &want_g) < 1e-5);
+        assert!(close(&g, &want_g), "{}", max_diff(&g, &want_g));
     }
 
     #[test]
@@ -462,16 +468,16 @@ mod tests {
         let w = awr_weights(&Tensor::randn([16], o), 3.0);
         let awr = tch::no_grad(|| pi.awr_loss(&obs, &act, &w));
         let want = -(&w * pi.log_prob(&obs, &act)).mean(Kind::Float);
-        assert!((awr.loss.double_value(&[]) - want.double_value(&[])).abs() < 1e-5);
+        assert!(close(&awr.loss, &want), "{} vs {}", awr.loss, want);
         let mut vars: Vec<&Tensor> = pi.net.variables().into_iter().flat_map(|(w, b)| [w, b]).collect();
         vars.push(&pi.log_std);
         let want_g = Tensor::run_backward(&[&want], &vars, false, false);
         let got: Vec<LayerGrads> = pi.net.variables().iter().map(|(w, b)| LayerGrads { weight: w.zeros_like(), bias: b.zeros_like() }).collect();
         tch::no_grad(|| pi.net.backward(&awr.trace, &awr.d_pre, &got));
         for (k, g) in got.iter().flat_map(|g| [&g.weight, &g.bias]).enumerate() {
-            assert!(max_diff(g, &want_g[k]) < 1e-5, "parameter {k}: {}", max_diff(g, &want_g[k]));
+            assert!(close(g, &want_g[k]), "parameter {k}: {}", max_diff(g, &want_g[k]));
         }
-        assert!(max_diff(&awr.d_log_std, want_g.last().unwrap()) < 1e-5, "{} vs {}", awr.d_log_std, want_g.last().unwrap());
+        assert!(close(&awr.d_log_std, want_g.last().unwrap()), "{} vs {}", awr.d_log_std, want_g.last().unwrap());
         assert_eq!(awr.d_log_std.double_value(&[2]), 0.0);
     }
 
@@ -488,10 +494,10 @@ mod tests {
         let want = Tensor::run_backward(&[&loss], &vars, false, false);
         let got: Vec<LayerGrads> = twin.variables().iter().map(|(w, b)| LayerGrads { weight: w.zeros_like(), bias: b.zeros_like() }).collect();
         let (y2, trace) = tch::no_grad(|| twin.forward_traced(&x));
-        assert!(max_diff(&y2, &y) < 1e-6);
+        assert!(close(&y2, &y), "{}", max_diff(&y2, &y));
         tch::no_grad(|| twin.backward(&trace, &g_out, &got));
         for (k, g) in got.iter().flat_map(|g| [&g.weight, &g.bias]).enumerate() {
-            assert!(max_diff(g, &want[k]) < 1e-5, "parameter {k}");
+            assert!(close(g, &want[k]), "parameter {k}: {}", max_diff(g, &want[k]));
         }
     }
 }
