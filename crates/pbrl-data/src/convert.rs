@@ -77,7 +77,9 @@ pub struct ConvertArgs {
     /// Rows per read block for HDF5 and npz inputs (bounds memory).
     #[arg(long, default_value_t = pbrl_ingest::DEFAULT_CHUNK_ROWS)]
     pub chunk_rows: usize,
-    /// Transitions per Parquet row group / MCAP chunk (closed at episode ends).
+    /// Transitions per Parquet row group / MCAP chunk (closed at episode ends). An MCAP
+    /// chunk is decompressed whole to read one of its episodes: for MCAP stores that a
+    /// trainer will stream from, 1024 reads random episodes ~2× faster (writing ~20 % slower).
     #[arg(long, default_value_t = pbrl_store::DEFAULT_GROUP_TARGET_ROWS)]
     pub group_rows: usize,
     /// Compression of Parquet pages / MCAP chunks.
