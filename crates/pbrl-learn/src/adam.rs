@@ -89,20 +89,6 @@ impl Adam {
         &self.params
     }
 
-    /// Clears the gradients.
-    pub fn zero_grad(&mut self) {
-        for (_, p, _) in &mut self.params.vars {
-            p.zero_grad();
-        }
-    }
-
-    /// One update from the gradients accumulated by `backward` (a variable without one
-    /// counts as gradient 0).
-    pub fn step(&mut self) {
-        let grads: Vec<Tensor> = self.params.vars.iter().map(|(_, p, _)| p.grad()).collect();
-        self.update(grads);
-    }
-
     /// The view of the gradient buffer that holds `var`'s gradient (`var` is one of the
     /// optimised variables, or a handle to one). A backward pass must overwrite every view
     /// before [`Adam::step_from_grad_views`].
@@ -113,20 +99,7 @@ impl Adam {
 
     /// One update from the gradients written into the [`Adam::grad_view`]s.
     pub fn step_from_grad_views(&mut self) {
-        let g = self.grad.shallow_clone();
-        self.update_flat(&g);
-    }
-
-    fn update(&mut self, grads: Vec<Tensor>) {
-        let flat: Vec<Tensor> = grads
-            .iter()
-            .zip(&self.params.vars)
-            .map(|(g, (_, p, _))| if g.defined() { g.reshape([-1]) } else { p.zeros_like().reshape([-1]) })
-            .collect();
-        self.update_flat(&Tensor::cat(&flat, 0));
-    }
-
-    fn update_flat(&mut self, g: &Tensor) {
+        let g = &self.grad;
         self.t += 1;
         let (b1, b2) = (self.beta1, self.beta2);
         let bc1 = 1.0 - b1.powi(self.t as i32);
@@ -196,10 +169,13 @@ mod tests {
         let x = Tensor::randn([8, 4], (tch::Kind::Float, tch::Device::Cpu));
         use tch::nn::Module;
         for _ in 0..5 {
+            // ours: autograd's gradients written into the gradient views, then one step
             let l1 = la.forward(&x).square().mean(tch::Kind::Float);
-            ours.zero_grad();
-            l1.backward();
-            ours.step();
+            let vars = [&la.ws, la.bs.as_ref().unwrap()];
+            for (v, g) in vars.iter().zip(Tensor::run_backward(&[&l1], &vars, false, false)) {
+                tch::no_grad(|| ours.grad_view(v).copy_(&g));
+            }
+            ours.step_from_grad_views();
             let l2 = lb.forward(&x).square().mean(tch::Kind::Float);
             theirs.zero_grad();
             l2.backward();

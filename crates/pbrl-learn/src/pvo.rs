@@ -166,13 +166,6 @@ impl GaussianPolicy {
         self.net.forward(obs).tanh()
     }
 
-    /// `log π(a|s)`, summed over action dimensions.
-    pub fn log_prob(&self, obs: &Tensor, action: &Tensor) -> Tensor {
-        let log_std = self.log_std.clamp(LOG_STD_MIN, LOG_STD_MAX);
-        let z = (action - self.mean(obs)) / log_std.exp();
-        (z.square() * -0.5 - &log_std - 0.5 * (2.0 * std::f64::consts::PI).ln()).sum_dim_intlist(-1, false, Kind::Float)
-    }
-
     /// Eq. 7 with AWR weights `w [B]` (no gradient through them) and its gradients:
     /// with `μ = tanh(pre)`, `σ = exp(clamp(log_std))`, `z = (a − μ)/σ`,
     /// `∂L/∂pre = −(w/B) (z/σ) (1 − μ²)`, `∂L/∂log_std = −Σ_b (w_b/B)(z_b² − 1)` inside the
@@ -353,13 +346,14 @@ impl Pvo {
 
         // π by AWR with the advantage of the updated V.
         let adv = &q_t - v_new;
-        let awr = self.pi.awr_loss(&t.obs, &t.action, &awr_weights(&adv, cfg.beta));
+        let w = awr_weights(&adv, cfg.beta);
+        let awr = self.pi.awr_loss(&t.obs, &t.action, &w);
         self.pi.net.backward(&awr.trace, &awr.d_pre, &self.grads.pi);
         self.grads.log_std.copy_(&awr.d_log_std);
         self.pi_opt.step_from_grad_views();
 
         self.soft_update();
-        let capped = (&adv * cfg.beta).exp().ge(EXP_ADV_MAX).to_kind(Kind::Float).mean(Kind::Float).double_value(&[]);
+        let capped = w.ge(EXP_ADV_MAX).to_kind(Kind::Float).mean(Kind::Float).double_value(&[]);
         StepMetrics {
             v_loss: v_loss.double_value(&[]),
             q_loss: q_loss.double_value(&[]),
@@ -467,7 +461,11 @@ mod tests {
         let (obs, act) = (Tensor::randn([16, 5], o), Tensor::rand([16, 3], o) * 1.8 - 0.9);
         let w = awr_weights(&Tensor::randn([16], o), 3.0);
         let awr = tch::no_grad(|| pi.awr_loss(&obs, &act, &w));
-        let want = -(&w * pi.log_prob(&obs, &act)).mean(Kind::Float);
+        // the reference: Eq. 7 written plainly, log π(a|s) of the tanh-mean Gaussian
+        let log_std = pi.log_std.clamp(LOG_STD_MIN, LOG_STD_MAX);
+        let z = (&act - pi.mean(&obs)) / log_std.exp();
+        let log_prob = (z.square() * -0.5 - &log_std - 0.5 * (2.0 * std::f64::consts::PI).ln()).sum_dim_intlist(-1, false, Kind::Float);
+        let want = -(&w * log_prob).mean(Kind::Float);
         assert!(close(&awr.loss, &want), "{} vs {}", awr.loss, want);
         let mut vars: Vec<&Tensor> = pi.net.variables().into_iter().flat_map(|(w, b)| [w, b]).collect();
         vars.push(&pi.log_std);

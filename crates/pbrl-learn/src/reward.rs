@@ -10,13 +10,13 @@
 //! Each member has its own [`VarStore`](tch::nn::VarStore) and optimizer and sees the
 //! training pairs in its own seeded order; gradients are zeroed before every step (LiRE's
 //! reference zeroes them once per epoch, accumulating across batches: not copied).
-use crate::nets::mlp;
+use crate::nets::Mlp;
 use crate::{Error, Result};
 use pbrl_pairs::prefs::{self, PrefRow, PrefsMeta};
 use pbrl_pairs::rng::Rng;
 use pbrl_store::StoreReader;
 use std::path::Path;
-use tch::nn::{self, Module, OptimizerConfig};
+use tch::nn::{self, OptimizerConfig};
 use tch::{Device, Kind, Tensor};
 
 /// Added to the observation std before dividing (CORL's normalisation epsilon), so that
@@ -61,7 +61,7 @@ pub struct PairTensors {
 pub struct RewardEnsemble {
     /// One variable store per member.
     pub stores: Vec<nn::VarStore>,
-    members: Vec<nn::Sequential>,
+    members: Vec<Mlp>,
     /// Observation width.
     pub obs_dim: usize,
     /// Action width.
@@ -90,7 +90,7 @@ impl RewardEnsemble {
         for k in 0..cfg.ensemble {
             tch::manual_seed((cfg.seed.wrapping_mul(1000).wrapping_add(k as u64)) as i64);
             let vs = nn::VarStore::new(device);
-            members.push(mlp(&vs.root(), &dims));
+            members.push(Mlp::new(&vs.root(), &dims));
             stores.push(vs);
         }
         RewardEnsemble { stores, members, obs_dim, action_dim, obs_mean, obs_std, device }
