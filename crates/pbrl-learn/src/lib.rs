@@ -1,8 +1,8 @@
 //! Learning on libtorch through tch.
 //!
-//! * [`nets`]: the `mlp` helper (the reward model, trained through autograd), and the
-//!   hand-differentiated `Mlp` and twin Q (`TwinMlp`, both members in one set of tensors)
-//!   of the PVO / IQL agents, whose backward passes write into the optimiser's buffer.
+//! * [`nets`]: the ReLU MLP of every network (`Mlp`) and the twin Q (`TwinMlp`, both
+//!   members in one set of tensors); the reward model trains them through autograd, the
+//!   PVO / IQL step differentiates them by hand into the optimiser's buffer.
 //! * [`adam`]: Adam over one flat parameter (and gradient) buffer, its state checkpointable.
 //! * [`iql`]: the IQL baseline's TD loss (everything else shared with PVO).
 //! * [`pvo`]: PVO's networks, losses (Eqs. 5–7, each with its gradient) and training step;
