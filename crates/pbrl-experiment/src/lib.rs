@@ -20,6 +20,7 @@
 //! env = "metaworld:drawer-open-v3"
 //! collect = { recipe = "medium-expert", episodes = 600, seed = 0 }   # or: store = "path"
 //! ```
+pub mod health;
 pub mod plan;
 pub mod plot;
 pub mod report;

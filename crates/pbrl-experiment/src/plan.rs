@@ -3,7 +3,7 @@ use crate::{Error, Result};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 
-/// An offline PbRL algorithm the trainer offers.
+/// An offline PbRL algorithm the trainer offers (a `pbrl train` subcommand).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Algorithm {
@@ -28,6 +28,50 @@ impl Algorithm {
             Algorithm::Iql => "IQL",
             Algorithm::Pvo => "PVO",
         }
+    }
+
+    fn parse(name: &str) -> Option<Algorithm> {
+        match name {
+            "iql" => Some(Algorithm::Iql),
+            "pvo" => Some(Algorithm::Pvo),
+            _ => None,
+        }
+    }
+}
+
+/// One `[[variant]]`: an algorithm with extra `pbrl train` flags, under its own name, e.g.
+/// `{ name = "pvo-pairs64", algorithm = "pvo", args = ["--pairs", "64"] }`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Variant {
+    /// Name in `algorithms`, the tables and the run directories.
+    pub name: String,
+    /// The algorithm it runs.
+    pub algorithm: Algorithm,
+    /// Its flags (after the plan's `train_args`, so they win).
+    #[serde(default)]
+    pub args: Vec<String>,
+}
+
+/// An entry of `algorithms`, resolved: a plain algorithm or a `[[variant]]` of one.
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub struct AlgorithmSpec {
+    name: String,
+    /// The `pbrl train` subcommand.
+    pub algorithm: Algorithm,
+    /// Extra flags of this entry.
+    pub args: Vec<String>,
+}
+
+impl AlgorithmSpec {
+    /// The name in tables and run directories (`iql`, `pvo`, or the variant's).
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// As the tables write it: `IQL`, `PVO`, or the variant's name.
+    pub fn display(&self) -> &str {
+        if Algorithm::parse(&self.name) == Some(self.algorithm) { self.algorithm.display() } else { &self.name }
     }
 }
 
@@ -70,8 +114,15 @@ pub struct Plan {
     pub datasets: Vec<Dataset>,
     /// Preference-label counts.
     pub labels: Vec<usize>,
-    /// Algorithms.
-    pub algorithms: Vec<Algorithm>,
+    /// Algorithms: `iql`, `pvo`, or the names of `[[variant]]` tables.
+    #[serde(rename = "algorithms")]
+    pub algorithm_names: Vec<String>,
+    /// Named algorithm variants (`[[variant]]` tables).
+    #[serde(default, rename = "variant")]
+    pub variants: Vec<Variant>,
+    /// `algorithm_names` resolved (filled by [`Plan::load`]).
+    #[serde(skip)]
+    pub algorithms: Vec<AlgorithmSpec>,
     /// Seeds: of the preference sample, the reward model, training and evaluation.
     pub seeds: Vec<u64>,
     /// Gradient steps per run (the paper: 250000).
@@ -149,7 +200,7 @@ pub struct RunJob {
     /// Its reward model.
     pub reward: RewardJob,
     /// Algorithm.
-    pub algorithm: Algorithm,
+    pub algorithm: AlgorithmSpec,
 }
 
 impl Plan {
@@ -158,6 +209,7 @@ impl Plan {
         let text = std::fs::read_to_string(path).map_err(|e| Error::Plan(format!("{}: {e}", path.display())))?;
         let mut plan: Plan = toml::from_str(&text).map_err(|e| Error::Plan(format!("{}: {}", path.display(), e.message())))?;
         plan.validate().map_err(|m| Error::Plan(format!("{}: {m}", path.display())))?;
+        plan.algorithms = plan.resolve_algorithms().map_err(|m| Error::Plan(format!("{}: {m}", path.display())))?;
         let base = path.parent().unwrap_or(Path::new("."));
         for d in &mut plan.datasets {
             if let Some(s) = &d.store {
@@ -167,8 +219,27 @@ impl Plan {
         Ok(plan)
     }
 
+    fn resolve_algorithms(&self) -> std::result::Result<Vec<AlgorithmSpec>, String> {
+        for v in &self.variants {
+            if v.name.is_empty() || !v.name.chars().all(|c| c.is_ascii_alphanumeric() || "._-".contains(c)) {
+                return Err(format!("variant name '{}' must be letters, digits, '.', '_' or '-'", v.name));
+            }
+            if Algorithm::parse(&v.name).is_some() || self.variants.iter().filter(|w| w.name == v.name).count() > 1 {
+                return Err(format!("variant '{}' is defined twice or shadows an algorithm", v.name));
+            }
+        }
+        self.algorithm_names
+            .iter()
+            .map(|n| match (Algorithm::parse(n), self.variants.iter().find(|v| &v.name == n)) {
+                (Some(a), _) => Ok(AlgorithmSpec { name: n.clone(), algorithm: a, args: Vec::new() }),
+                (None, Some(v)) => Ok(AlgorithmSpec { name: n.clone(), algorithm: v.algorithm, args: v.args.clone() }),
+                (None, None) => Err(format!("algorithm '{n}' is neither iql, pvo nor a [[variant]] name")),
+            })
+            .collect()
+    }
+
     fn validate(&self) -> std::result::Result<(), String> {
-        if self.datasets.is_empty() || self.labels.is_empty() || self.algorithms.is_empty() || self.seeds.is_empty() {
+        if self.datasets.is_empty() || self.labels.is_empty() || self.algorithm_names.is_empty() || self.seeds.is_empty() {
             return Err("needs at least one [[dataset]], and non-empty labels, algorithms and seeds".into());
         }
         for d in &self.datasets {
@@ -188,7 +259,7 @@ impl Plan {
             }
         }
         let dup = |v: &[String]| v.iter().enumerate().any(|(i, x)| v[..i].contains(x));
-        if dup(&self.labels.iter().map(|x| x.to_string()).collect::<Vec<_>>()) || dup(&self.seeds.iter().map(|x| x.to_string()).collect::<Vec<_>>()) || dup(&self.algorithms.iter().map(|a| a.name().to_string()).collect::<Vec<_>>()) {
+        if dup(&self.labels.iter().map(|x| x.to_string()).collect::<Vec<_>>()) || dup(&self.seeds.iter().map(|x| x.to_string()).collect::<Vec<_>>()) || dup(&self.algorithm_names) {
             return Err("labels, algorithms and seeds must not repeat".into());
         }
         if self.labels.contains(&0) || self.steps == 0 || self.eval_every == 0 || self.eval_episodes == 0 || self.reward_epochs == 0 || self.parallel == 0 || self.segment_len == 0 || self.threads == Some(0) {
@@ -223,9 +294,9 @@ impl Plan {
         let mut v = Vec::new();
         for dataset in 0..self.datasets.len() {
             for &labels in &self.labels {
-                for &algorithm in &self.algorithms {
+                for algorithm in &self.algorithms {
                     for &seed in &self.seeds {
-                        v.push(RunJob { reward: RewardJob { dataset, labels, seed }, algorithm });
+                        v.push(RunJob { reward: RewardJob { dataset, labels, seed }, algorithm: algorithm.clone() });
                     }
                 }
             }
@@ -309,6 +380,27 @@ collect = { recipe = "random" }
         assert_eq!(layout.store(&plan, 1), dir.path().join("out/datasets/b"));
         assert_eq!(layout.reward(&plan, &runs[0].reward), dir.path().join("out/reward/a-L500-s0.safetensors"));
         assert_eq!((plan.threads(), plan.eval_episodes, plan.reward_epochs, plan.teacher.as_str()), (2, 10, 300, "oracle"));
+    }
+
+    #[test]
+    fn variants_run_their_algorithm_with_their_flags_under_their_name() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("p.toml");
+        let text = PLAN.replace(r#"algorithms = ["iql", "pvo"]"#, r#"algorithms = ["pvo", "pvo-p64"]
+[[variant]]
+name = "pvo-p64"
+algorithm = "pvo"
+args = ["--pairs", "64"]"#);
+        std::fs::write(&path, &text).unwrap();
+        let plan = Plan::load(&path).unwrap();
+        let runs = plan.run_jobs();
+        let v = runs.iter().find(|j| j.algorithm.name() == "pvo-p64").unwrap();
+        assert_eq!((v.algorithm.algorithm, v.algorithm.args.as_slice(), v.algorithm.display()), (Algorithm::Pvo, &["--pairs".to_string(), "64".to_string()][..], "pvo-p64"));
+        assert_eq!(Layout::run_name(&plan, v), "a-L500-pvo-p64-s0");
+        assert_eq!(plan.algorithms[0].display(), "PVO");
+        std::fs::write(&path, text.replace(r#"["pvo", "pvo-p64"]"#, r#"["pvo", "pvo-p65"]"#)).unwrap();
+        let e = Plan::load(&path).unwrap_err().to_string();
+        assert!(e.contains("'pvo-p65' is neither"), "{e}");
     }
 
     #[test]

@@ -176,11 +176,11 @@ pub fn execute(plan: &Plan, layout: &Layout, tools: &Tools, log: &(dyn Fn(&str) 
         let resumed = dir.join("checkpoint.json").exists();
         let (store, reward) = (layout.store(plan, j.reward.dataset), layout.reward(plan, &j.reward));
         let mut cmd = Command::new(&tools.pbrl);
-        cmd.args(["train", j.algorithm.name(), "--store"]).arg(&store).arg("--reward").arg(&reward);
+        cmd.args(["train", j.algorithm.algorithm.name(), "--store"]).arg(&store).arg("--reward").arg(&reward);
         cmd.args(["--steps", &plan.steps.to_string(), "--seed", &j.reward.seed.to_string(), "--threads", &threads]);
         cmd.args(["--eval", &d.env, "--eval-every", &plan.eval_every.to_string(), "--eval-episodes", &plan.eval_episodes.to_string()]);
         cmd.args(["--checkpoint-every", &plan.eval_every.to_string(), "--log-every", &plan.eval_every.min(1000).to_string(), "-q"]);
-        cmd.args(&plan.train_args).arg("-o").arg(&dir);
+        cmd.args(&plan.train_args).args(&j.algorithm.args).arg("-o").arg(&dir);
         if resumed {
             cmd.arg("--resume");
         } else if dir.exists() {

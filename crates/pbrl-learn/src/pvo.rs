@@ -39,6 +39,46 @@ pub enum QLoss {
     Iql,
 }
 
+/// Which V the value alignment loss uses on the segments' next states, `V(s_{l+1})` in
+/// `r_QV` (Eq. 6 writes V; the text does not say which copy of it).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum NextV {
+    /// V after this step's expectile update.
+    #[default]
+    Updated,
+    /// V before this step's update (the one the Q target was computed with).
+    Before,
+    /// A Polyak-averaged copy of V (rate `target_tau`), like the target Q.
+    Target,
+}
+
+/// How the segment pairs of a batch are compared in Eq. 6.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Pairing {
+    /// `pairs` independent pairs: segment 2p against segment 2p + 1.
+    #[default]
+    Independent,
+    /// Every pair among the batch's `2·pairs` segments: the U-statistic of the same
+    /// expectation, `E[(e⁰ − e¹)²] = 2 Var(e)` for `e = r_QV(σ) − r̂(σ)`, at the same
+    /// network cost (see [`value_alignment_loss_all_pairs`]).
+    All,
+}
+
+/// How r̂ (the reward ensemble's mean, in (−1, 1)) is scaled before training.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RewardScale {
+    /// Min-max over the dataset to [0, 1] (LiRE's IQL).
+    #[default]
+    MinMax,
+    /// The ensemble mean as it is.
+    Raw,
+    /// Standardised over the dataset: `(r̂ − mean) / std`.
+    Standard,
+}
+
 /// Hyperparameters (paper Table 7 defaults).
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct PvoConfig {
@@ -66,6 +106,15 @@ pub struct PvoConfig {
     /// Adam's ε (PyTorch's default 1e-8).
     #[serde(default = "default_adam_eps")]
     pub adam_eps: f64,
+    /// Which V enters `r_QV` (PVO only).
+    #[serde(default)]
+    pub next_v: NextV,
+    /// How the batch's segments are paired in Eq. 6 (PVO only).
+    #[serde(default)]
+    pub pairing: Pairing,
+    /// How r̂ is scaled (PVO and IQL alike).
+    #[serde(default)]
+    pub reward_scale: RewardScale,
 }
 
 fn default_adam_eps() -> f64 {
@@ -74,7 +123,7 @@ fn default_adam_eps() -> f64 {
 
 impl Default for PvoConfig {
     fn default() -> Self {
-        PvoConfig { q_loss: QLoss::Pvo, gamma: 0.99, expectile: 0.7, beta: 10.0, lr: 3e-4, target_tau: 0.005, hidden: vec![256, 256, 256], batch: 256, pairs: 16, segment_len: 25, adam_eps: 1e-8 }
+        PvoConfig { q_loss: QLoss::Pvo, gamma: 0.99, expectile: 0.7, beta: 10.0, lr: 3e-4, target_tau: 0.005, hidden: vec![256, 256, 256], batch: 256, pairs: 16, segment_len: 25, adam_eps: 1e-8, next_v: NextV::Updated, pairing: Pairing::Independent, reward_scale: RewardScale::MinMax }
     }
 }
 
@@ -129,6 +178,27 @@ pub fn value_alignment_loss(q: &Tensor, v_next: &Tensor, not_done: &Tensor, r_ha
     let loss = d.square().sum(Kind::Float) / pairs;
     let sign = Tensor::from_slice(&[1f32, -1.0]).to_device(q.device()).view([1, 1, 2, 1]);
     let grad = (d * (2.0 / pairs)).unsqueeze(-1).unsqueeze(-1) * sign; // [2, P, 2, 1]
+    (loss, grad.expand_as(q))
+}
+
+/// `e_σ = r_QV(σ) − r̂(σ)` of every segment, for both members: `[2, P, 2]`, with
+/// `r_QV(σ) = Σ_l (q_l − γ V(s_{l+1}) (1 − terminated_l))` (Eq. 6's inner sum).
+pub fn segment_residuals(q: &Tensor, v_next: &Tensor, not_done: &Tensor, r_hat: &Tensor, gamma: f64) -> Tensor {
+    let r_qv = (q - v_next * not_done * gamma).sum_dim_intlist(-1, false, Kind::Float);
+    r_qv - r_hat.sum_dim_intlist(-1, false, Kind::Float)
+}
+
+/// Eq. 6 over every pair among the `K = 2P` segments of the batch, summed over the twin:
+/// `L = Σ_k (1/M) Σ_{i<j} (e_{k,i} − e_{k,j})²` with `M = K(K−1)/2`, which equals
+/// `Σ_k (2/(K−1)) Σ_i (e_{k,i} − ē_k)²`, so `∂L/∂q_{k,i,l} = 4 (e_{k,i} − ē_k)/(K−1)` for
+/// every step l of segment i. Its expectation is that of [`value_alignment_loss`] (both
+/// are `2 Var(e)` for segments drawn independently), with lower variance.
+pub fn value_alignment_loss_all_pairs(q: &Tensor, v_next: &Tensor, not_done: &Tensor, r_hat: &Tensor, gamma: f64) -> (Tensor, Tensor) {
+    let e = segment_residuals(q, v_next, not_done, r_hat, gamma).flatten(1, 2); // [2, K]
+    let k = e.size()[1] as f64;
+    let c = &e - e.mean_dim(-1, true, Kind::Float);
+    let loss = c.square().sum(Kind::Float) * (2.0 / (k - 1.0));
+    let grad = (c * (4.0 / (k - 1.0))).view_as(&q.select(-1, 0)).unsqueeze(-1);
     (loss, grad.expand_as(q))
 }
 
@@ -199,6 +269,9 @@ pub struct Pvo {
     q_target_flat: FlatVars,
     /// V.
     pub v_vs: nn::VarStore,
+    /// The Polyak-averaged V of `NextV::Target` (absent otherwise).
+    pub v_target_vs: Option<nn::VarStore>,
+    v_target: Option<(Mlp, FlatVars)>,
     /// π.
     pub pi_vs: nn::VarStore,
     q: TwinMlp,
@@ -227,7 +300,7 @@ fn bind(opt: &Adam, vars: Vec<(&Tensor, &Tensor)>) -> Vec<LayerGrads> {
     vars.into_iter().map(|(w, b)| LayerGrads { weight: opt.grad_view(w), bias: opt.grad_view(b) }).collect()
 }
 
-/// Losses and diagnostics of one step.
+/// Losses and diagnostics of one step (the batch's statistics are over its transitions).
 #[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct StepMetrics {
     /// Eq. 5.
@@ -244,6 +317,19 @@ pub struct StepMetrics {
     pub adv_mean: f64,
     /// Fraction of AWR weights at the cap.
     pub weight_capped: f64,
+    /// Standard deviation of the min target Q on the batch.
+    pub q_std: f64,
+    /// Standard deviation of V on the batch.
+    pub v_std: f64,
+    /// Standard deviation of the advantage on the batch.
+    pub adv_std: f64,
+    /// Mean `|r_QV(σ) − r̂(σ)|` over the pairs' segments and the twin (PVO only): the
+    /// per-segment constant that Eq. 6, a loss on differences, leaves free.
+    pub va_residual_abs: Option<f64>,
+    /// Mean of `r_QV(σ) − r̂(σ)` (PVO only): the free constant's level.
+    pub va_residual_mean: Option<f64>,
+    /// Mean of the policy's (clamped) log standard deviation.
+    pub log_std_mean: f64,
 }
 
 impl Pvo {
@@ -264,6 +350,16 @@ impl Pvo {
         q_target_vs.freeze();
         let v_vs = nn::VarStore::new(device);
         let v = Mlp::new(&v_vs.root(), &vd);
+        let (v_target_vs, v_target) = if cfg.next_v == NextV::Target && cfg.q_loss == QLoss::Pvo {
+            let mut vs = nn::VarStore::new(device);
+            let net = Mlp::new(&vs.root(), &vd);
+            vs.copy(&v_vs)?;
+            vs.freeze();
+            let flat = FlatVars::new(&vs, false);
+            (Some(vs), Some((net, flat)))
+        } else {
+            (None, None)
+        };
         let pi_vs = nn::VarStore::new(device);
         let pi = GaussianPolicy::new(&pi_vs.root(), od, ad, &cfg.hidden);
         let q_opt = Adam::with_eps(&q_vs, cfg.lr, cfg.adam_eps);
@@ -271,8 +367,11 @@ impl Pvo {
         assert_eq!(q_target_flat.layout(), q_opt.params().layout(), "target and online Q have the same variables");
         let v_opt = Adam::with_eps(&v_vs, cfg.lr, cfg.adam_eps);
         let pi_opt = Adam::with_eps(&pi_vs, cfg.lr, cfg.adam_eps);
+        if let Some((_, flat)) = &v_target {
+            assert_eq!(flat.layout(), v_opt.params().layout(), "target and online V have the same variables");
+        }
         let grads = Grads { q: bind(&q_opt, q.variables()), v: bind(&v_opt, v.variables()), pi: bind(&pi_opt, pi.net.variables()), log_std: pi_opt.grad_view(&pi.log_std) };
-        Ok(Pvo { cfg, q_vs, q_target_vs, q_target_flat, v_vs, pi_vs, q, q_target, v, pi, q_opt, v_opt, pi_opt, grads })
+        Ok(Pvo { cfg, q_vs, q_target_vs, q_target_flat, v_vs, v_target_vs, v_target, pi_vs, q, q_target, v, pi, q_opt, v_opt, pi_opt, grads })
     }
 
     fn q_in(obs: &Tensor, action: &Tensor) -> Tensor {
@@ -306,6 +405,14 @@ impl Pvo {
 
     fn train_step_by_hand(&mut self, t: &TransitionBatch, p: &SegmentPairBatch) -> StepMetrics {
         let cfg = self.cfg.clone();
+        let pvo = cfg.q_loss == QLoss::Pvo;
+        // V(s_{l+1}) of the pairs before V's update (NextV::Before) or of the target V.
+        let pair_next = || p.next_obs.reshape([-1, *p.next_obs.size().last().expect("obs dimension")]);
+        let v_next_early = match (pvo, cfg.next_v, &self.v_target) {
+            (true, NextV::Before, _) => Some(self.value(&pair_next())),
+            (true, NextV::Target, Some((net, _))) => Some(net.forward(&pair_next()).squeeze_dim(-1)),
+            _ => None,
+        };
         // V towards the twin target Q.
         let q_t = self.target_q(&t.obs, &t.action);
         let (v_out, v_trace) = self.v.forward_traced(&t.obs);
@@ -317,13 +424,16 @@ impl Pvo {
         // The updated V wherever the Q and π losses need it: on the next states (of the
         // pairs for PVO, of the transitions for IQL) and on the batch's states (the
         // advantage), in one forward pass.
-        let next_obs = match cfg.q_loss {
-            QLoss::Pvo => p.next_obs.reshape([-1, *p.next_obs.size().last().expect("obs dimension")]),
-            QLoss::Iql => t.next_obs.shallow_clone(),
+        let (v_next, v_new) = match (&v_next_early, cfg.q_loss) {
+            (Some(early), _) => (early.shallow_clone(), self.value(&t.obs)),
+            (None, q_loss) => {
+                let next_obs = if q_loss == QLoss::Pvo { pair_next() } else { t.next_obs.shallow_clone() };
+                let n_next = next_obs.size()[0];
+                let all = self.value(&Tensor::cat(&[&next_obs, &t.obs], 0));
+                (all.narrow(0, 0, n_next), all.narrow(0, n_next, t.obs.size()[0]))
+            }
         };
-        let n_next = next_obs.size()[0];
-        let all = self.value(&Tensor::cat(&[&next_obs, &t.obs], 0));
-        let (v_next, v_new) = (all.narrow(0, 0, n_next), all.narrow(0, n_next, t.obs.size()[0]));
+        let mut residuals = None;
 
         // Q: PVO's value alignment loss on the unlabelled pairs, or IQL's TD loss on the
         // transitions.
@@ -331,7 +441,12 @@ impl Pvo {
             QLoss::Pvo => {
                 let (q, trace) = self.q.forward_traced(&Self::q_in(&p.obs, &p.action));
                 let q = q.view([&[2i64][..], &p.not_done.size()[..]].concat().as_slice());
-                let (loss, d_q) = value_alignment_loss(&q, &v_next.view_as(&p.not_done), &p.not_done, &p.reward_hat, cfg.gamma);
+                let v_next = v_next.view_as(&p.not_done);
+                let (loss, d_q) = match cfg.pairing {
+                    Pairing::Independent => value_alignment_loss(&q, &v_next, &p.not_done, &p.reward_hat, cfg.gamma),
+                    Pairing::All => value_alignment_loss_all_pairs(&q, &v_next, &p.not_done, &p.reward_hat, cfg.gamma),
+                };
+                residuals = Some(segment_residuals(&q, &v_next, &p.not_done, &p.reward_hat, cfg.gamma));
                 (loss, trace, d_q.reshape([2, -1, 1]))
             }
             QLoss::Iql => {
@@ -354,7 +469,15 @@ impl Pvo {
 
         self.soft_update();
         let capped = w.ge(EXP_ADV_MAX).to_kind(Kind::Float).mean(Kind::Float).double_value(&[]);
+        let scalar = |x: Tensor| x.double_value(&[]);
+        let std = |x: &Tensor| scalar(x.std(false));
         StepMetrics {
+            q_std: std(&q_t),
+            v_std: std(&v),
+            adv_std: std(&adv),
+            va_residual_abs: residuals.as_ref().map(|e| scalar(e.abs().mean(Kind::Float))),
+            va_residual_mean: residuals.as_ref().map(|e| scalar(e.mean(Kind::Float))),
+            log_std_mean: scalar(self.pi.log_std.clamp(LOG_STD_MIN, LOG_STD_MAX).mean(Kind::Float)),
             v_loss: v_loss.double_value(&[]),
             q_loss: q_loss.double_value(&[]),
             pi_loss: awr.loss.double_value(&[]),
@@ -365,12 +488,24 @@ impl Pvo {
         }
     }
 
-    /// `Q̄ ← Q̄ + τ (Q − Q̄)` over all target variables at once.
+    /// `Q̄ ← Q̄ + τ (Q − Q̄)` over all target variables at once (and `V̄` likewise).
     fn soft_update(&mut self) {
         let tau = self.cfg.target_tau;
         tch::no_grad(|| {
             let _ = self.q_target_flat.flat().shallow_clone().lerp_(self.q_opt.params().flat(), tau);
+            if let Some((_, flat)) = &self.v_target {
+                let _ = flat.flat().shallow_clone().lerp_(self.v_opt.params().flat(), tau);
+            }
         });
+    }
+
+    /// The variable stores a checkpoint holds, with their name prefixes.
+    pub fn stores(&self) -> Vec<(&'static str, &nn::VarStore)> {
+        let mut v = vec![("q", &self.q_vs), ("q_target", &self.q_target_vs), ("v", &self.v_vs), ("pi", &self.pi_vs)];
+        if let Some(vs) = &self.v_target_vs {
+            v.push(("v_target", vs));
+        }
+        v
     }
 }
 
@@ -443,6 +578,99 @@ mod tests {
         let (l, g) = value_alignment_loss(&q, &v, &nd, &r, 0.99);
         assert!((l.double_value(&[]) - want_l).abs() < 1e-4 * want_l.abs().max(1.0));
         assert!(close(&g, &want_g), "{}", max_diff(&g, &want_g));
+    }
+
+    #[test]
+    fn all_pairs_loss_is_the_mean_over_every_pair_of_segments() {
+        let o = (Kind::Float, Device::Cpu);
+        let (p, len) = (3, 4);
+        let (q, v, r) = (Tensor::randn([2, p, 2, len], o), Tensor::randn([p, 2, len], o), Tensor::rand([p, 2, len], o));
+        let nd = Tensor::rand([p, 2, len], o).gt(0.2).to_kind(Kind::Float);
+        // the reference: Eq. 6 over each of the K(K−1)/2 pairs of the K = 2P segments, written
+        // as an explicit double loop, differentiated by autograd
+        let (want_l, want_g) = autograd(&q, |q| {
+            let r_qv = (q - &v * &nd * 0.99).sum_dim_intlist(-1, false, Kind::Float).flatten(1, 2);
+            let r_h = r.sum_dim_intlist(-1, false, Kind::Float).flatten(0, 1);
+            let k = 2 * p;
+            let mut total = Tensor::zeros([], o);
+            for m in 0..2 {
+                for i in 0..k {
+                    for j in i + 1..k {
+                        let d = (r_qv.get(m).get(i) - r_qv.get(m).get(j)) - (r_h.get(i) - r_h.get(j));
+                        total = total + d.square();
+                    }
+                }
+            }
+            total / (k * (k - 1) / 2) as f64
+        });
+        let (l, g) = value_alignment_loss_all_pairs(&q, &v, &nd, &r, 0.99);
+        assert!((l.double_value(&[]) - want_l).abs() < 1e-4 * want_l.abs().max(1.0), "{} vs {want_l}", l.double_value(&[]));
+        assert!(close(&g, &want_g), "{}", max_diff(&g, &want_g));
+        // blind to a constant added to every segment's residual, like Eq. 6
+        let (l2, _) = value_alignment_loss_all_pairs(&(&q + 0.3), &v, &nd, &r, 0.99);
+        assert!((l.double_value(&[]) - l2.double_value(&[])).abs() < 1e-3 * want_l.max(1.0));
+    }
+
+    fn batches(b: i64, p: i64, l: i64, od: i64, ad: i64) -> (TransitionBatch, SegmentPairBatch) {
+        let o = (Kind::Float, Device::Cpu);
+        let t = TransitionBatch {
+            obs: Tensor::randn([b, od], o),
+            action: Tensor::rand([b, ad], o) * 1.8 - 0.9,
+            next_obs: Tensor::randn([b, od], o),
+            reward_hat: Tensor::rand([b], o),
+            not_done: Tensor::ones([b], o),
+        };
+        let pairs = SegmentPairBatch {
+            obs: Tensor::randn([p, 2, l, od], o),
+            action: Tensor::rand([p, 2, l, ad], o) * 1.8 - 0.9,
+            next_obs: Tensor::randn([p, 2, l, od], o),
+            not_done: Tensor::ones([p, 2, l], o),
+            reward_hat: Tensor::rand([p, 2, l], o),
+        };
+        (t, pairs)
+    }
+
+    #[test]
+    fn next_v_choices_use_the_v_they_name() {
+        tch::set_num_threads(1);
+        let (b, p, l, od, ad) = (8, 2, 3, 3, 2);
+        tch::manual_seed(5);
+        let (t, pairs) = batches(b, p, l, od, ad);
+        let agent = |next_v| {
+            tch::manual_seed(9);
+            Pvo::new(od as usize, ad as usize, PvoConfig { hidden: vec![8, 8], batch: b as usize, pairs: p as usize, segment_len: l as u32, next_v, ..Default::default() }, Device::Cpu).unwrap()
+        };
+        let flat_next = pairs.next_obs.reshape([-1, od]);
+        // the residual of each choice, recomputed from the V it names and the Q before the step
+        let residual = |a: &Pvo, v_next: &Tensor| {
+            let q = tch::no_grad(|| a.q.forward(&Pvo::q_in(&pairs.obs, &pairs.action))).view([2, p, 2, l]);
+            segment_residuals(&q, &v_next.view([p, 2, l]), &pairs.not_done, &pairs.reward_hat, a.cfg.gamma).abs().mean(Kind::Float).double_value(&[])
+        };
+        for choice in [NextV::Updated, NextV::Before, NextV::Target] {
+            let mut a = agent(choice);
+            let v_before = tch::no_grad(|| a.value(&flat_next));
+            let m = a.train_step(&t, &pairs);
+            let v_after = tch::no_grad(|| a.value(&flat_next));
+            // the step changed Q: take Q as it was from a fresh agent of the same seed; the
+            // target V starts as a copy of V, so at the first step it is V before its update
+            let fresh = agent(choice);
+            let want = residual(&fresh, if choice == NextV::Updated { &v_after } else { &v_before });
+            let got = m.va_residual_abs.expect("PVO logs the residual");
+            assert!((got - want).abs() < 1e-5 * want.max(1.0), "{choice:?}: {got} vs {want}");
+            assert!(v_before.ne_tensor(&v_after).any().int64_value(&[]) == 1, "V moved");
+        }
+        // the target V moves by τ towards V at each step
+        let mut a = agent(NextV::Target);
+        a.train_step(&t, &pairs);
+        let (vt, v) = (a.v_target_vs.as_ref().unwrap().variables(), a.v_vs.variables());
+        let w = "l0.weight";
+        let before = {
+            let fresh = agent(NextV::Target);
+            fresh.v_vs.variables()[w].copy()
+        };
+        let want = &before + (&v[w] - &before) * a.cfg.target_tau;
+        assert!(max_diff(&vt[w], &want) < 1e-6);
+        assert_eq!(a.stores().last().unwrap().0, "v_target");
     }
 
     #[test]

@@ -2,7 +2,7 @@
 //!
 //! Replay is [`StreamingReplay`]: memory bounded by `--memory`, not by the store.
 //! Atomic checkpoints (networks, targets, Adam moments, RNG, replay state) and `--resume`.
-use crate::pvo::{Pvo, PvoConfig, SegmentPairBatch, TransitionBatch};
+use crate::pvo::{Pvo, PvoConfig, RewardScale, SegmentPairBatch, TransitionBatch};
 use crate::reward::{RewardEnsemble, OBS_STD_EPS};
 use crate::{Error, Result};
 use pbrl_pairs::batch::PairBatch;
@@ -62,7 +62,7 @@ pub struct CheckpointMeta {
 fn save_checkpoint(dir: &Path, agent: &Pvo, meta: &CheckpointMeta) -> Result<()> {
     let io = |p: &Path, e: std::io::Error| Error::Io { path: p.to_path_buf(), source: e };
     let mut named: Vec<(String, Tensor)> = Vec::new();
-    for (prefix, vs) in [("q", &agent.q_vs), ("q_target", &agent.q_target_vs), ("v", &agent.v_vs), ("pi", &agent.pi_vs)] {
+    for (prefix, vs) in agent.stores() {
         named.extend(vs.variables().into_iter().map(|(n, t)| (format!("{prefix}.{n}"), t)));
     }
     named.extend(agent.q_opt.state("adam_q"));
@@ -95,7 +95,7 @@ fn load_checkpoint(dir: &Path, agent: &mut Pvo) -> Result<CheckpointMeta> {
     let meta: CheckpointMeta = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
     let tpath = dir.join(&meta.tensors);
     let tensors: std::collections::HashMap<String, Tensor> = Tensor::read_safetensors(&tpath).map_err(|e| bad(format!("{}: {e}", tpath.display())))?.into_iter().collect();
-    for (prefix, vs) in [("q", &agent.q_vs), ("q_target", &agent.q_target_vs), ("v", &agent.v_vs), ("pi", &agent.pi_vs)] {
+    for (prefix, vs) in agent.stores() {
         tch::no_grad(|| -> Result<()> {
             for (n, mut var) in vs.variables() {
                 let key = format!("{prefix}.{n}");
@@ -193,6 +193,13 @@ pub struct StreamingReplay {
     scale: Vec<f32>,
     lo: f64,
     span: f64,
+    /// r̂ = (raw − shift) / divisor, clamped to [0, 1] for min-max.
+    shift: f64,
+    divisor: f64,
+    clamp_unit: bool,
+    /// Mean and standard deviation of raw r̂ over the dataset.
+    r_mean: f64,
+    r_std: f64,
     /// Episodes that entered the buffer so far.
     pub loaded: u64,
     /// Episodes taken from the loader (entered or not): its position, for a resume.
@@ -205,7 +212,13 @@ impl StreamingReplay {
         let (od, ad, n) = (ep.obs_dim, ep.action_dim, ep.len() as i64);
         let r = reward.reward(&Tensor::from_slice(&ep.obs).view([n, od as i64]), &Tensor::from_slice(&ep.action).view([n, ad as i64]));
         let r = Vec::<f32>::try_from(r.to_device(Device::Cpu).contiguous().view([-1]))?;
-        ep.reward = r.into_iter().map(|v| ((v as f64 - self.lo) / self.span).clamp(0.0, 1.0) as f32).collect();
+        ep.reward = r
+            .into_iter()
+            .map(|v| {
+                let x = (v as f64 - self.shift) / self.divisor;
+                (if self.clamp_unit { x.clamp(0.0, 1.0) } else { x }) as f32
+            })
+            .collect();
         for o in [&mut ep.obs, &mut ep.next_obs] {
             for (i, v) in o.iter_mut().enumerate() {
                 let j = i % od;
@@ -234,9 +247,11 @@ impl StreamingReplay {
         self.sampler = SegmentSampler::new(self.resident.iter().map(|e| e.len() as u32), self.segment_len, StartMode::Uniform);
     }
 
-    /// Opens the store a second time for the loader, measures r̂'s range over the whole
-    /// store (one streaming pass), then fills the buffer up to the budget.
-    pub fn start(store_path: &Path, store: &StoreReader, reward: &RewardEnsemble, budget_bytes: u64, segment_len: u32, seed: u64, resume: Option<&ReplayState>) -> Result<Self> {
+    /// Opens the store a second time for the loader, measures r̂'s range, mean and
+    /// standard deviation over the whole store (one streaming pass), then fills the buffer
+    /// up to the budget with r̂ scaled as `scale` says.
+    #[allow(clippy::too_many_arguments)]
+    pub fn start(store_path: &Path, store: &StoreReader, reward: &RewardEnsemble, scale: RewardScale, budget_bytes: u64, segment_len: u32, seed: u64, resume: Option<&ReplayState>) -> Result<Self> {
         let m = store.manifest();
         let (od, ad) = (m.obs_dim, m.action_dim);
         let n = store.index().len();
@@ -244,13 +259,26 @@ impl StreamingReplay {
             return Err(Error::Invalid("the store has no episodes".into()));
         }
         let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        let (mut count, mut sum, mut sum_sq) = (0f64, 0f64, 0f64);
         for ep in store.episodes()? {
             let ep = ep?;
             let len = ep.len() as i64;
             let r = reward.reward(&Tensor::from_slice(&ep.obs).view([len, od as i64]), &Tensor::from_slice(&ep.action).view([len, ad as i64]));
             lo = lo.min(r.min().double_value(&[]));
             hi = hi.max(r.max().double_value(&[]));
+            let r = r.to_kind(tch::Kind::Double);
+            count += len as f64;
+            sum += r.sum(tch::Kind::Double).double_value(&[]);
+            sum_sq += r.square().sum(tch::Kind::Double).double_value(&[]);
         }
+        let r_mean = sum / count.max(1.0);
+        let r_std = (sum_sq / count.max(1.0) - r_mean * r_mean).max(0.0).sqrt();
+        let span = (hi - lo).max(1e-12);
+        let (shift, divisor, clamp_unit) = match scale {
+            RewardScale::MinMax => (lo, span, true),
+            RewardScale::Raw => (0.0, 1.0, false),
+            RewardScale::Standard => (r_mean, r_std.max(1e-12), false),
+        };
         let (tx, rx) = std::sync::mpsc::sync_channel::<(usize, pbrl_store::Result<Episode>)>(4);
         let path = store_path.to_path_buf();
         // A resumed loader replays its seeded order and skips what the trainer took before.
@@ -296,7 +324,12 @@ impl StreamingReplay {
             mean: m.obs_mean.iter().map(|&v| v as f32).collect(),
             scale: m.obs_std.iter().map(|s| (s + OBS_STD_EPS) as f32).collect(),
             lo,
-            span: (hi - lo).max(1e-12),
+            span,
+            shift,
+            divisor,
+            clamp_unit,
+            r_mean,
+            r_std,
             loaded: 0,
             received: 0,
             all_resident: false,
@@ -466,11 +499,16 @@ pub fn train_pvo(store_path: &Path, store: &StoreReader, reward: &RewardEnsemble
         std::fs::write(&cpath, serde_json::to_string_pretty(&config).unwrap()).map_err(|e| io(&cpath, e))?;
         None
     };
-    let mut replay = StreamingReplay::start(store_path, store, reward, opts.memory_bytes, cfg.segment_len, opts.seed, resumed.as_ref().map(|c| &c.replay))?;
+    let mut replay = StreamingReplay::start(store_path, store, reward, cfg.reward_scale, opts.memory_bytes, cfg.segment_len, opts.seed, resumed.as_ref().map(|c| &c.replay))?;
     let (lo, hi) = (replay.lo, replay.lo + replay.span);
     if resumed.is_none() && !opts.resume {
         let mut c = config.clone();
-        c["reward_hat_scaling"] = serde_json::json!({ "kind": "min-max to [0, 1] over the dataset", "min": lo, "max": hi });
+        let kind = match cfg.reward_scale {
+            RewardScale::MinMax => "min-max to [0, 1] over the dataset",
+            RewardScale::Raw => "none (the ensemble mean as it is)",
+            RewardScale::Standard => "standardised over the dataset",
+        };
+        c["reward_hat_scaling"] = serde_json::json!({ "kind": kind, "min": lo, "max": hi, "mean": replay.r_mean, "std": replay.r_std, "shift": replay.shift, "divisor": replay.divisor });
         std::fs::write(&cpath, serde_json::to_string_pretty(&c).unwrap()).map_err(|e| io(&cpath, e))?;
     }
     let mut rng = resumed.as_ref().map(|c| c.rng.clone()).unwrap_or_else(|| Rng::new(opts.seed));

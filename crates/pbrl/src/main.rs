@@ -30,6 +30,35 @@ enum Command {
     /// pairs, reward model, training and evaluation; resumable; writes results.csv,
     /// results.md and plots/DATASET.png.
     Experiment(ExperimentArgs),
+    /// Draw runs' health as one PNG: evaluation success beside the Q loss, Q/V levels and
+    /// spreads, advantage spread, capped AWR weights, value alignment residual and policy
+    /// log std, read from each RUN_DIR/metrics.jsonl.
+    Report(ReportArgs),
+}
+
+/// Flags of `pbrl report`.
+#[derive(Args)]
+struct ReportArgs {
+    /// Run directories (each with metrics.jsonl), one line each in every panel.
+    #[arg(required = true)]
+    runs: Vec<PathBuf>,
+    /// Output PNG.
+    #[arg(short, long, default_value = "health.png")]
+    output: PathBuf,
+    /// Title (default: the run directories' names).
+    #[arg(long)]
+    title: Option<String>,
+}
+
+fn report(a: ReportArgs) -> Result<()> {
+    if a.output.extension().and_then(|e| e.to_str()) != Some("png") {
+        bail!("{}: the output must end in .png", a.output.display());
+    }
+    let runs = a.runs.iter().map(|d| pbrl_experiment::health::read_run(d).with_context(|| format!("failed to read run '{}'", d.display()))).collect::<Result<Vec<_>>>()?;
+    let title = a.title.unwrap_or_else(|| runs.iter().map(|r| r.label.as_str()).collect::<Vec<_>>().join(", "));
+    let path = pbrl_experiment::health::draw(&runs, &title, &a.output)?;
+    println!("wrote {} ({} runs)", path.display(), runs.len());
+    Ok(())
 }
 
 /// Flags of `pbrl experiment`.
@@ -54,7 +83,7 @@ const PLAN_HELP: &str = r#"A plan (every key but the [[dataset]] tables, labels,
 
   name = "Meta-World medium-expert"
   labels = [500, 1000]              # preference labels per reward model
-  algorithms = ["iql", "pvo"]
+  algorithms = ["iql", "pvo", "pvo-p64"]   # iql, pvo, or the name of a [[variant]]
   seeds = [0, 1, 2]                 # pairs, reward model, training and evaluation seeds
   steps = 6000                      # gradient steps per run (default 250000)
   eval_every = 2000                 # evaluations (and checkpoints); steps must be a multiple
@@ -69,6 +98,11 @@ const PLAN_HELP: &str = r#"A plan (every key but the [[dataset]] tables, labels,
   name = "drawer-open"
   env = "metaworld:drawer-open-v3"  # where runs are evaluated
   collect = { recipe = "medium-expert", episodes = 600, seed = 0 }   # or: store = "path/to/store"
+
+  [[variant]]                       # an algorithm with its own flags, under its own name
+  name = "pvo-p64"
+  algorithm = "pvo"
+  args = ["--pairs", "64"]          # after train_args, so these win
 
 Reward models are shared by the algorithms of the same dataset, label count and seed."#;
 
@@ -225,6 +259,18 @@ struct PvoArgs {
     /// Segment length of the pairs.
     #[arg(long, default_value_t = 25)]
     segment_len: u32,
+    /// PVO: which V gives V(s_{l+1}) in the value alignment loss: the one updated this
+    /// step, the one before its update, or a Polyak-averaged target V.
+    #[arg(long, value_enum, default_value_t = NextVArg::Updated)]
+    next_v: NextVArg,
+    /// PVO: compare the batch's segments as independent pairs, or every pair among the
+    /// 2·pairs segments (the same expected loss, lower variance, same network cost).
+    #[arg(long, value_enum, default_value_t = PairingArg::Independent)]
+    pairing: PairingArg,
+    /// How r̂ is scaled before training: min-max to [0, 1] over the dataset, as it is, or
+    /// standardised over the dataset.
+    #[arg(long, value_enum, default_value_t = RewardScaleArg::MinMax)]
+    reward_scale: RewardScaleArg,
     /// AWR inverse temperature beta.
     #[arg(long, default_value_t = 10.0)]
     beta: f64,
@@ -277,6 +323,26 @@ struct PvoArgs {
     json: bool,
 }
 
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum NextVArg {
+    Updated,
+    Before,
+    Target,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum PairingArg {
+    Independent,
+    All,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum RewardScaleArg {
+    MinMax,
+    Raw,
+    Standard,
+}
+
 fn train_pvo(a: PvoArgs, quiet: bool, q_loss: pbrl_learn::pvo::QLoss) -> Result<()> {
     if a.resume && !a.output.join("config.json").exists() {
         bail!("{}: nothing to resume (no run there)", a.output.display());
@@ -290,7 +356,22 @@ fn train_pvo(a: PvoArgs, quiet: bool, q_loss: pbrl_learn::pvo::QLoss) -> Result<
     let device = a.compute.apply()?;
     let reader = StoreReader::open(&a.store).with_context(|| format!("failed to open store '{}'", a.store.display()))?;
     let reward = RewardEnsemble::load(&a.reward, device).with_context(|| format!("failed to load reward model '{}'", a.reward.display()))?;
-    let cfg = pbrl_learn::pvo::PvoConfig { q_loss, gamma: a.gamma, expectile: a.expectile, beta: a.beta, lr: a.lr, target_tau: 0.005, hidden: a.hidden.clone(), batch: a.batch, pairs: a.pairs, segment_len: a.segment_len, adam_eps: 1e-8 };
+    let cfg = pbrl_learn::pvo::PvoConfig { q_loss, gamma: a.gamma, expectile: a.expectile, beta: a.beta, lr: a.lr, target_tau: 0.005, hidden: a.hidden.clone(), batch: a.batch, pairs: a.pairs, segment_len: a.segment_len, adam_eps: 1e-8,
+        next_v: match a.next_v {
+            NextVArg::Updated => pbrl_learn::pvo::NextV::Updated,
+            NextVArg::Before => pbrl_learn::pvo::NextV::Before,
+            NextVArg::Target => pbrl_learn::pvo::NextV::Target,
+        },
+        pairing: match a.pairing {
+            PairingArg::Independent => pbrl_learn::pvo::Pairing::Independent,
+            PairingArg::All => pbrl_learn::pvo::Pairing::All,
+        },
+        reward_scale: match a.reward_scale {
+            RewardScaleArg::MinMax => pbrl_learn::pvo::RewardScale::MinMax,
+            RewardScaleArg::Raw => pbrl_learn::pvo::RewardScale::Raw,
+            RewardScaleArg::Standard => pbrl_learn::pvo::RewardScale::Standard,
+        },
+    };
     let memory_bytes = pbrl_learn::run::parse_size(&a.memory).context("--memory")?;
     let opts = pbrl_learn::run::RunOptions { steps: a.steps, seed: a.seed, log_every: a.log_every, memory_bytes, refresh_every: a.refresh_every, checkpoint_every: a.checkpoint_every, resume: a.resume, reward_model: a.reward.display().to_string(), eval_every: if a.eval.is_some() { a.eval_every } else { 0 } };
     let loc = match &a.eval {
@@ -482,6 +563,7 @@ fn main() -> ExitCode {
         Command::Train(Train::Pvo(a)) => train_pvo(a, cli.quiet, pbrl_learn::pvo::QLoss::Pvo),
         Command::Eval(a) => eval(a, cli.quiet),
         Command::Experiment(a) => experiment(a, cli.quiet),
+        Command::Report(a) => report(a),
         Command::Train(Train::Iql(a)) => train_pvo(a, cli.quiet, pbrl_learn::pvo::QLoss::Iql),
     };
     match r {

@@ -1,0 +1,135 @@
+//! A run's health in one picture: `pbrl report RUN_DIR... -o health.png` draws, from each
+//! run's `metrics.jsonl`, the evaluation success beside the quantities that show a value
+//! function drifting (issue 10): the Q loss, the Q and V levels and spreads, the advantage
+//! spread, the share of AWR weights at the cap, the value alignment residual left free by
+//! Eq. 6, and the policy's log standard deviation. One line per run, one panel per quantity.
+use crate::plot::{font, COLOURS};
+use crate::{Error, Result};
+use plotters::prelude::*;
+use std::path::{Path, PathBuf};
+
+/// The panels, in drawing order: `(metrics.jsonl key, title)`.
+pub const PANELS: &[(&str, &str)] = &[
+    ("eval_success", "evaluation success"),
+    ("q_loss", "Q loss (Eq. 6 or TD), log10"),
+    ("q_mean", "mean target Q"),
+    ("v_mean", "mean V"),
+    ("q_std", "std of target Q"),
+    ("adv_std", "std of Q − V"),
+    ("weight_capped", "AWR weights at the cap"),
+    ("va_residual_abs", "mean |r_QV(σ) − r̂(σ)|"),
+    ("log_std_mean", "mean policy log std"),
+];
+
+/// One run's series: for each panel, `(step, value)` in step order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunSeries {
+    /// Legend label (the run directory's name).
+    pub label: String,
+    /// One series per entry of [`PANELS`].
+    pub series: Vec<Vec<(f64, f64)>>,
+}
+
+/// Reads `RUN_DIR/metrics.jsonl`; lines without a panel's key are skipped for that panel,
+/// as are non-finite values (the loss panel is drawn as log10).
+pub fn read_run(dir: &Path) -> Result<RunSeries> {
+    let path = dir.join("metrics.jsonl");
+    let text = std::fs::read_to_string(&path).map_err(|e| Error::Io(path.clone(), e))?;
+    let mut series = vec![Vec::new(); PANELS.len()];
+    for (i, line) in text.lines().enumerate() {
+        let v: serde_json::Value = serde_json::from_str(line).map_err(|e| Error::Run(format!("{}:{}: {e}", path.display(), i + 1)))?;
+        let Some(step) = v["step"].as_f64() else { continue };
+        for (k, (key, _)) in PANELS.iter().enumerate() {
+            if let Some(y) = v[*key].as_f64() {
+                let y = if *key == "q_loss" { y.log10() } else { y };
+                if y.is_finite() {
+                    series[k].push((step, y));
+                }
+            }
+        }
+    }
+    if series.iter().all(Vec::is_empty) {
+        return Err(Error::Run(format!("{}: no metrics lines", path.display())));
+    }
+    let label = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| dir.display().to_string());
+    Ok(RunSeries { label, series })
+}
+
+/// Draws the panels of `runs` into `path` (PNG, written under a temporary name and renamed).
+pub fn draw(runs: &[RunSeries], title: &str, path: &Path) -> Result<PathBuf> {
+    font()?;
+    let tmp = path.with_file_name(format!(".{}.tmp.png", path.file_stem().and_then(|s| s.to_str()).unwrap_or("health")));
+    let plot_err = |e: String| Error::Plot(format!("{}: {e}", path.display()));
+    let x_max = runs.iter().flat_map(|r| r.series.iter().flatten().map(|p| p.0)).fold(1.0, f64::max);
+    let legend_rows = runs.len() as u32;
+    (|| -> std::result::Result<(), Box<dyn std::error::Error + '_>> {
+        let root = BitMapBackend::new(&tmp, (1500, 1000 + 22 * legend_rows)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let (top, rest) = root.split_vertically(40 + 22 * legend_rows);
+        top.draw(&Text::new(title.to_string(), (16, 8), ("sans-serif", 22)))?;
+        for (i, r) in runs.iter().enumerate() {
+            let c = COLOURS[i % COLOURS.len()];
+            let y = 36 + 22 * i as i32;
+            top.draw(&PathElement::new(vec![(20, y + 8), (46, y + 8)], c.stroke_width(3)))?;
+            top.draw(&Text::new(r.label.clone(), (54, y), ("sans-serif", 16)))?;
+        }
+        for (k, area) in rest.split_evenly((3, 3)).iter().enumerate().take(PANELS.len()) {
+            let pts = runs.iter().flat_map(|r| r.series[k].iter().map(|p| p.1));
+            let (mut lo, mut hi) = pts.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), y| (a.min(y), b.max(y)));
+            if !lo.is_finite() {
+                (lo, hi) = (0.0, 1.0);
+            }
+            let pad = ((hi - lo) * 0.06).max(1e-6);
+            let mut chart = ChartBuilder::on(area).caption(PANELS[k].1, ("sans-serif", 17)).margin(8).x_label_area_size(28).y_label_area_size(56).build_cartesian_2d(0.0..x_max * 1.02, (lo - pad)..(hi + pad))?;
+            chart.configure_mesh().label_style(("sans-serif", 12)).x_label_formatter(&|x| format!("{:.0}k", x / 1000.0)).y_label_formatter(&|y| format!("{y:.3}")).light_line_style(RGBColor(240, 240, 240)).draw()?;
+            for (i, r) in runs.iter().enumerate() {
+                let c = COLOURS[i % COLOURS.len()];
+                chart.draw_series(LineSeries::new(r.series[k].iter().copied(), c.stroke_width(2)))?;
+                if PANELS[k].0 == "eval_success" {
+                    chart.draw_series(r.series[k].iter().map(|p| Circle::new(*p, 3, c.filled())))?;
+                }
+            }
+        }
+        root.present()?;
+        Ok(())
+    })()
+    .map_err(|e| plot_err(e.to_string()))?;
+    std::fs::rename(&tmp, path).map_err(|e| Error::Io(path.to_path_buf(), e))?;
+    Ok(path.to_path_buf())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reads_each_panel_from_the_lines_that_have_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let run = dir.path().join("drawer-pvo");
+        std::fs::create_dir(&run).unwrap();
+        std::fs::write(
+            run.join("metrics.jsonl"),
+            concat!(
+                r#"{"step": 1000, "q_loss": 100.0, "q_mean": 1.5, "va_residual_abs": null, "weight_capped": 0.25}"#, "\n",
+                r#"{"step": 2000, "q_loss": 10.0, "q_mean": 2.5, "va_residual_abs": 3.0}"#, "\n",
+                r#"{"step": 2000, "eval_success": 0.8, "eval_return": 1.0}"#, "\n"
+            ),
+        )
+        .unwrap();
+        let r = read_run(&run).unwrap();
+        let panel = |key: &str| &r.series[PANELS.iter().position(|p| p.0 == key).unwrap()];
+        assert_eq!(r.label, "drawer-pvo");
+        assert_eq!(panel("q_loss"), &vec![(1000.0, 2.0), (2000.0, 1.0)]);
+        assert_eq!(panel("q_mean"), &vec![(1000.0, 1.5), (2000.0, 2.5)]);
+        assert_eq!(panel("va_residual_abs"), &vec![(2000.0, 3.0)]);
+        assert_eq!(panel("eval_success"), &vec![(2000.0, 0.8)]);
+        assert_eq!(panel("weight_capped"), &vec![(1000.0, 0.25)]);
+        if font().is_ok() {
+            let png = draw(&[r.clone(), RunSeries { label: "other".into(), ..r }], "t", &dir.path().join("h.png")).unwrap();
+            let bytes = std::fs::read(png).unwrap();
+            assert_eq!(&bytes[1..4], b"PNG");
+        }
+        std::fs::write(run.join("metrics.jsonl"), "not json\n").unwrap();
+        assert!(read_run(&run).unwrap_err().to_string().contains("metrics.jsonl:1"));
+    }
+}
