@@ -522,3 +522,98 @@ extern "C" {
     #[link_name = "kill"]
     fn libc_kill(pid: i32, sig: i32) -> i32;
 }
+
+/// Issue 10: the hypotheses' flags (target V in r_QV, all pairs, standardised r̂) train,
+/// log the drift diagnostics, record the reward scaling (checked against numpy's r̂ over the
+/// whole store), checkpoint the target V and resume to the same metrics.
+#[test]
+fn stability_flags_log_diagnostics_record_the_scaling_and_resume_exactly() {
+    let dir = tempfile::tempdir().unwrap();
+    let (s, p) = data(dir.path());
+    let rm = dir.path().join("r.safetensors");
+    ok("pbrl", &[&"train", &"reward", &"--store", &s, &"--prefs", &p, &"-o", &rm, &"--epochs", &"3", &"--threads", &"1", &"-q"]);
+    let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+    let flags = |out: &Path, steps: &str| -> Vec<std::ffi::OsString> {
+        ["train", "pvo", "--store"].iter().map(|x| x.into()).chain([s.clone().into_os_string(), "--reward".into(), rm.clone().into_os_string(), "-o".into(), out.to_path_buf().into_os_string()])
+            .chain(["--steps", steps, "--log-every", "20", "--checkpoint-every", "60", "--hidden", "32,32", "--threads", "1", "-q", "--next-v", "target", "--pairing", "all", "--reward-scale", "standard"].iter().map(|x| x.into()))
+            .collect()
+    };
+    let st = Command::new(env!("CARGO_BIN_EXE_pbrl")).current_dir(root()).args(flags(&a, "120")).status().unwrap();
+    assert!(st.success());
+    // The same run, then resumed from its last checkpoint (step 60) as after a kill: the
+    // resume drops the metrics after 60 and must rebuild them, and the policy, exactly.
+    let st = Command::new(env!("CARGO_BIN_EXE_pbrl")).current_dir(root()).args(flags(&b, "120")).status().unwrap();
+    assert!(st.success());
+    let ck: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(b.join("checkpoint.json")).unwrap()).unwrap();
+    assert_eq!(ck["step"], 60);
+    let raw = std::fs::read(b.join(ck["tensors"].as_str().unwrap())).unwrap();
+    let n = u64::from_le_bytes(raw[..8].try_into().unwrap()) as usize;
+    let header: serde_json::Value = serde_json::from_slice(&raw[8..8 + n]).unwrap();
+    assert!(header.as_object().unwrap().keys().any(|k| k.starts_with("v_target.")), "the checkpoint holds the target V");
+    std::fs::remove_file(b.join("policy.safetensors")).unwrap();
+    let mut resume = flags(&b, "120");
+    resume.push("--resume".into());
+    let st = Command::new(env!("CARGO_BIN_EXE_pbrl")).current_dir(root()).args(&resume).status().unwrap();
+    assert!(st.success());
+    let lines = |p: &Path| -> Vec<serde_json::Value> {
+        std::fs::read_to_string(p.join("metrics.jsonl")).unwrap().lines().map(|l| {
+            let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
+            v.as_object_mut().unwrap().remove("steps_per_second");
+            v
+        }).collect()
+    };
+    let (ma, mb) = (lines(&a), lines(&b));
+    assert_eq!(ma.len(), 6);
+    assert_eq!(ma, mb, "resumed metrics differ from the uninterrupted run");
+    assert_eq!(std::fs::read(a.join("policy.safetensors")).unwrap(), std::fs::read(b.join("policy.safetensors")).unwrap());
+    for m in &ma {
+        for k in ["q_std", "v_std", "adv_std", "va_residual_abs", "log_std_mean", "weight_capped"] {
+            assert!(m[k].as_f64().is_some_and(f64::is_finite), "{k} in {m}");
+        }
+        assert!(m["va_residual_abs"].as_f64().unwrap() >= m["va_residual_mean"].as_f64().unwrap().abs() - 1e-9);
+    }
+    // The recorded scaling is r̂'s over the whole store, as numpy computes it.
+    let cfg: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(a.join("config.json")).unwrap()).unwrap();
+    let sc = &cfg["reward_hat_scaling"];
+    assert_eq!(sc["kind"], "standardised over the dataset");
+    assert_eq!((sc["shift"].as_f64(), sc["divisor"].as_f64()), (sc["mean"].as_f64(), sc["std"].as_f64()));
+    let code = r#"
+import sys, json, struct, numpy as np
+sys.path.insert(0, 'tools')
+from check_store import read_store
+w, store = sys.argv[1], sys.argv[2]
+raw = open(w, 'rb').read(); n = struct.unpack('<Q', raw[:8])[0]; hdr = json.loads(raw[8:8 + n]); base = 8 + n
+T = {k: np.frombuffer(raw[base + v['data_offsets'][0]: base + v['data_offsets'][1]], '<f4').reshape(v['shape']) for k, v in hdr.items() if k != '__metadata__'}
+cfg = json.load(open(w[:-len('safetensors')] + 'json'))
+mu, sd = np.array(cfg['obs_mean']), np.array(cfg['obs_std']) + cfg['obs_std_eps']
+_, _, eps = read_store(store)
+x = np.concatenate([np.concatenate([(e['obs'] - mu) / sd, e['action']], 1) for e in eps]).astype(np.float32)
+def member(k):
+    h = x
+    for i in range(len(cfg['hidden']) + 1):
+        h = h @ T[f'member{k}.l{i}.weight'].T + T[f'member{k}.l{i}.bias']
+        if i < len(cfg['hidden']): h = np.maximum(h, 0)
+    return np.tanh(h[:, 0].astype(np.float64))
+r = np.mean([member(k) for k in range(cfg['ensemble'])], 0)
+print(json.dumps([r.min(), r.max(), r.mean(), r.std()]))
+"#;
+    let o = Command::new(python()).current_dir(root()).arg("-c").arg(code).arg(&rm).arg(&s).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let want: Vec<f64> = serde_json::from_slice(&o.stdout).unwrap();
+    for (k, w) in ["min", "max", "mean", "std"].iter().zip(&want) {
+        let got = sc[*k].as_f64().unwrap();
+        assert!((got - w).abs() < 1e-4 * w.abs().max(1e-2), "{k}: {got} vs numpy {w}");
+    }
+    // IQL has no pairs: no residual, the rest logged.
+    let iql = dir.path().join("iql");
+    ok("pbrl", &[&"train", &"iql", &"--store", &s, &"--reward", &rm, &"-o", &iql, &"--steps", &"20", &"--log-every", &"20", &"--hidden", &"32,32", &"--threads", &"1", &"-q", &"--reward-scale", &"raw"]);
+    let m = &lines(&iql)[0];
+    assert!(m["va_residual_abs"].is_null() && m["adv_std"].as_f64().is_some(), "{m}");
+    // A run's health as one picture.
+    let png = dir.path().join("health.png");
+    ok("pbrl", &[&"report", &a, &iql, &"-o", &png]);
+    assert_eq!(&std::fs::read(&png).unwrap()[1..4], b"PNG");
+    let o = run("pbrl", &[&"report", &dir.path().join("nope"), &"-o", &png]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("nope"));
+}

@@ -75,6 +75,7 @@ pub(crate) fn write_atomic(path: &Path, bytes: impl AsRef<[u8]>) -> Result<()> {
 /// Writes the three outputs from the finished runs under `layout`.
 pub fn write_report(plan: &plan::Plan, layout: &plan::Layout) -> Result<Report> {
     let runs = runner::finished_runs(plan, layout)?;
+    std::fs::create_dir_all(&layout.root).map_err(|e| Error::Io(layout.root.clone(), e))?;
     let csv = layout.root.join("results.csv");
     let markdown = layout.root.join("results.md");
     write_atomic(&csv, &report::csv(&runs))?;

@@ -271,6 +271,29 @@ impl Plan {
         Ok(())
     }
 
+    /// The part of the plan with only the named datasets and algorithms (all when a list
+    /// is empty); it writes to the same layout, so its runs are the whole plan's.
+    pub fn slice(&self, datasets: &[String], algorithms: &[String]) -> Result<Plan> {
+        for d in datasets {
+            if !self.datasets.iter().any(|x| &x.name == d) {
+                return Err(Error::Plan(format!("--datasets: '{d}' is not a dataset of the plan")));
+            }
+        }
+        for a in algorithms {
+            if !self.algorithms.iter().any(|x| x.name() == a) {
+                return Err(Error::Plan(format!("--algorithms: '{a}' is not an algorithm of the plan")));
+            }
+        }
+        let mut p = self.clone();
+        if !datasets.is_empty() {
+            p.datasets.retain(|x| datasets.contains(&x.name));
+        }
+        if !algorithms.is_empty() {
+            p.algorithms.retain(|x| algorithms.iter().any(|a| a == x.name()));
+        }
+        Ok(p)
+    }
+
     /// Torch threads per job.
     pub fn threads(&self) -> usize {
         self.threads.unwrap_or(if self.parallel > 1 { 1 } else { 2 })
@@ -398,6 +421,9 @@ args = ["--pairs", "64"]"#);
         assert_eq!((v.algorithm.algorithm, v.algorithm.args.as_slice(), v.algorithm.display()), (Algorithm::Pvo, &["--pairs".to_string(), "64".to_string()][..], "pvo-p64"));
         assert_eq!(Layout::run_name(&plan, v), "a-L500-pvo-p64-s0");
         assert_eq!(plan.algorithms[0].display(), "PVO");
+        let slice = plan.slice(&[], &["pvo-p64".into()]).unwrap();
+        assert_eq!(slice.run_jobs().iter().map(|j| j.algorithm.name().to_string()).collect::<Vec<_>>(), vec!["pvo-p64"; 2 * 2 * 3]);
+        assert!(plan.slice(&["zz".into()], &[]).unwrap_err().to_string().contains("'zz' is not a dataset"));
         std::fs::write(&path, text.replace(r#"["pvo", "pvo-p64"]"#, r#"["pvo", "pvo-p65"]"#)).unwrap();
         let e = Plan::load(&path).unwrap_err().to_string();
         assert!(e.contains("'pvo-p65' is neither"), "{e}");

@@ -74,6 +74,13 @@ struct ExperimentArgs {
     /// Only write the report from the runs finished so far.
     #[arg(long)]
     report_only: bool,
+    /// Run only these algorithms of the plan (names from its `algorithms`, comma-separated),
+    /// e.g. to run the cells that matter first; the report still covers the whole plan.
+    #[arg(long, value_delimiter = ',')]
+    algorithms: Vec<String>,
+    /// Run only these datasets of the plan (names, comma-separated).
+    #[arg(long, value_delimiter = ',')]
+    datasets: Vec<String>,
     /// Print the report's summary as JSON on stdout.
     #[arg(long)]
     json: bool,
@@ -122,7 +129,8 @@ fn experiment(a: ExperimentArgs, quiet: bool) -> Result<()> {
             eprintln!("{line}");
         }
     };
-    let executed = if a.report_only { runner::Executed::default() } else { runner::execute(&plan, &layout, &tools, &log)? };
+    let slice = plan.slice(&a.datasets, &a.algorithms)?;
+    let executed = if a.report_only { runner::Executed::default() } else { runner::execute(&slice, &layout, &tools, &log)? };
     let report = pbrl_experiment::write_report(&plan, &layout)?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "executed": executed, "report": report, "seconds": t.elapsed().as_secs_f64() }))?);
