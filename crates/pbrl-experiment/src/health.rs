@@ -31,7 +31,7 @@ pub struct RunSeries {
 }
 
 /// Reads `RUN_DIR/metrics.jsonl`; lines without a panel's key are skipped for that panel,
-/// as are non-finite values (the loss panel is drawn as log10).
+/// as are non-finite values.
 pub fn read_run(dir: &Path) -> Result<RunSeries> {
     let path = dir.join("metrics.jsonl");
     let text = std::fs::read_to_string(&path).map_err(|e| Error::Io(path.clone(), e))?;
@@ -41,7 +41,6 @@ pub fn read_run(dir: &Path) -> Result<RunSeries> {
         let Some(step) = v["step"].as_f64() else { continue };
         for (k, (key, _)) in PANELS.iter().enumerate() {
             if let Some(y) = v[*key].as_f64() {
-                let y = if *key == "q_loss" { y.log10() } else { y };
                 if y.is_finite() {
                     series[k].push((step, y));
                 }
@@ -53,6 +52,53 @@ pub fn read_run(dir: &Path) -> Result<RunSeries> {
     }
     let label = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| dir.display().to_string());
     Ok(RunSeries { label, series })
+}
+
+/// What a run's curves say about its stability (issue 10's criteria).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Health {
+    /// The run's label.
+    pub run: String,
+    /// Last logged step.
+    pub steps: f64,
+    /// Success at the last evaluation.
+    pub final_success: Option<f64>,
+    /// Best evaluation success.
+    pub best_success: Option<f64>,
+    /// The Q loss at the step nearest 10000 (at or after it).
+    pub q_loss_at_10k: Option<f64>,
+    /// The largest Q loss after 10000 steps, divided by `q_loss_at_10k` (issue 10 asks ≤ 2).
+    pub q_loss_max_ratio_after_10k: Option<f64>,
+    /// The Q loss at the last logged step.
+    pub final_q_loss: Option<f64>,
+    /// Share of AWR weights at the cap at the last logged step.
+    pub final_weight_capped: Option<f64>,
+    /// Std of Q − V at the last logged step.
+    pub final_adv_std: Option<f64>,
+}
+
+fn panel<'a>(r: &'a RunSeries, key: &str) -> &'a [(f64, f64)] {
+    &r.series[PANELS.iter().position(|p| p.0 == key).expect("a panel")]
+}
+
+/// The stability summary of one run.
+pub fn health(r: &RunSeries) -> Health {
+    let last = |key: &str| panel(r, key).last().map(|p| p.1);
+    let evals = panel(r, "eval_success");
+    let q = panel(r, "q_loss");
+    let at_10k = q.iter().find(|p| p.0 >= 10_000.0).map(|p| p.1);
+    let ratio = at_10k.and_then(|base| q.iter().filter(|p| p.0 > 10_000.0).map(|p| p.1).reduce(f64::max).map(|m| m / base));
+    Health {
+        run: r.label.clone(),
+        steps: r.series.iter().flatten().map(|p| p.0).fold(0.0, f64::max),
+        final_success: evals.last().map(|p| p.1),
+        best_success: evals.iter().map(|p| p.1).reduce(f64::max),
+        q_loss_at_10k: at_10k,
+        q_loss_max_ratio_after_10k: ratio,
+        final_q_loss: last("q_loss"),
+        final_weight_capped: last("weight_capped"),
+        final_adv_std: last("adv_std"),
+    }
 }
 
 /// Draws the panels of `runs` into `path` (PNG, written under a temporary name and renamed).
@@ -74,7 +120,9 @@ pub fn draw(runs: &[RunSeries], title: &str, path: &Path) -> Result<PathBuf> {
             top.draw(&Text::new(r.label.clone(), (54, y), ("sans-serif", 16)))?;
         }
         for (k, area) in rest.split_evenly((3, 3)).iter().enumerate().take(PANELS.len()) {
-            let pts = runs.iter().flat_map(|r| r.series[k].iter().map(|p| p.1));
+            // the loss spans decades: drawn as log10
+            let y = |v: f64| if PANELS[k].0 == "q_loss" { v.max(1e-12).log10() } else { v };
+            let pts = runs.iter().flat_map(|r| r.series[k].iter().map(|p| y(p.1)));
             let (mut lo, mut hi) = pts.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), y| (a.min(y), b.max(y)));
             if !lo.is_finite() {
                 (lo, hi) = (0.0, 1.0);
@@ -84,7 +132,7 @@ pub fn draw(runs: &[RunSeries], title: &str, path: &Path) -> Result<PathBuf> {
             chart.configure_mesh().label_style(("sans-serif", 12)).x_label_formatter(&|x| format!("{:.0}k", x / 1000.0)).y_label_formatter(&|y| format!("{y:.3}")).light_line_style(RGBColor(240, 240, 240)).draw()?;
             for (i, r) in runs.iter().enumerate() {
                 let c = COLOURS[i % COLOURS.len()];
-                chart.draw_series(LineSeries::new(r.series[k].iter().copied(), c.stroke_width(2)))?;
+                chart.draw_series(LineSeries::new(r.series[k].iter().map(|p| (p.0, y(p.1))), c.stroke_width(2)))?;
                 if PANELS[k].0 == "eval_success" {
                     chart.draw_series(r.series[k].iter().map(|p| Circle::new(*p, 3, c.filled())))?;
                 }
@@ -119,11 +167,15 @@ mod tests {
         let r = read_run(&run).unwrap();
         let panel = |key: &str| &r.series[PANELS.iter().position(|p| p.0 == key).unwrap()];
         assert_eq!(r.label, "drawer-pvo");
-        assert_eq!(panel("q_loss"), &vec![(1000.0, 2.0), (2000.0, 1.0)]);
+        assert_eq!(panel("q_loss"), &vec![(1000.0, 100.0), (2000.0, 10.0)]);
         assert_eq!(panel("q_mean"), &vec![(1000.0, 1.5), (2000.0, 2.5)]);
         assert_eq!(panel("va_residual_abs"), &vec![(2000.0, 3.0)]);
         assert_eq!(panel("eval_success"), &vec![(2000.0, 0.8)]);
         assert_eq!(panel("weight_capped"), &vec![(1000.0, 0.25)]);
+        let h = health(&r);
+        assert_eq!((h.final_success, h.best_success, h.q_loss_at_10k, h.final_q_loss, h.steps), (Some(0.8), Some(0.8), None, Some(10.0), 2000.0));
+        let long = RunSeries { label: "l".into(), series: PANELS.iter().map(|p| if p.0 == "q_loss" { vec![(5e3, 9.0), (1e4, 4.0), (2e4, 9.0), (3e4, 6.0)] } else { Vec::new() }).collect() };
+        assert_eq!((health(&long).q_loss_at_10k, health(&long).q_loss_max_ratio_after_10k), (Some(4.0), Some(2.25)));
         if font().is_ok() {
             let png = draw(&[r.clone(), RunSeries { label: "other".into(), ..r }], "t", &dir.path().join("h.png")).unwrap();
             let bytes = std::fs::read(png).unwrap();

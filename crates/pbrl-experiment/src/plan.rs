@@ -409,11 +409,8 @@ collect = { recipe = "random" }
     fn variants_run_their_algorithm_with_their_flags_under_their_name() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("p.toml");
-        let text = PLAN.replace(r#"algorithms = ["iql", "pvo"]"#, r#"algorithms = ["pvo", "pvo-p64"]
-[[variant]]
-name = "pvo-p64"
-algorithm = "pvo"
-args = ["--pairs", "64"]"#);
+        let text = PLAN.replace(r#"algorithms = ["iql", "pvo"]"#, r#"algorithms = ["pvo", "pvo-p64"]"#)
+            + "[[variant]]\nname = \"pvo-p64\"\nalgorithm = \"pvo\"\nargs = [\"--pairs\", \"64\"]\n";
         std::fs::write(&path, &text).unwrap();
         let plan = Plan::load(&path).unwrap();
         let runs = plan.run_jobs();

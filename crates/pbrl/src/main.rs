@@ -48,6 +48,9 @@ struct ReportArgs {
     /// Title (default: the run directories' names).
     #[arg(long)]
     title: Option<String>,
+    /// Print each run's stability summary as JSON on stdout.
+    #[arg(long)]
+    json: bool,
 }
 
 fn report(a: ReportArgs) -> Result<()> {
@@ -57,7 +60,20 @@ fn report(a: ReportArgs) -> Result<()> {
     let runs = a.runs.iter().map(|d| pbrl_experiment::health::read_run(d).with_context(|| format!("failed to read run '{}'", d.display()))).collect::<Result<Vec<_>>>()?;
     let title = a.title.unwrap_or_else(|| runs.iter().map(|r| r.label.as_str()).collect::<Vec<_>>().join(", "));
     let path = pbrl_experiment::health::draw(&runs, &title, &a.output)?;
-    println!("wrote {} ({} runs)", path.display(), runs.len());
+    let health: Vec<_> = runs.iter().map(pbrl_experiment::health::health).collect();
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "plot": path, "runs": health }))?);
+        return Ok(());
+    }
+    let f = |v: Option<f64>, prec: usize| v.map(|x| format!("{x:.prec$}")).unwrap_or_else(|| "-".into());
+    println!("{:<40} {:>7} {:>6} {:>6} {:>10} {:>9} {:>10} {:>7} {:>7}", "run", "steps", "final", "best", "loss@10k", "max/10k", "loss@end", "capped", "adv std");
+    for h in &health {
+        println!(
+            "{:<40} {:>7} {:>6} {:>6} {:>10} {:>9} {:>10} {:>7} {:>7}",
+            h.run, h.steps, f(h.final_success, 2), f(h.best_success, 2), f(h.q_loss_at_10k, 3), f(h.q_loss_max_ratio_after_10k, 2), f(h.final_q_loss, 3), f(h.final_weight_capped, 3), f(h.final_adv_std, 3)
+        );
+    }
+    eprintln!("wrote {} ({} runs)", path.display(), runs.len());
     Ok(())
 }
 
