@@ -344,7 +344,8 @@ fn iql_runs_through_the_same_pipeline() {
     ok("pbrl", &[&"train", &"iql", &"--store", &s, &"--reward", &rm, &"-o", &run, &"--steps", &"60", &"--log-every", &"30", &"--hidden", &"32,32", &"--threads", &"1", &"-q"]);
     let c: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run.join("config.json")).unwrap()).unwrap();
     assert_eq!(c["algorithm"], "iql");
-    assert_eq!(c["pvo"]["beta"], 10.0);
+    assert_eq!(c["agent"]["beta"], 10.0);
+    assert!(c["agent"].get("pairs").is_none(), "IQL samples no segment pairs: {}", c["agent"]);
     assert_eq!(std::fs::read_to_string(run.join("metrics.jsonl")).unwrap().lines().count(), 2);
     assert!(run.join("policy.safetensors").exists());
 }
@@ -504,7 +505,7 @@ fn experiment_rejects_bad_plans_in_one_line() {
     for (plan, expect) in [
         (TINY_PLAN.replace("steps = 200", "steps = 250"), "must be a multiple of eval_every"),
         (TINY_PLAN.replace("parallel = 2", "paralel = 2"), "unknown field `paralel`"),
-        (TINY_PLAN.replace("\"iql\", \"pvo\"", "\"iql\", \"sac\""), "unknown variant `sac`"),
+        (TINY_PLAN.replace("\"iql\", \"pvo\"", "\"iql\", \"sac\""), "algorithm 'sac' is neither iql, pvo nor a [[variant]] name"),
         (TINY_PLAN.replace("collect = { recipe = \"medium-expert\", episodes = 6, seed = 0 }", "store = \"nowhere\""), "does not exist"),
     ] {
         let p = dir.path().join("p.toml");

@@ -271,9 +271,12 @@ impl Plan {
         Ok(())
     }
 
-    /// The part of the plan with only the named datasets and algorithms (all when a list
-    /// is empty); it writes to the same layout, so its runs are the whole plan's.
-    pub fn slice(&self, datasets: &[String], algorithms: &[String]) -> Result<Plan> {
+    /// The part of the plan with only the named datasets, algorithms and seeds (all when a
+    /// list is empty); it writes to the same layout, so its runs are the whole plan's.
+    pub fn slice(&self, datasets: &[String], algorithms: &[String], seeds: &[u64]) -> Result<Plan> {
+        if let Some(s) = seeds.iter().find(|s| !self.seeds.contains(s)) {
+            return Err(Error::Plan(format!("--seeds: {s} is not a seed of the plan")));
+        }
         for d in datasets {
             if !self.datasets.iter().any(|x| &x.name == d) {
                 return Err(Error::Plan(format!("--datasets: '{d}' is not a dataset of the plan")));
@@ -290,6 +293,9 @@ impl Plan {
         }
         if !algorithms.is_empty() {
             p.algorithms.retain(|x| algorithms.iter().any(|a| a == x.name()));
+        }
+        if !seeds.is_empty() {
+            p.seeds.retain(|x| seeds.contains(x));
         }
         Ok(p)
     }
@@ -418,9 +424,10 @@ collect = { recipe = "random" }
         assert_eq!((v.algorithm.algorithm, v.algorithm.args.as_slice(), v.algorithm.display()), (Algorithm::Pvo, &["--pairs".to_string(), "64".to_string()][..], "pvo-p64"));
         assert_eq!(Layout::run_name(&plan, v), "a-L500-pvo-p64-s0");
         assert_eq!(plan.algorithms[0].display(), "PVO");
-        let slice = plan.slice(&[], &["pvo-p64".into()]).unwrap();
-        assert_eq!(slice.run_jobs().iter().map(|j| j.algorithm.name().to_string()).collect::<Vec<_>>(), vec!["pvo-p64"; 2 * 2 * 3]);
-        assert!(plan.slice(&["zz".into()], &[]).unwrap_err().to_string().contains("'zz' is not a dataset"));
+        let slice = plan.slice(&[], &["pvo-p64".into()], &[1]).unwrap();
+        assert_eq!(slice.run_jobs().iter().map(|j| Layout::run_name(&slice, j)).collect::<Vec<_>>(), ["a-L500-pvo-p64-s1", "a-L1000-pvo-p64-s1", "b-L500-pvo-p64-s1", "b-L1000-pvo-p64-s1"]);
+        assert!(plan.slice(&["zz".into()], &[], &[]).unwrap_err().to_string().contains("'zz' is not a dataset"));
+        assert!(plan.slice(&[], &[], &[7]).unwrap_err().to_string().contains("7 is not a seed"));
         std::fs::write(&path, text.replace(r#"["pvo", "pvo-p64"]"#, r#"["pvo", "pvo-p65"]"#)).unwrap();
         let e = Plan::load(&path).unwrap_err().to_string();
         assert!(e.contains("'pvo-p65' is neither"), "{e}");

@@ -58,7 +58,8 @@ pub struct RunResult {
     pub best_return: f64,
     /// Held-out preference accuracy of the run's reward model.
     pub reward_heldout_accuracy: Option<f64>,
-    /// Seconds the training process of this run took (the last part only when resumed).
+    /// Seconds the training process of this run took (the last part only when resumed;
+    /// estimated from its logged steps/s when it finished while no runner was there).
     pub wall_seconds: f64,
     /// Whether the run was continued from a checkpoint.
     pub resumed: bool,
@@ -78,6 +79,12 @@ pub fn read_curve(run_dir: &Path) -> Result<Vec<EvalPoint>> {
         }
     }
     Ok(curve)
+}
+
+/// The last `steps_per_second` a run's `metrics.jsonl` logged (that of its last process).
+fn last_steps_per_second(run_dir: &Path) -> Option<f64> {
+    let text = std::fs::read_to_string(run_dir.join("metrics.jsonl")).ok()?;
+    text.lines().rev().find_map(|l| serde_json::from_str::<serde_json::Value>(l).ok()?["steps_per_second"].as_f64())
 }
 
 /// Runs a child to completion; its stderr's last line is the error when it fails.
@@ -173,6 +180,8 @@ pub fn execute(plan: &Plan, layout: &Layout, tools: &Tools, log: &(dyn Fn(&str) 
             log(&format!("skip    {what}"));
             return Ok(());
         }
+        // A run whose training finished while its runner was stopped: report it as it is.
+        let finished = dir.join("policy.json").exists() && read_curve(&dir).ok().and_then(|c| c.last().map(|p| p.step)) == Some(plan.steps as u64);
         let resumed = dir.join("checkpoint.json").exists();
         let (store, reward) = (layout.store(plan, j.reward.dataset), layout.reward(plan, &j.reward));
         let mut cmd = Command::new(&tools.pbrl);
@@ -186,10 +195,15 @@ pub fn execute(plan: &Plan, layout: &Layout, tools: &Tools, log: &(dyn Fn(&str) 
         } else if dir.exists() {
             cmd.arg("--force");
         }
-        log(&format!("{:<7} {what}", if resumed { "resume" } else { "run" }));
-        let t = Instant::now();
-        run_child(&what, &mut cmd)?;
-        let wall = t.elapsed().as_secs_f64();
+        let wall = if finished {
+            log(&format!("collect {what} (finished while no runner was there)"));
+            last_steps_per_second(&dir).map(|sps| plan.steps as f64 / sps).unwrap_or(0.0)
+        } else {
+            log(&format!("{:<7} {what}", if resumed { "resume" } else { "run" }));
+            let t = Instant::now();
+            run_child(&what, &mut cmd)?;
+            t.elapsed().as_secs_f64()
+        };
         let curve = read_curve(&dir)?;
         let last = curve.last().cloned().ok_or_else(|| Error::Run(format!("{what}: no evaluation in {}", dir.join("metrics.jsonl").display())))?;
         let reward_json = layout.reward(plan, &j.reward).with_extension("json");

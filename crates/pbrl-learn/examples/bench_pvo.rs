@@ -12,7 +12,8 @@
 //! products over 10 sets), `bound` (GFLOPS of the bound's product over 30 products), `flops`
 //! (the step's matmul work); `tools/bench_pvo.py` interleaves it chunk by chunk with the
 //! PyTorch reference's own `serve` mode.
-use pbrl_learn::pvo::{Pvo, PvoConfig, SegmentPairBatch, TransitionBatch};
+use pbrl_learn::agent::{SegmentPairBatch, TransitionBatch};
+use pbrl_learn::agents::pvo::{Pvo, PvoConfig};
 use std::time::Instant;
 use tch::{Device, Kind, Tensor};
 
@@ -110,7 +111,7 @@ impl Bench {
     /// Seconds per step over 10 steps.
     fn step(&mut self) -> f64 {
         let (agent, t, pairs) = (&mut self.agent, &self.t, &self.pairs);
-        time(|| (0..10).for_each(|_| drop(agent.train_step(t, pairs)))) / 10.0
+        time(|| (0..10).for_each(|_| drop(agent.step(t, pairs)))) / 10.0
     }
 
     /// Seconds per set of the step's products over 10 sets.

@@ -3,10 +3,11 @@
 //! * [`nets`]: the ReLU MLP of every network (`Mlp`) and the twin Q (`TwinMlp`, both
 //!   members in one set of tensors); the reward model trains them through autograd, the
 //!   PVO / IQL step differentiates them by hand into the optimiser's buffer.
+//! * [`policy`]: the Gaussian policy of the AWR agents and its Eq. 7 gradients.
 //! * [`adam`]: Adam over one flat parameter (and gradient) buffer, its state checkpointable.
-//! * [`iql`]: the IQL baseline's TD loss (everything else shared with PVO).
-//! * [`pvo`]: PVO's networks, losses (Eqs. 5–7, each with its gradient) and training step;
-//!   [`run`]: the run loop.
+//! * [`agent`]: the agent trait and its batches; [`agents`]: one file per agent (PVO, IQL,
+//!   and what they share); [`run`]: the one run loop, generic over the trait (streaming
+//!   replay, metrics, checkpoints and `--resume`, evaluation, policy export).
 //! * [`reward`]: the reward-model ensemble of the paper's Table 7, trained by Bradley-Terry
 //!   maximum likelihood with soft labels on a preference set and its store.
 //!
@@ -14,11 +15,14 @@
 #![deny(missing_docs)]
 
 pub mod adam;
-pub mod iql;
+pub mod agent;
+pub mod agents;
 pub mod nets;
-pub mod pvo;
+pub mod policy;
 pub mod reward;
 pub mod run;
+#[cfg(test)]
+mod test_util;
 
 use std::path::PathBuf;
 

@@ -171,3 +171,29 @@ impl TwinMlp {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::{Device, Kind};
+    use crate::test_util::*;
+    #[test]
+    fn twin_backward_matches_autograd() {
+        let o = (Kind::Float, Device::Cpu);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let twin = TwinMlp::new(&vs.root(), &[6, 9, 7, 1]);
+        let x = Tensor::randn([11, 6], o);
+        let g_out = Tensor::randn([2, 11, 1], o);
+        let y = twin.forward(&x).view([2, 11, 1]);
+        let loss = (&y * &g_out).sum(Kind::Float);
+        let vars: Vec<&Tensor> = twin.variables().into_iter().flat_map(|(w, b)| [w, b]).collect();
+        let want = Tensor::run_backward(&[&loss], &vars, false, false);
+        let got: Vec<LayerGrads> = twin.variables().iter().map(|(w, b)| LayerGrads { weight: w.zeros_like(), bias: b.zeros_like() }).collect();
+        let (y2, trace) = tch::no_grad(|| twin.forward_traced(&x));
+        assert!(close(&y2, &y), "{}", max_diff(&y2, &y));
+        tch::no_grad(|| twin.backward(&trace, &g_out, &got));
+        for (k, g) in got.iter().flat_map(|g| [&g.weight, &g.bias]).enumerate() {
+            assert!(close(g, &want[k]), "parameter {k}: {}", max_diff(g, &want[k]));
+        }
+    }
+}

@@ -1,8 +1,10 @@
-//! The PVO run loop: replay, batches, metrics, policy export.
+//! The run loop, once for every agent ([`train`], generic over [`Agent`]): replay, batches,
+//! metrics, evaluation, checkpoints, policy export.
 //!
 //! Replay is [`StreamingReplay`]: memory bounded by `--memory`, not by the store.
 //! Atomic checkpoints (networks, targets, Adam moments, RNG, replay state) and `--resume`.
-use crate::pvo::{Pvo, PvoConfig, RewardScale, SegmentPairBatch, TransitionBatch};
+use crate::agent::{Agent, SegmentPairBatch, TransitionBatch};
+use crate::policy::GaussianPolicy;
 use crate::reward::{RewardEnsemble, OBS_STD_EPS};
 use crate::{Error, Result};
 use pbrl_pairs::batch::PairBatch;
@@ -12,6 +14,19 @@ use pbrl_store::{Episode, StoreReader};
 use std::io::Write;
 use std::path::Path;
 use tch::{Device, Tensor};
+
+/// How r̂ (the reward ensemble's mean, in (−1, 1)) is scaled before training.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RewardScale {
+    /// Min-max over the dataset to [0, 1] (LiRE's IQL).
+    #[default]
+    MinMax,
+    /// The ensemble mean as it is.
+    Raw,
+    /// Standardised over the dataset: `(r̂ − mean) / std`.
+    Standard,
+}
 
 /// Options of a run.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -34,8 +49,10 @@ pub struct RunOptions {
     /// The reward model's path, recorded so that config.json says how to rerun.
     pub reward_model: String,
     /// Evaluate the policy every this many steps (0: never), through the `evaluate`
-    /// callback of [`train_pvo`].
+    /// callback of [`train`].
     pub eval_every: usize,
+    /// How r̂ is scaled (the same for every agent).
+    pub reward_scale: RewardScale,
 }
 
 /// What an evaluation callback reports: `(success rate, mean return)`.
@@ -53,21 +70,21 @@ pub struct CheckpointMeta {
     pub rng: Rng,
     /// The replay buffer.
     pub replay: ReplayState,
-    /// Adam step counts of Q, V and π.
-    pub adam_steps: [i64; 3],
+    /// Adam step counts, in the agent's optimiser order.
+    pub adam_steps: Vec<i64>,
     /// File with networks, target networks and Adam moments.
     pub tensors: String,
 }
 
-fn save_checkpoint(dir: &Path, agent: &Pvo, meta: &CheckpointMeta) -> Result<()> {
+fn save_checkpoint<A: Agent>(dir: &Path, agent: &A, meta: &CheckpointMeta) -> Result<()> {
     let io = |p: &Path, e: std::io::Error| Error::Io { path: p.to_path_buf(), source: e };
     let mut named: Vec<(String, Tensor)> = Vec::new();
     for (prefix, vs) in agent.stores() {
         named.extend(vs.variables().into_iter().map(|(n, t)| (format!("{prefix}.{n}"), t)));
     }
-    named.extend(agent.q_opt.state("adam_q"));
-    named.extend(agent.v_opt.state("adam_v"));
-    named.extend(agent.pi_opt.state("adam_pi"));
+    for (prefix, opt) in agent.optimizers() {
+        named.extend(opt.state(prefix));
+    }
     named.sort_by(|a, b| a.0.cmp(&b.0));
     let refs: Vec<(&str, &Tensor)> = named.iter().map(|(n, t)| (n.as_str(), t)).collect();
     let tpath = dir.join(&meta.tensors);
@@ -88,7 +105,7 @@ fn save_checkpoint(dir: &Path, agent: &Pvo, meta: &CheckpointMeta) -> Result<()>
     Ok(())
 }
 
-fn load_checkpoint(dir: &Path, agent: &mut Pvo) -> Result<CheckpointMeta> {
+fn load_checkpoint<A: Agent>(dir: &Path, agent: &mut A) -> Result<CheckpointMeta> {
     let jpath = dir.join("checkpoint.json");
     let bad = |m: String| Error::Invalid(format!("{}: corrupt checkpoint: {m}", jpath.display()));
     let text = std::fs::read_to_string(&jpath).map_err(|e| Error::Io { path: jpath.clone(), source: e })?;
@@ -108,9 +125,13 @@ fn load_checkpoint(dir: &Path, agent: &mut Pvo) -> Result<CheckpointMeta> {
             Ok(())
         })?;
     }
-    agent.q_opt.load_state("adam_q", meta.adam_steps[0], &tensors).map_err(bad)?;
-    agent.v_opt.load_state("adam_v", meta.adam_steps[1], &tensors).map_err(bad)?;
-    agent.pi_opt.load_state("adam_pi", meta.adam_steps[2], &tensors).map_err(bad)?;
+    let mut opts = agent.optimizers_mut();
+    if opts.len() != meta.adam_steps.len() {
+        return Err(bad(format!("{} optimiser step counts for {} optimisers", meta.adam_steps.len(), opts.len())));
+    }
+    for ((prefix, opt), &t) in opts.iter_mut().zip(&meta.adam_steps) {
+        opt.load_state(prefix, t, &tensors).map_err(bad)?;
+    }
     Ok(meta)
 }
 
@@ -465,30 +486,42 @@ fn pair_tensors(b: &PairBatch, od: usize, ad: usize, device: Device) -> SegmentP
     }
 }
 
-/// Trains PVO on `store` with rewards from `reward`, writing `config.json`,
-/// `metrics.jsonl`, `policy.safetensors` and `policy.json` into `out_dir`.
+/// Trains the agent that `make_agent(obs_dim, action_dim)` builds (after seeding libtorch
+/// with the run's seed) on `store` with rewards from `reward`, writing `config.json`,
+/// `metrics.jsonl`, checkpoints, `policy.safetensors` and `policy.json` into `out_dir`.
 #[allow(clippy::too_many_arguments)]
-pub fn train_pvo(store_path: &Path, store: &StoreReader, reward: &RewardEnsemble, cfg: PvoConfig, opts: &RunOptions, out_dir: &Path, device: Device, progress: &mut dyn FnMut(usize, &crate::pvo::StepMetrics), evaluate: &mut dyn FnMut(ActFn<'_>) -> EvalResult) -> Result<RunSummary> {
+pub fn train<A: Agent>(
+    store_path: &Path,
+    store: &StoreReader,
+    reward: &RewardEnsemble,
+    make_agent: impl FnOnce(usize, usize) -> tch::Result<A>,
+    opts: &RunOptions,
+    out_dir: &Path,
+    device: Device,
+    progress: &mut dyn FnMut(usize, &A::Metrics),
+    evaluate: &mut dyn FnMut(ActFn<'_>) -> EvalResult,
+) -> Result<RunSummary> {
     let m = store.manifest();
+    let (od, ad) = (m.obs_dim, m.action_dim);
+    tch::manual_seed(opts.seed as i64);
+    let mut agent = make_agent(od, ad)?;
+    let shape = agent.batch_shape();
     if (reward.obs_dim, reward.action_dim) != (m.obs_dim, m.action_dim) {
         return Err(Error::Invalid(format!("reward model is for obs/action {}/{}, the store has {}/{}", reward.obs_dim, reward.action_dim, m.obs_dim, m.action_dim)));
     }
-    if !store.index().iter().any(|e| e.length >= cfg.segment_len) {
-        return Err(Error::Invalid(format!("no episode holds a segment of {} steps", cfg.segment_len)));
+    if shape.pairs > 0 && !store.index().iter().any(|e| e.length >= shape.segment_len) {
+        return Err(Error::Invalid(format!("no episode holds a segment of {} steps", shape.segment_len)));
     }
     let io = |p: &Path, e: std::io::Error| Error::Io { path: p.to_path_buf(), source: e };
-    let config = serde_json::json!({ "algorithm": cfg.q_loss, "pvo": cfg, "run": opts, "store": store_path, "store_manifest_sha256": pbrl_pairs::prefs::manifest_sha256(m) });
+    let config = serde_json::json!({ "algorithm": agent.algorithm(), "agent": agent.config(), "run": opts, "store": store_path, "store_manifest_sha256": pbrl_pairs::prefs::manifest_sha256(m) });
     let cpath = out_dir.join("config.json");
     let mpath = out_dir.join("metrics.jsonl");
-    tch::manual_seed(opts.seed as i64);
-    let (od, ad) = (m.obs_dim, m.action_dim);
-    let mut agent = Pvo::new(od, ad, cfg.clone(), device)?;
     let resumed = if opts.resume {
         let old: serde_json::Value = std::fs::read_to_string(&cpath)
             .ok()
             .and_then(|t| serde_json::from_str(&t).ok())
             .ok_or_else(|| Error::Invalid(format!("{}: nothing to resume (no config.json)", out_dir.display())))?;
-        for key in ["pvo", "run", "store_manifest_sha256"] {
+        for key in ["algorithm", "agent", "run", "store_manifest_sha256"] {
             if old[key] != config[key] {
                 return Err(Error::Invalid(format!("{}: --resume with a different configuration ('{key}' differs from the run's config.json)", out_dir.display())));
             }
@@ -499,11 +532,11 @@ pub fn train_pvo(store_path: &Path, store: &StoreReader, reward: &RewardEnsemble
         std::fs::write(&cpath, serde_json::to_string_pretty(&config).unwrap()).map_err(|e| io(&cpath, e))?;
         None
     };
-    let mut replay = StreamingReplay::start(store_path, store, reward, cfg.reward_scale, opts.memory_bytes, cfg.segment_len, opts.seed, resumed.as_ref().map(|c| &c.replay))?;
+    let mut replay = StreamingReplay::start(store_path, store, reward, opts.reward_scale, opts.memory_bytes, shape.segment_len, opts.seed, resumed.as_ref().map(|c| &c.replay))?;
     let (lo, hi) = (replay.lo, replay.lo + replay.span);
     if resumed.is_none() && !opts.resume {
         let mut c = config.clone();
-        let kind = match cfg.reward_scale {
+        let kind = match opts.reward_scale {
             RewardScale::MinMax => "min-max to [0, 1] over the dataset",
             RewardScale::Raw => "none (the ensemble mean as it is)",
             RewardScale::Standard => "standardised over the dataset",
@@ -529,11 +562,10 @@ pub fn train_pvo(store_path: &Path, store: &StoreReader, reward: &RewardEnsemble
         if step % opts.refresh_every.max(1) == 0 {
             replay.refresh(reward)?;
         }
-        let t = replay.transitions(&mut rng, cfg.batch, device);
-        // IQL trains Q on the transitions: it draws no segment pairs.
-        if cfg.q_loss == crate::pvo::QLoss::Pvo || step == first {
-            let n = if cfg.q_loss == crate::pvo::QLoss::Pvo { cfg.pairs } else { 0 };
-            pairs.fill(&replay.resident, &replay.sampler, &mut rng, n);
+        let t = replay.transitions(&mut rng, shape.transitions, device);
+        // An agent without pairs (IQL) gets an empty pair batch, drawn once.
+        if shape.pairs > 0 || step == first {
+            pairs.fill(&replay.resident, &replay.sampler, &mut rng, shape.pairs);
         }
         let p = pair_tensors(&pairs, od, ad, device);
         let sm = agent.train_step(&t, &p);
@@ -550,7 +582,7 @@ pub fn train_pvo(store_path: &Path, store: &StoreReader, reward: &RewardEnsemble
         }
         if opts.eval_every > 0 && step % opts.eval_every == 0 {
             let (mean, scale) = (&replay.mean, &replay.scale);
-            let pi = &agent.pi;
+            let pi = agent.policy().0;
             let act = |obs: &[f32]| -> Result<Vec<f32>> {
                 let x: Vec<f32> = obs.iter().enumerate().map(|(i, &v)| (v - mean[i % od]) / scale[i % od]).collect();
                 let a = tch::no_grad(|| pi.mean(&Tensor::from_slice(&x).view([1, od as i64]).to_device(device)));
@@ -566,22 +598,22 @@ pub fn train_pvo(store_path: &Path, store: &StoreReader, reward: &RewardEnsemble
                 step,
                 rng: rng.clone(),
                 replay: replay.state(),
-                adam_steps: [agent.q_opt.t, agent.v_opt.t, agent.pi_opt.t],
+                adam_steps: agent.optimizers().iter().map(|(_, o)| o.t).collect(),
                 tensors: format!("checkpoint-{step:09}.safetensors"),
             };
             save_checkpoint(out_dir, &agent, &meta)?;
         }
         progress(step, &sm);
     }
-    export_policy(&agent, m, &cfg, out_dir)?;
+    export_policy(agent.policy(), m, out_dir)?;
     Ok(RunSummary { steps: opts.steps, steps_per_second: opts.steps as f64 / start.elapsed().as_secs_f64(), reward_hat_min: lo, reward_hat_max: hi })
 }
 
 /// `policy.safetensors` (`mean.l{i}.weight|bias`, `log_std`) and `policy.json`: enough for a
 /// numpy script to reproduce the deterministic action
 /// `tanh(MLP((obs − obs_mean) / (obs_std + obs_std_eps)))`.
-fn export_policy(agent: &Pvo, m: &pbrl_store::Manifest, cfg: &PvoConfig, out_dir: &Path) -> Result<()> {
-    let mut vars: Vec<(String, Tensor)> = agent.pi_vs.variables().into_iter().map(|(n, t)| (n, t.to_device(Device::Cpu))).collect();
+fn export_policy((pi, pi_vs): (&GaussianPolicy, &tch::nn::VarStore), m: &pbrl_store::Manifest, out_dir: &Path) -> Result<()> {
+    let mut vars: Vec<(String, Tensor)> = pi_vs.variables().into_iter().map(|(n, t)| (n, t.to_device(Device::Cpu))).collect();
     vars.sort_by(|a, b| a.0.cmp(&b.0));
     let refs: Vec<(&str, &Tensor)> = vars.iter().map(|(n, t)| (n.as_str(), t)).collect();
     let tmp = out_dir.join("policy.safetensors.tmp");
@@ -589,7 +621,7 @@ fn export_policy(agent: &Pvo, m: &pbrl_store::Manifest, cfg: &PvoConfig, out_dir
     let spec = serde_json::json!({
         "format": "pbrl-policy", "obs_dim": m.obs_dim, "action_dim": m.action_dim,
         "obs_mean": m.obs_mean, "obs_std": m.obs_std, "obs_std_eps": OBS_STD_EPS,
-        "hidden": cfg.hidden, "activation": "relu", "output": "tanh",
+        "hidden": pi.hidden(), "activation": "relu", "output": "tanh",
         "layers": "mean.l0 .. mean.lN (weight [out, in], bias [out])",
         "action": "tanh(mlp((obs - obs_mean) / (obs_std + obs_std_eps)))",
     });
@@ -604,7 +636,7 @@ fn export_policy(agent: &Pvo, m: &pbrl_store::Manifest, cfg: &PvoConfig, out_dir
 /// An exported policy, loaded once: `tanh(MLP((obs − mean) / (std + eps)))`.
 pub struct LoadedPolicy {
     _vs: tch::nn::VarStore,
-    pi: crate::pvo::GaussianPolicy,
+    pi: GaussianPolicy,
     mean: Vec<f32>,
     scale: Vec<f32>,
     /// Observation width.
@@ -630,7 +662,7 @@ impl LoadedPolicy {
         let hidden: Vec<i64> = serde_json::from_value(spec["hidden"].clone()).map_err(|e| Error::Invalid(format!("{}: 'hidden': {e}", jpath.display())))?;
         let eps = spec["obs_std_eps"].as_f64().unwrap_or(OBS_STD_EPS);
         let mut vs = tch::nn::VarStore::new(Device::Cpu);
-        let pi = crate::pvo::GaussianPolicy::new(&vs.root(), od as i64, ad as i64, &hidden);
+        let pi = GaussianPolicy::new(&vs.root(), od as i64, ad as i64, &hidden);
         vs.load(dir.join("policy.safetensors"))?;
         Ok(LoadedPolicy {
             _vs: vs,

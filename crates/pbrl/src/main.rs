@@ -97,6 +97,9 @@ struct ExperimentArgs {
     /// Run only these datasets of the plan (names, comma-separated).
     #[arg(long, value_delimiter = ',')]
     datasets: Vec<String>,
+    /// Run only these seeds of the plan (comma-separated).
+    #[arg(long, value_delimiter = ',')]
+    seeds: Vec<u64>,
     /// Print the report's summary as JSON on stdout.
     #[arg(long)]
     json: bool,
@@ -145,7 +148,7 @@ fn experiment(a: ExperimentArgs, quiet: bool) -> Result<()> {
             eprintln!("{line}");
         }
     };
-    let slice = plan.slice(&a.datasets, &a.algorithms)?;
+    let slice = plan.slice(&a.datasets, &a.algorithms, &a.seeds)?;
     let executed = if a.report_only { runner::Executed::default() } else { runner::execute(&slice, &layout, &tools, &log)? };
     let report = pbrl_experiment::write_report(&plan, &layout)?;
     if a.json {
@@ -236,7 +239,7 @@ enum Train {
     Pvo(PvoArgs),
     /// IQL, the paper's main baseline: the same networks, batches and hyperparameters as PVO
     /// with Q trained by the TD loss on r̂ instead of the value alignment loss.
-    Iql(PvoArgs),
+    Iql(IqlArgs),
 }
 
 /// Where a training command computes: `--threads`, `--device`.
@@ -259,9 +262,10 @@ impl Compute {
     }
 }
 
-/// Flags of `pbrl train pvo`.
+/// Flags every `pbrl train` agent shares: data, run, evaluation, and the hyperparameters of
+/// the networks and their AWR policy.
 #[derive(Args)]
-struct PvoArgs {
+struct TrainArgs {
     /// Trajectory store.
     #[arg(long)]
     store: PathBuf,
@@ -277,24 +281,6 @@ struct PvoArgs {
     /// Transitions per batch.
     #[arg(long, default_value_t = 256)]
     batch: usize,
-    /// Unlabelled segment pairs per batch.
-    #[arg(long, default_value_t = 16)]
-    pairs: usize,
-    /// Segment length of the pairs.
-    #[arg(long, default_value_t = 25)]
-    segment_len: u32,
-    /// PVO: which V gives V(s_{l+1}) in the value alignment loss: the one updated this
-    /// step, the one before its update, or a Polyak-averaged target V.
-    #[arg(long, value_enum, default_value_t = NextVArg::Updated)]
-    next_v: NextVArg,
-    /// PVO: compare the batch's segments as independent pairs, or every pair among the
-    /// 2·pairs segments (the same expected loss, lower variance, same network cost).
-    #[arg(long, value_enum, default_value_t = PairingArg::Independent)]
-    pairing: PairingArg,
-    /// How r̂ is scaled before training: min-max to [0, 1] over the dataset, as it is, or
-    /// standardised over the dataset.
-    #[arg(long, value_enum, default_value_t = RewardScaleArg::MinMax)]
-    reward_scale: RewardScaleArg,
     /// AWR inverse temperature beta.
     #[arg(long, default_value_t = 10.0)]
     beta: f64,
@@ -310,6 +296,10 @@ struct PvoArgs {
     /// Hidden widths of Q, V and pi.
     #[arg(long, value_delimiter = ',', default_values_t = vec![256i64, 256, 256])]
     hidden: Vec<i64>,
+    /// How r̂ is scaled before training: min-max to [0, 1] over the dataset, as it is, or
+    /// standardised over the dataset.
+    #[arg(long, value_enum, default_value_t = RewardScaleArg::MinMax)]
+    reward_scale: RewardScaleArg,
     /// A metrics line every this many steps.
     #[arg(long, default_value_t = 1000)]
     log_every: usize,
@@ -347,6 +337,34 @@ struct PvoArgs {
     json: bool,
 }
 
+/// Flags of `pbrl train pvo`.
+#[derive(Args)]
+struct PvoArgs {
+    #[command(flatten)]
+    common: TrainArgs,
+    /// Unlabelled segment pairs per batch.
+    #[arg(long, default_value_t = 16)]
+    pairs: usize,
+    /// Segment length of the pairs.
+    #[arg(long, default_value_t = 25)]
+    segment_len: u32,
+    /// Which V gives V(s_{l+1}) in the value alignment loss: the one updated this step, the
+    /// one before its update, or a Polyak-averaged target V.
+    #[arg(long, value_enum, default_value_t = NextVArg::Updated)]
+    next_v: NextVArg,
+    /// Compare the batch's segments as independent pairs, or every pair among the 2·pairs
+    /// segments (the same expected loss, lower variance, same network cost).
+    #[arg(long, value_enum, default_value_t = PairingArg::Independent)]
+    pairing: PairingArg,
+}
+
+/// Flags of `pbrl train iql`.
+#[derive(Args)]
+struct IqlArgs {
+    #[command(flatten)]
+    common: TrainArgs,
+}
+
 #[derive(Clone, Copy, clap::ValueEnum)]
 enum NextVArg {
     Updated,
@@ -367,37 +385,62 @@ enum RewardScaleArg {
     Standard,
 }
 
-fn train_pvo(a: PvoArgs, quiet: bool, q_loss: pbrl_learn::pvo::QLoss) -> Result<()> {
+fn train_pvo(a: PvoArgs, quiet: bool) -> Result<()> {
+    if a.pairs == 0 || a.segment_len == 0 {
+        bail!("--pairs and --segment-len must be at least 1");
+    }
+    let c = &a.common;
+    let cfg = pbrl_learn::agents::pvo::PvoConfig {
+        gamma: c.gamma,
+        expectile: c.expectile,
+        beta: c.beta,
+        lr: c.lr,
+        target_tau: 0.005,
+        hidden: c.hidden.clone(),
+        batch: c.batch,
+        pairs: a.pairs,
+        segment_len: a.segment_len,
+        adam_eps: 1e-8,
+        next_v: match a.next_v {
+            NextVArg::Updated => pbrl_learn::agents::pvo::NextV::Updated,
+            NextVArg::Before => pbrl_learn::agents::pvo::NextV::Before,
+            NextVArg::Target => pbrl_learn::agents::pvo::NextV::Target,
+        },
+        pairing: match a.pairing {
+            PairingArg::Independent => pbrl_learn::agents::pvo::Pairing::Independent,
+            PairingArg::All => pbrl_learn::agents::pvo::Pairing::All,
+        },
+    };
+    train_agent(a.common, quiet, "PVO", |od, ad, device| pbrl_learn::agents::pvo::Pvo::new(od, ad, cfg, device))
+}
+
+fn train_iql(a: IqlArgs, quiet: bool) -> Result<()> {
+    let c = &a.common;
+    let cfg = pbrl_learn::agents::iql::IqlConfig { gamma: c.gamma, expectile: c.expectile, beta: c.beta, lr: c.lr, target_tau: 0.005, hidden: c.hidden.clone(), batch: c.batch, adam_eps: 1e-8 };
+    train_agent(a.common, quiet, "IQL", |od, ad, device| pbrl_learn::agents::iql::Iql::new(od, ad, cfg, device))
+}
+
+/// Everything `pbrl train AGENT` does around the agent: checks, the run loop, the summary.
+fn train_agent<A: pbrl_learn::agent::Agent>(a: TrainArgs, quiet: bool, name: &str, make: impl FnOnce(usize, usize, tch::Device) -> tch::Result<A>) -> Result<()> {
     if a.resume && !a.output.join("config.json").exists() {
         bail!("{}: nothing to resume (no run there)", a.output.display());
     }
     if a.output.exists() && !a.force && !a.resume {
         bail!("{}: output exists (use --resume to continue it, --force to replace it)", a.output.display());
     }
-    if a.steps == 0 || a.batch == 0 || a.pairs == 0 || a.segment_len == 0 {
-        bail!("--steps, --batch, --pairs and --segment-len must be at least 1");
+    if a.steps == 0 || a.batch == 0 {
+        bail!("--steps and --batch must be at least 1");
     }
     let device = a.compute.apply()?;
     let reader = StoreReader::open(&a.store).with_context(|| format!("failed to open store '{}'", a.store.display()))?;
     let reward = RewardEnsemble::load(&a.reward, device).with_context(|| format!("failed to load reward model '{}'", a.reward.display()))?;
-    let cfg = pbrl_learn::pvo::PvoConfig { q_loss, gamma: a.gamma, expectile: a.expectile, beta: a.beta, lr: a.lr, target_tau: 0.005, hidden: a.hidden.clone(), batch: a.batch, pairs: a.pairs, segment_len: a.segment_len, adam_eps: 1e-8,
-        next_v: match a.next_v {
-            NextVArg::Updated => pbrl_learn::pvo::NextV::Updated,
-            NextVArg::Before => pbrl_learn::pvo::NextV::Before,
-            NextVArg::Target => pbrl_learn::pvo::NextV::Target,
-        },
-        pairing: match a.pairing {
-            PairingArg::Independent => pbrl_learn::pvo::Pairing::Independent,
-            PairingArg::All => pbrl_learn::pvo::Pairing::All,
-        },
-        reward_scale: match a.reward_scale {
-            RewardScaleArg::MinMax => pbrl_learn::pvo::RewardScale::MinMax,
-            RewardScaleArg::Raw => pbrl_learn::pvo::RewardScale::Raw,
-            RewardScaleArg::Standard => pbrl_learn::pvo::RewardScale::Standard,
-        },
-    };
     let memory_bytes = pbrl_learn::run::parse_size(&a.memory).context("--memory")?;
-    let opts = pbrl_learn::run::RunOptions { steps: a.steps, seed: a.seed, log_every: a.log_every, memory_bytes, refresh_every: a.refresh_every, checkpoint_every: a.checkpoint_every, resume: a.resume, reward_model: a.reward.display().to_string(), eval_every: if a.eval.is_some() { a.eval_every } else { 0 } };
+    let reward_scale = match a.reward_scale {
+        RewardScaleArg::MinMax => pbrl_learn::run::RewardScale::MinMax,
+        RewardScaleArg::Raw => pbrl_learn::run::RewardScale::Raw,
+        RewardScaleArg::Standard => pbrl_learn::run::RewardScale::Standard,
+    };
+    let opts = pbrl_learn::run::RunOptions { steps: a.steps, seed: a.seed, log_every: a.log_every, memory_bytes, refresh_every: a.refresh_every, checkpoint_every: a.checkpoint_every, resume: a.resume, reward_model: a.reward.display().to_string(), eval_every: if a.eval.is_some() { a.eval_every } else { 0 }, reward_scale };
     let loc = match &a.eval {
         Some(_) => Some(pbrl_sim::bridge::BridgeLocation::find()?),
         None => None,
@@ -414,12 +457,12 @@ fn train_pvo(a: PvoArgs, quiet: bool, q_loss: pbrl_learn::pvo::QLoss) -> Result<
     }
     // The run directory is written in place: its checkpoints are what --resume continues.
     let bar = ProgressBar::new(a.steps as u64).with_style(
-        ProgressStyle::with_template("{spinner} pvo [{bar:30}] {pos}/{len} steps ({per_sec}, {eta}) {msg}").expect("template").progress_chars("=> "),
+        ProgressStyle::with_template(&format!("{{spinner}} {} [{{bar:30}}] {{pos}}/{{len}} steps ({{per_sec}}, {{eta}}) {{msg}}", name.to_lowercase())).expect("template").progress_chars("=> "),
     );
     bar.set_draw_target(if quiet || a.json { ProgressDrawTarget::hidden() } else { ProgressDrawTarget::stderr_with_hz(5) });
-    let r = pbrl_learn::run::train_pvo(&a.store, &reader, &reward, cfg, &opts, &a.output, device, &mut |step, m| {
+    let r = pbrl_learn::run::train(&a.store, &reader, &reward, |od, ad| make(od, ad, device), &opts, &a.output, device, &mut |step, m| {
         if step % 50 == 0 {
-            bar.set_message(format!("q {:.3} v {:.4} pi {:.3}", m.q_loss, m.v_loss, m.pi_loss));
+            bar.set_message(A::progress(m));
         }
         bar.inc(1);
     }, &mut evaluate);
@@ -431,7 +474,7 @@ fn train_pvo(a: PvoArgs, quiet: bool, q_loss: pbrl_learn::pvo::QLoss) -> Result<
             if !a.resume && !a.output.join("checkpoint.json").exists() {
                 let _ = std::fs::remove_dir_all(&a.output);
             }
-            return Err(e).with_context(|| format!("failed to train PVO on '{}'", a.store.display()));
+            return Err(e).with_context(|| format!("failed to train {name} on '{}'", a.store.display()));
         }
     };
     if a.json {
@@ -439,7 +482,7 @@ fn train_pvo(a: PvoArgs, quiet: bool, q_loss: pbrl_learn::pvo::QLoss) -> Result<
         v["peak_rss_bytes"] = peak_rss_bytes().into();
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
-        println!("wrote {}: {} {:?} steps at {:.1} steps/s", a.output.display(), summary.steps, q_loss, summary.steps_per_second);
+        println!("wrote {}: {} {name} steps at {:.1} steps/s", a.output.display(), summary.steps, summary.steps_per_second);
     }
     Ok(())
 }
@@ -584,11 +627,11 @@ fn main() -> ExitCode {
     };
     let r = match cli.command {
         Command::Train(Train::Reward(a)) => train_reward(a, cli.quiet),
-        Command::Train(Train::Pvo(a)) => train_pvo(a, cli.quiet, pbrl_learn::pvo::QLoss::Pvo),
+        Command::Train(Train::Pvo(a)) => train_pvo(a, cli.quiet),
         Command::Eval(a) => eval(a, cli.quiet),
         Command::Experiment(a) => experiment(a, cli.quiet),
         Command::Report(a) => report(a),
-        Command::Train(Train::Iql(a)) => train_pvo(a, cli.quiet, pbrl_learn::pvo::QLoss::Iql),
+        Command::Train(Train::Iql(a)) => train_iql(a, cli.quiet),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,0 +1,170 @@
+//! IQL (Kostrikov et al., 2022) as the paper's baseline: the same networks, batches,
+//! expectile V, AWR policy and target updates as PVO ([`super::expectile_awr`]), with the
+//! Q functions trained by the TD loss on r̂ instead of the value alignment loss:
+//! `L_Q = E[(Q(s, a) − (r̂(s, a) + γ (1 − terminated) V(s′)))²]`, V detached.
+use super::expectile_awr::{ExpectileAwr, StepMetrics};
+use crate::adam::Adam;
+use crate::agent::{Agent, BatchShape, SegmentPairBatch, TransitionBatch};
+use crate::policy::GaussianPolicy;
+use tch::{nn, Device, Kind, Tensor};
+
+/// Hyperparameters (paper Table 7 defaults, those of PVO).
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct IqlConfig {
+    /// Discount γ.
+    pub gamma: f64,
+    /// Expectile τ of the V regression.
+    pub expectile: f64,
+    /// AWR inverse temperature β.
+    pub beta: f64,
+    /// Adam learning rate of Q, V and π.
+    pub lr: f64,
+    /// Polyak rate of the target Q.
+    pub target_tau: f64,
+    /// Hidden widths of Q, V and π.
+    pub hidden: Vec<i64>,
+    /// Transitions per batch.
+    pub batch: usize,
+    /// Adam's ε (PyTorch's default 1e-8).
+    pub adam_eps: f64,
+}
+
+impl Default for IqlConfig {
+    fn default() -> Self {
+        IqlConfig { gamma: 0.99, expectile: 0.7, beta: 10.0, lr: 3e-4, target_tau: 0.005, hidden: vec![256, 256, 256], batch: 256, adam_eps: 1e-8 }
+    }
+}
+
+/// The TD loss of both members of the twin, summed: `q [2, B]`, `target [B]` (computed
+/// without gradient by the caller): `Σ_k mean_b (q_{k,b} − target_b)²` and `∂L/∂q`.
+pub fn td_loss(q: &Tensor, target: &Tensor) -> (Tensor, Tensor) {
+    let d = q - target;
+    let n = target.numel() as f64;
+    (d.square().sum(Kind::Float) / n, d * (2.0 / n))
+}
+
+/// An IQL agent.
+pub struct Iql {
+    /// Configuration.
+    pub cfg: IqlConfig,
+    /// Twin Q and target, V, π and their optimisers.
+    pub nets: ExpectileAwr,
+}
+
+impl Iql {
+    /// Fresh networks (seeded through `tch::manual_seed` by the caller).
+    pub fn new(obs_dim: usize, action_dim: usize, cfg: IqlConfig, device: Device) -> tch::Result<Self> {
+        let nets = ExpectileAwr::new(obs_dim, action_dim, &cfg.hidden, cfg.lr, cfg.adam_eps, device)?;
+        Ok(Iql { cfg, nets })
+    }
+
+    /// One gradient step of V (Eq. 5), each Q (TD), π (Eq. 7), then the target update.
+    pub fn step(&mut self, t: &TransitionBatch) -> StepMetrics {
+        tch::no_grad(|| {
+            let cfg = self.cfg.clone();
+            let v = self.nets.update_v(t, cfg.expectile);
+            // The updated V on the next states (the TD target) and on the states (the
+            // advantage), in one forward pass.
+            let n = t.obs.size()[0];
+            let all = self.nets.value(&Tensor::cat(&[&t.next_obs, &t.obs], 0));
+            let (v_next, v_new) = (all.narrow(0, 0, n), all.narrow(0, n, n));
+            let target = &t.reward_hat + v_next * &t.not_done * cfg.gamma;
+            let (q, trace) = self.nets.q.forward_traced(&ExpectileAwr::q_in(&t.obs, &t.action));
+            let (q_loss, d_q) = td_loss(&q.squeeze_dim(-1), &target);
+            self.nets.step_q(&trace, &d_q.unsqueeze(-1));
+            let adv = &v.q_target - v_new;
+            let pi = self.nets.update_pi(t, &adv, cfg.beta);
+            self.nets.soft_update_q(cfg.target_tau);
+            self.nets.metrics(&v, &q_loss, &pi, &adv)
+        })
+    }
+}
+
+impl Agent for Iql {
+    type Metrics = StepMetrics;
+
+    fn algorithm(&self) -> &'static str {
+        "iql"
+    }
+
+    fn config(&self) -> serde_json::Value {
+        serde_json::to_value(&self.cfg).expect("serialisable")
+    }
+
+    fn batch_shape(&self) -> BatchShape {
+        BatchShape { transitions: self.cfg.batch, pairs: 0, segment_len: 1 }
+    }
+
+    fn train_step(&mut self, t: &TransitionBatch, _pairs: &SegmentPairBatch) -> StepMetrics {
+        self.step(t)
+    }
+
+    fn progress(m: &StepMetrics) -> String {
+        m.progress()
+    }
+
+    fn stores(&self) -> Vec<(&'static str, &nn::VarStore)> {
+        self.nets.stores()
+    }
+
+    fn optimizers(&self) -> Vec<(&'static str, &Adam)> {
+        self.nets.optimizers()
+    }
+
+    fn optimizers_mut(&mut self) -> Vec<(&'static str, &mut Adam)> {
+        self.nets.optimizers_mut()
+    }
+
+    fn policy(&self) -> (&GaussianPolicy, &nn::VarStore) {
+        (&self.nets.pi, &self.nets.pi_vs)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::agents::pvo::{Pvo, PvoConfig};
+
+    #[test]
+    fn iql_and_pvo_differ_only_in_the_q_update() {
+        tch::set_num_threads(1);
+        let o = (Kind::Float, Device::Cpu);
+        tch::manual_seed(3);
+        let (b, p, l, od, ad) = (8, 2, 4, 3, 2);
+        let t = TransitionBatch {
+            obs: Tensor::randn([b, od], o),
+            action: Tensor::rand([b, ad], o) * 1.8 - 0.9,
+            next_obs: Tensor::randn([b, od], o),
+            reward_hat: Tensor::rand([b], o),
+            not_done: Tensor::ones([b], o),
+        };
+        let pairs = SegmentPairBatch {
+            obs: Tensor::randn([p, 2, l, od], o),
+            action: Tensor::rand([p, 2, l, ad], o) * 1.8 - 0.9,
+            next_obs: Tensor::randn([p, 2, l, od], o),
+            not_done: Tensor::ones([p, 2, l], o),
+            reward_hat: Tensor::rand([p, 2, l], o),
+        };
+        let mut pvo = Pvo::new(od as usize, ad as usize, PvoConfig { hidden: vec![16, 16], batch: b as usize, pairs: p as usize, segment_len: l as u32, ..Default::default() }, Device::Cpu).unwrap();
+        let mut iql = Iql::new(od as usize, ad as usize, IqlConfig { hidden: vec![16, 16], batch: b as usize, ..Default::default() }, Device::Cpu).unwrap();
+        // libtorch's generator is global and the other tests of this binary draw from it on
+        // their own threads: copy the weights rather than trusting a seed.
+        iql.nets.q_vs.copy(&pvo.nets.q_vs).unwrap();
+        iql.nets.q_target_vs.copy(&pvo.nets.q_target_vs).unwrap();
+        iql.nets.v_vs.copy(&pvo.nets.v_vs).unwrap();
+        iql.nets.pi_vs.copy(&pvo.nets.pi_vs).unwrap();
+        let (mp, mi) = (pvo.step(&t, &pairs), iql.step(&t));
+        let same = |a: &nn::VarStore, b: &nn::VarStore| {
+            let bv = b.variables();
+            a.variables().iter().all(|(n, x)| (x - &bv[n]).abs().max().double_value(&[]) == 0.0)
+        };
+        // V and π see only the (shared, initially equal) target Q and V: identical updates.
+        assert!(same(&pvo.nets.v_vs, &iql.nets.v_vs), "V updates differ");
+        assert!(same(&pvo.nets.pi_vs, &iql.nets.pi_vs), "policy updates differ");
+        assert_eq!(mp.v_loss, mi.v_loss);
+        assert_eq!(mp.pi_loss, mi.pi_loss);
+        // Q is where they differ.
+        assert!(!same(&pvo.nets.q_vs, &iql.nets.q_vs), "Q updates should differ");
+        assert_ne!(mp.q_loss, mi.q_loss);
+    }
+}

@@ -1,0 +1,25 @@
+//! Helpers of the unit tests: tensor literals and comparisons, autograd as the reference.
+use tch::Tensor;
+
+pub(crate) fn t(v: &[f32]) -> Tensor {
+    Tensor::from_slice(v)
+}
+
+pub(crate) fn max_diff(a: &Tensor, b: &Tensor) -> f64 {
+    (a - b).abs().max().double_value(&[])
+}
+
+/// `a` equals `b` to `1e-5` relative to `b`'s largest entry (float32 sums of random
+/// batches reach tens, where an absolute 1e-5 is a few ulps).
+pub(crate) fn close(a: &Tensor, b: &Tensor) -> bool {
+    max_diff(a, b) <= 1e-5 * b.abs().max().double_value(&[]).max(1.0)
+}
+
+/// ∂f(x)/∂x by libtorch's autograd, the reference the hand-written gradients meet.
+pub(crate) fn autograd(x: &Tensor, f: impl Fn(&Tensor) -> Tensor) -> (f64, Tensor) {
+    let x = x.detach().set_requires_grad(true);
+    let y = f(&x);
+    let g = Tensor::run_backward(&[&y], &[&x], false, false).remove(0);
+    (y.double_value(&[]), g)
+}
+
