@@ -19,7 +19,14 @@ pub const PANELS: &[(&str, &str)] = &[
     ("weight_capped", "AWR weights at the cap"),
     ("va_residual_abs", "mean |r_QV(σ) − r̂(σ)|"),
     ("log_std_mean", "mean policy log std"),
+    ("q_loss_per_q_var", "Q loss / var(target Q), log10"),
+    ("adv_std_per_q_std", "std(Q − V) / std(target Q)"),
 ];
+
+/// Panels computed from two logged keys at the same step: `(panel, numerator, denominator,
+/// power of the denominator)`. Both ratios are scale-free: the loss of a value function
+/// whose spread grows grows with the square of that spread, and so does nothing else here.
+const DERIVED: &[(&str, &str, &str, i32)] = &[("q_loss_per_q_var", "q_loss", "q_std", 2), ("adv_std_per_q_std", "adv_std", "q_std", 1)];
 
 /// One run's series: for each panel, `(step, value)` in step order.
 #[derive(Debug, Clone, PartialEq)]
@@ -40,10 +47,12 @@ pub fn read_run(dir: &Path) -> Result<RunSeries> {
         let v: serde_json::Value = serde_json::from_str(line).map_err(|e| Error::Run(format!("{}:{}: {e}", path.display(), i + 1)))?;
         let Some(step) = v["step"].as_f64() else { continue };
         for (k, (key, _)) in PANELS.iter().enumerate() {
-            if let Some(y) = v[*key].as_f64() {
-                if y.is_finite() {
-                    series[k].push((step, y));
-                }
+            let y = match DERIVED.iter().find(|d| d.0 == *key) {
+                Some((_, num, den, pow)) => v[*num].as_f64().zip(v[*den].as_f64()).map(|(n, d)| n / d.powi(*pow)),
+                None => v[*key].as_f64(),
+            };
+            if let Some(y) = y.filter(|y| y.is_finite()) {
+                series[k].push((step, y));
             }
         }
     }
@@ -75,6 +84,10 @@ pub struct Health {
     pub final_weight_capped: Option<f64>,
     /// Std of Q − V at the last logged step.
     pub final_adv_std: Option<f64>,
+    /// The scale-free loss, Q loss / var(target Q), at the last logged step.
+    pub final_q_loss_per_q_var: Option<f64>,
+    /// std(Q − V) / std(target Q) at the last logged step.
+    pub final_adv_std_per_q_std: Option<f64>,
 }
 
 fn panel<'a>(r: &'a RunSeries, key: &str) -> &'a [(f64, f64)] {
@@ -98,6 +111,8 @@ pub fn health(r: &RunSeries) -> Health {
         final_q_loss: last("q_loss"),
         final_weight_capped: last("weight_capped"),
         final_adv_std: last("adv_std"),
+        final_q_loss_per_q_var: last("q_loss_per_q_var"),
+        final_adv_std_per_q_std: last("adv_std_per_q_std"),
     }
 }
 
@@ -109,7 +124,7 @@ pub fn draw(runs: &[RunSeries], title: &str, path: &Path) -> Result<PathBuf> {
     let x_max = runs.iter().flat_map(|r| r.series.iter().flatten().map(|p| p.0)).fold(1.0, f64::max);
     let legend_rows = runs.len() as u32;
     (|| -> std::result::Result<(), Box<dyn std::error::Error + '_>> {
-        let root = BitMapBackend::new(&tmp, (1500, 1000 + 22 * legend_rows)).into_drawing_area();
+        let root = BitMapBackend::new(&tmp, (1500, 1300 + 22 * legend_rows)).into_drawing_area();
         root.fill(&WHITE)?;
         let (top, rest) = root.split_vertically(40 + 22 * legend_rows);
         top.draw(&Text::new(title.to_string(), (16, 8), ("sans-serif", 22)))?;
@@ -119,9 +134,9 @@ pub fn draw(runs: &[RunSeries], title: &str, path: &Path) -> Result<PathBuf> {
             top.draw(&PathElement::new(vec![(20, y + 8), (46, y + 8)], c.stroke_width(3)))?;
             top.draw(&Text::new(r.label.clone(), (54, y), ("sans-serif", 16)))?;
         }
-        for (k, area) in rest.split_evenly((3, 3)).iter().enumerate().take(PANELS.len()) {
+        for (k, area) in rest.split_evenly((4, 3)).iter().enumerate().take(PANELS.len()) {
             // the loss spans decades: drawn as log10
-            let y = |v: f64| if PANELS[k].0 == "q_loss" { v.max(1e-12).log10() } else { v };
+            let y = |v: f64| if PANELS[k].0.starts_with("q_loss") { v.max(1e-12).log10() } else { v };
             let pts = runs.iter().flat_map(|r| r.series[k].iter().map(|p| y(p.1)));
             let (mut lo, mut hi) = pts.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), y| (a.min(y), b.max(y)));
             if !lo.is_finite() {
@@ -160,6 +175,7 @@ mod tests {
             concat!(
                 r#"{"step": 1000, "q_loss": 100.0, "q_mean": 1.5, "va_residual_abs": null, "weight_capped": 0.25}"#, "\n",
                 r#"{"step": 2000, "q_loss": 10.0, "q_mean": 2.5, "va_residual_abs": 3.0}"#, "\n",
+                r#"{"step": 3000, "q_loss": 8.0, "q_std": 2.0, "adv_std": 0.5}"#, "\n",
                 r#"{"step": 2000, "eval_success": 0.8, "eval_return": 1.0}"#, "\n"
             ),
         )
@@ -167,13 +183,14 @@ mod tests {
         let r = read_run(&run).unwrap();
         let panel = |key: &str| &r.series[PANELS.iter().position(|p| p.0 == key).unwrap()];
         assert_eq!(r.label, "drawer-pvo");
-        assert_eq!(panel("q_loss"), &vec![(1000.0, 100.0), (2000.0, 10.0)]);
+        assert_eq!(panel("q_loss"), &vec![(1000.0, 100.0), (2000.0, 10.0), (3000.0, 8.0)]);
+        assert_eq!((panel("q_loss_per_q_var"), panel("adv_std_per_q_std")), (&vec![(3000.0, 2.0)][..], &vec![(3000.0, 0.25)][..]));
         assert_eq!(panel("q_mean"), &vec![(1000.0, 1.5), (2000.0, 2.5)]);
         assert_eq!(panel("va_residual_abs"), &vec![(2000.0, 3.0)]);
         assert_eq!(panel("eval_success"), &vec![(2000.0, 0.8)]);
         assert_eq!(panel("weight_capped"), &vec![(1000.0, 0.25)]);
         let h = health(&r);
-        assert_eq!((h.final_success, h.best_success, h.q_loss_at_10k, h.final_q_loss, h.steps), (Some(0.8), Some(0.8), None, Some(10.0), 2000.0));
+        assert_eq!((h.final_success, h.best_success, h.q_loss_at_10k, h.final_q_loss, h.steps), (Some(0.8), Some(0.8), None, Some(8.0), 3000.0));
         let long = RunSeries { label: "l".into(), series: PANELS.iter().map(|p| if p.0 == "q_loss" { vec![(5e3, 9.0), (1e4, 4.0), (2e4, 9.0), (3e4, 6.0)] } else { Vec::new() }).collect() };
         assert_eq!((health(&long).q_loss_at_10k, health(&long).q_loss_max_ratio_after_10k), (Some(4.0), Some(2.25)));
         if font().is_ok() {

@@ -66,11 +66,11 @@ fn report(a: ReportArgs) -> Result<()> {
         return Ok(());
     }
     let f = |v: Option<f64>, prec: usize| v.map(|x| format!("{x:.prec$}")).unwrap_or_else(|| "-".into());
-    println!("{:<40} {:>7} {:>6} {:>6} {:>10} {:>9} {:>10} {:>7} {:>7}", "run", "steps", "final", "best", "loss@10k", "max/10k", "loss@end", "capped", "adv std");
+    println!("{:<40} {:>7} {:>6} {:>6} {:>10} {:>9} {:>10} {:>7} {:>7} {:>9} {:>9}", "run", "steps", "final", "best", "loss@10k", "max/10k", "loss@end", "capped", "adv std", "loss/varQ", "adv/stdQ");
     for h in &health {
         println!(
-            "{:<40} {:>7} {:>6} {:>6} {:>10} {:>9} {:>10} {:>7} {:>7}",
-            h.run, h.steps, f(h.final_success, 2), f(h.best_success, 2), f(h.q_loss_at_10k, 3), f(h.q_loss_max_ratio_after_10k, 2), f(h.final_q_loss, 3), f(h.final_weight_capped, 3), f(h.final_adv_std, 3)
+            "{:<40} {:>7} {:>6} {:>6} {:>10} {:>9} {:>10} {:>7} {:>7} {:>9} {:>9}",
+            h.run, h.steps, f(h.final_success, 2), f(h.best_success, 2), f(h.q_loss_at_10k, 3), f(h.q_loss_max_ratio_after_10k, 2), f(h.final_q_loss, 3), f(h.final_weight_capped, 3), f(h.final_adv_std, 3), f(h.final_q_loss_per_q_var, 4), f(h.final_adv_std_per_q_std, 4)
         );
     }
     eprintln!("wrote {} ({} runs)", path.display(), runs.len());
