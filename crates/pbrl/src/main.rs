@@ -345,7 +345,10 @@ struct PvoArgs {
     /// Unlabelled segment pairs per batch.
     #[arg(long, default_value_t = 16)]
     pairs: usize,
-    /// Segment length of the pairs.
+    /// Steps per segment of the value alignment loss's unlabelled pairs (the preference
+    /// labels keep the length they were sampled with, see `pbrl-data pairs --segment-len`).
+    /// The paper uses its preference length, 25; shorter segments pin Q's step-to-step
+    /// variation better (docs/results/pvo-stability.md).
     #[arg(long, default_value_t = 25)]
     segment_len: u32,
     /// Which V gives V(s_{l+1}) in the value alignment loss: the one updated this step, the
