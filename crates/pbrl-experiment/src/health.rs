@@ -184,7 +184,7 @@ mod tests {
         let panel = |key: &str| &r.series[PANELS.iter().position(|p| p.0 == key).unwrap()];
         assert_eq!(r.label, "drawer-pvo");
         assert_eq!(panel("q_loss"), &vec![(1000.0, 100.0), (2000.0, 10.0), (3000.0, 8.0)]);
-        assert_eq!((panel("q_loss_per_q_var"), panel("adv_std_per_q_std")), (&vec![(3000.0, 2.0)][..], &vec![(3000.0, 0.25)][..]));
+        assert_eq!((panel("q_loss_per_q_var"), panel("adv_std_per_q_std")), (&vec![(3000.0, 2.0)], &vec![(3000.0, 0.25)]));
         assert_eq!(panel("q_mean"), &vec![(1000.0, 1.5), (2000.0, 2.5)]);
         assert_eq!(panel("va_residual_abs"), &vec![(2000.0, 3.0)]);
         assert_eq!(panel("eval_success"), &vec![(2000.0, 0.8)]);
