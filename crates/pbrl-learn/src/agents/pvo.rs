@@ -309,6 +309,23 @@ mod tests {
         assert!((l.double_value(&[]) - l2.double_value(&[])).abs() < 1e-3 * want_l.max(1.0));
     }
 
+    #[test]
+    fn one_step_segments_make_eq6_a_centred_td_loss() {
+        // L = 1, every pair: ∂L/∂q_i = 4 (δ_i − δ̄) / (K − 1) with δ = q − γ V(s′) − r̂ the TD
+        // error, i.e. IQL's TD gradient 2 δ_i / K with its batch mean taken out and scaled by
+        // 2K/(K−1): the mean Bellman error is the only thing Eq. 6 leaves free.
+        let o = (Kind::Float, Device::Cpu);
+        let p = 8;
+        let (q, v, r) = (Tensor::randn([2, p, 2, 1], o), Tensor::randn([p, 2, 1], o), Tensor::rand([p, 2, 1], o));
+        let nd = Tensor::ones([p, 2, 1], o);
+        let (_, g) = value_alignment_loss_all_pairs(&q, &v, &nd, &r, 0.99);
+        let delta = (&q - &v * 0.99 - &r).view([2, -1]);
+        let k = (2 * p) as f64;
+        let (_, td_grad) = crate::agents::iql::td_loss(&delta, &Tensor::zeros([2 * p], o));
+        let centred = (&td_grad - td_grad.mean_dim(-1, true, Kind::Float)) * (2.0 * k / (k - 1.0));
+        assert!(close(&g.view([2, -1]), &centred), "{}", max_diff(&g.view([2, -1]), &centred));
+    }
+
     fn batches(b: i64, p: i64, l: i64, od: i64, ad: i64) -> (TransitionBatch, SegmentPairBatch) {
         let o = (Kind::Float, Device::Cpu);
         let t = TransitionBatch {
