@@ -60,7 +60,7 @@ fn read_flags(path: &Path, name: &str, ds: &hdf5::Dataset, a: usize, b: usize) -
 
 fn dataset(path: &Path, group: &hdf5::Group, name: &str, where_: &str) -> Result<hdf5::Dataset> {
     if !group.link_exists(name) {
-        let present = group.member_names().unwrap_or_default().join(", ");
+        let present = crate::name_list(&group.member_names().unwrap_or_default());
         return Err(Error::format(path, format!("missing dataset '{where_}{name}' (present: {present})")));
     }
     group.dataset(name).map_err(|e| h5err(path, &format!("'{where_}{name}' is not a dataset"), e))

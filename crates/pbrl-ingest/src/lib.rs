@@ -222,6 +222,27 @@ pub fn open_source(path: &Path, format: Option<Format>, opts: &IngestOptions) ->
     })
 }
 
+/// The names an input holds, for a "missing X (present: …)" message: each name escaped
+/// (a corrupted file's names can hold control bytes and newlines, and the message must stay
+/// one line), the list cut after [`NAME_LIST_MAX_CHARS`] characters with a count of the rest.
+pub fn name_list<S: AsRef<str>>(names: &[S]) -> String {
+    let mut out = String::new();
+    for (i, n) in names.iter().enumerate() {
+        let escaped: String = n.as_ref().chars().flat_map(char::escape_debug).collect();
+        let sep = if i == 0 { "" } else { ", " };
+        if out.chars().count() + sep.len() + escaped.chars().count() > NAME_LIST_MAX_CHARS {
+            out.push_str(&format!("{sep}… {} more", names.len() - i));
+            break;
+        }
+        out.push_str(sep);
+        out.push_str(&escaped);
+    }
+    out
+}
+
+/// See [`name_list`].
+pub const NAME_LIST_MAX_CHARS: usize = 200;
+
 /// SHA-256 of a file (for a directory: of the file that holds its data), hex.
 pub fn sha256_file(path: &Path) -> Result<String> {
     let target = if path.is_dir() {
@@ -252,4 +273,23 @@ pub(crate) fn end_flags(len: usize, terminated: bool, truncated: bool) -> (Vec<b
         trunc[len - 1] = truncated;
     }
     (term, trunc)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn name_lists_stay_one_bounded_line() {
+        assert_eq!(name_list(&["observations", "actions"]), "observations, actions");
+        // a corrupted name: control bytes and newlines escaped, nothing raw
+        let l = name_list(&["obs\nerv\u{1}ations", "ok"]);
+        assert_eq!(l, "obs\\nerv\\u{1}ations, ok");
+        let many: Vec<String> = (0..100).map(|i| format!("dataset_{i:03}")).collect();
+        let l = name_list(&many);
+        assert!(l.chars().count() <= NAME_LIST_MAX_CHARS + 20 && l.ends_with("more") && !l.contains('\n'), "{l}");
+        let shown = l.matches("dataset_").count();
+        assert!(l.contains(&format!("… {} more", 100 - shown)), "{l}");
+        assert_eq!(name_list::<&str>(&[]), "");
+    }
 }

@@ -82,7 +82,7 @@ impl LireSource {
                     return a.clone().ok_or_else(|| Error::format(path, format!("'{n}' is not a numeric numpy array")));
                 }
             }
-            Err(Error::format(path, format!("missing key '{}' (keys present: {})", names[0], keys.join(", "))))
+            Err(Error::format(path, format!("missing key '{}' (keys present: {})", names[0], crate::name_list(&keys))))
         };
         let obs = get(&["observations"])?;
         let actions = get(&["actions"])?;

@@ -192,7 +192,7 @@ impl IplNpzSource {
         let names: Vec<String> = archive.file_names().map(|n| n.trim_end_matches(".npy").to_string()).collect();
         let mut need = |name: &str| -> Result<MemberReader> {
             MemberReader::open(path, &mut archive, name)?
-                .ok_or_else(|| Error::format(path, format!("missing array '{name}' (arrays present: {})", names.join(", "))))
+                .ok_or_else(|| Error::format(path, format!("missing array '{name}' (arrays present: {})", crate::name_list(&names))))
         };
         let obs = need("obs")?;
         let action = need("action")?;

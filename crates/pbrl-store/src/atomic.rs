@@ -47,6 +47,7 @@ impl TempOutput {
         }
         let tmp = parent.join(format!(".{name}.tmp-{}", std::process::id()));
         remove_any(&tmp);
+        sweep_stale(&parent, &name);
         PENDING.lock().unwrap_or_else(|e| e.into_inner()).push(tmp.clone());
         Ok(TempOutput { tmp, dest: dest.to_path_buf(), committed: false })
     }
@@ -84,10 +85,61 @@ impl Drop for TempOutput {
     }
 }
 
+/// Removes the temporary outputs for `name` that processes which no longer run left behind
+/// (`.NAME.tmp-PID` and its `.old`: a writer killed by SIGKILL runs no destructor and no
+/// handler). Only where the OS says which processes run (`/proc`); a PID in use again keeps
+/// its directory, which is the safe mistake.
+fn sweep_stale(parent: &Path, name: &str) {
+    let proc_fs = Path::new("/proc/self");
+    if !proc_fs.exists() {
+        return;
+    }
+    let prefix = format!(".{name}.tmp-");
+    let Ok(entries) = std::fs::read_dir(parent) else { return };
+    for e in entries.flatten() {
+        let file = e.file_name().to_string_lossy().into_owned();
+        let Some(rest) = file.strip_prefix(&prefix) else { continue };
+        let pid = rest.strip_suffix(".old").unwrap_or(rest);
+        if let Ok(pid) = pid.parse::<u32>() {
+            if pid != std::process::id() && !Path::new(&format!("/proc/{pid}")).exists() {
+                remove_any(&e.path());
+            }
+        }
+    }
+}
+
 fn remove_any(p: &Path) {
     if p.is_dir() {
         let _ = std::fs::remove_dir_all(p);
     } else {
         let _ = std::fs::remove_file(p);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_new_output_sweeps_what_dead_writers_left_and_keeps_live_ones() {
+        if !Path::new("/proc/self").exists() {
+            return;
+        }
+        let dir = tempfile::tempdir().unwrap();
+        // PIDs above the kernel's largest can never run; PID 1 always does.
+        let max: u64 = std::fs::read_to_string("/proc/sys/kernel/pid_max").ok().and_then(|s| s.trim().parse().ok()).unwrap_or(4_194_304);
+        let dead = dir.path().join(format!(".out.parquet.tmp-{}", max + 1));
+        let dead_old = dir.path().join(format!(".out.parquet.tmp-{}.old", max + 2));
+        let live = dir.path().join(".out.parquet.tmp-1");
+        let other = dir.path().join(format!(".other.tmp-{}", max + 1));
+        for p in [&dead, &dead_old, &live, &other] {
+            std::fs::create_dir(p).unwrap();
+            std::fs::write(p.join("part-00000.parquet"), b"half").unwrap();
+        }
+        let out = TempOutput::new(&dir.path().join("out.parquet"), false).unwrap();
+        assert!(!dead.exists() && !dead_old.exists(), "left by dead writers: swept");
+        assert!(live.exists(), "a running process's output is kept");
+        assert!(other.exists(), "another output's temporaries are not this one's to sweep");
+        drop(out);
     }
 }
