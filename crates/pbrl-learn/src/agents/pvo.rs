@@ -363,12 +363,14 @@ mod tests {
         };
         for choice in [NextV::Updated, NextV::Before, NextV::Target] {
             let mut a = agent(choice);
+            // the step changes Q: keep a copy of Q as it was (copied, not re-seeded: libtorch's
+            // generator is global and the other tests of this binary draw from it too); the
+            // target V starts as a copy of V, so at the first step it is V before its update
+            let mut fresh = agent(choice);
+            fresh.nets.q_vs.copy(&a.nets.q_vs).unwrap();
             let v_before = tch::no_grad(|| a.nets.value(&flat_next));
             let m = a.step(&t, &pairs);
             let v_after = tch::no_grad(|| a.nets.value(&flat_next));
-            // the step changed Q: take Q as it was from a fresh agent of the same seed; the
-            // target V starts as a copy of V, so at the first step it is V before its update
-            let fresh = agent(choice);
             let want = residual(&fresh, if choice == NextV::Updated { &v_after } else { &v_before });
             let got = m.va_residual_abs.expect("PVO logs the residual");
             assert!((got - want).abs() < 1e-5 * want.max(1.0), "{choice:?}: {got} vs {want}");
@@ -376,13 +378,10 @@ mod tests {
         }
         // the target V moves by τ towards V at each step
         let mut a = agent(NextV::Target);
+        let w = "l0.weight";
+        let before = a.nets.v_vs.variables()[w].copy();
         a.step(&t, &pairs);
         let (vt, v) = (a.v_target_vs.as_ref().unwrap().variables(), a.nets.v_vs.variables());
-        let w = "l0.weight";
-        let before = {
-            let fresh = agent(NextV::Target);
-            fresh.nets.v_vs.variables()[w].copy()
-        };
         let want = &before + (&v[w] - &before) * a.cfg.target_tau;
         assert!(max_diff(&vt[w], &want) < 1e-6);
         assert_eq!(a.stores().last().unwrap().0, "v_target");
