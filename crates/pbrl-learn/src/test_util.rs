@@ -1,5 +1,6 @@
 //! Helpers of the unit tests: tensor literals and comparisons, autograd as the reference.
-use tch::Tensor;
+use crate::agent::{SegmentPairBatch, TransitionBatch};
+use tch::{Device, Kind, Tensor};
 
 pub(crate) fn t(v: &[f32]) -> Tensor {
     Tensor::from_slice(v)
@@ -23,3 +24,23 @@ pub(crate) fn autograd(x: &Tensor, f: impl Fn(&Tensor) -> Tensor) -> (f64, Tenso
     (y.double_value(&[]), g)
 }
 
+
+/// Random transition and pair batches of the given sizes.
+pub(crate) fn batches(b: i64, p: i64, l: i64, od: i64, ad: i64) -> (TransitionBatch, SegmentPairBatch) {
+    let o = (Kind::Float, Device::Cpu);
+    let t = TransitionBatch {
+        obs: Tensor::randn([b, od], o),
+        action: Tensor::rand([b, ad], o) * 1.8 - 0.9,
+        next_obs: Tensor::randn([b, od], o),
+        reward_hat: Tensor::rand([b], o),
+        not_done: Tensor::ones([b], o),
+    };
+    let pairs = SegmentPairBatch {
+        obs: Tensor::randn([p, 2, l, od], o),
+        action: Tensor::rand([p, 2, l, ad], o) * 1.8 - 0.9,
+        next_obs: Tensor::randn([p, 2, l, od], o),
+        not_done: Tensor::ones([p, 2, l], o),
+        reward_hat: Tensor::rand([p, 2, l], o),
+    };
+    (t, pairs)
+}

@@ -128,23 +128,9 @@ mod tests {
     #[test]
     fn iql_and_pvo_differ_only_in_the_q_update() {
         tch::set_num_threads(1);
-        let o = (Kind::Float, Device::Cpu);
         tch::manual_seed(3);
         let (b, p, l, od, ad) = (8, 2, 4, 3, 2);
-        let t = TransitionBatch {
-            obs: Tensor::randn([b, od], o),
-            action: Tensor::rand([b, ad], o) * 1.8 - 0.9,
-            next_obs: Tensor::randn([b, od], o),
-            reward_hat: Tensor::rand([b], o),
-            not_done: Tensor::ones([b], o),
-        };
-        let pairs = SegmentPairBatch {
-            obs: Tensor::randn([p, 2, l, od], o),
-            action: Tensor::rand([p, 2, l, ad], o) * 1.8 - 0.9,
-            next_obs: Tensor::randn([p, 2, l, od], o),
-            not_done: Tensor::ones([p, 2, l], o),
-            reward_hat: Tensor::rand([p, 2, l], o),
-        };
+        let (t, pairs) = crate::test_util::batches(b, p, l, od, ad);
         let mut pvo = Pvo::new(od as usize, ad as usize, PvoConfig { hidden: vec![16, 16], batch: b as usize, pairs: p as usize, segment_len: l as u32, ..Default::default() }, Device::Cpu).unwrap();
         let mut iql = Iql::new(od as usize, ad as usize, IqlConfig { hidden: vec![16, 16], batch: b as usize, ..Default::default() }, Device::Cpu).unwrap();
         // libtorch's generator is global and the other tests of this binary draw from it on

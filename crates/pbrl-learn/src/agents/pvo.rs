@@ -326,25 +326,6 @@ mod tests {
         assert!(close(&g.view([2, -1]), &centred), "{}", max_diff(&g.view([2, -1]), &centred));
     }
 
-    fn batches(b: i64, p: i64, l: i64, od: i64, ad: i64) -> (TransitionBatch, SegmentPairBatch) {
-        let o = (Kind::Float, Device::Cpu);
-        let t = TransitionBatch {
-            obs: Tensor::randn([b, od], o),
-            action: Tensor::rand([b, ad], o) * 1.8 - 0.9,
-            next_obs: Tensor::randn([b, od], o),
-            reward_hat: Tensor::rand([b], o),
-            not_done: Tensor::ones([b], o),
-        };
-        let pairs = SegmentPairBatch {
-            obs: Tensor::randn([p, 2, l, od], o),
-            action: Tensor::rand([p, 2, l, ad], o) * 1.8 - 0.9,
-            next_obs: Tensor::randn([p, 2, l, od], o),
-            not_done: Tensor::ones([p, 2, l], o),
-            reward_hat: Tensor::rand([p, 2, l], o),
-        };
-        (t, pairs)
-    }
-
     #[test]
     fn next_v_choices_use_the_v_they_name() {
         tch::set_num_threads(1);
