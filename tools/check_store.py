@@ -10,6 +10,11 @@
     check_store.py engines --store S
         Reads a Parquet store with pyarrow, polars and duckdb (or an MCAP store with the
         mcap reader) and requires all of them to agree with the episode index.
+    check_store.py export --store S --format F EXPORT
+        Loads EXPORT (written by `pbrl-data convert S --to F`) the way the tools that use
+        the format do: h5py with the keys CORL/d3rlpy read (d4rl-hdf5), `minari.load_dataset`
+        from MINARI_DATASETS_PATH (minari), `pickle.load` (lire-pickle), and requires it
+        to hold the store's episodes bit for bit under the format's conventions.
 
 Exit status 0 when every check holds; otherwise 1 with the first failure on stderr.
 This is a second implementation of the store contract and of each format's semantics
@@ -69,7 +74,10 @@ def lire_expected(path, first_id, env, episode_len):
     same = np.all(nxt[:-1].view(np.uint32) == obs[1:].view(np.uint32), axis=1)
     breaks = np.flatnonzero(~same)
     inner = np.flatnonzero(dones[:-1])
-    if len(breaks) == 0:
+    if "timeouts" in d:
+        tout = np.asarray(d["timeouts"]).reshape(-1) != 0
+        sem, ends, term_rule = "dones-and-timeouts", np.flatnonzero((dones | tout)[:-1]), "done"
+    elif len(breaks) == 0:
         if len(inner):
             sem, ends, term_rule = "dones-unvalidated", inner, "shorter"
         else:
@@ -137,6 +145,7 @@ def d4rl_expected(path, first_id):
         has_timeouts = "timeouts" in f
         tout = f["timeouts"][:].reshape(-1) != 0 if has_timeouts else np.zeros(len(rew), bool)
         nxt = f["next_observations"][:].astype(F32) if "next_observations" in f else None
+        succ = f["infos"]["success"][:].reshape(-1) != 0 if "infos" in f and "success" in f["infos"] else None
     n = len(rew)
     ends = np.flatnonzero(term | tout)
     if len(ends) == 0 or ends[-1] != n - 1:
@@ -155,7 +164,7 @@ def d4rl_expected(path, first_id):
             idx = idx[:-1]
             no = obs[idx + 1]
         if len(idx):
-            out.append(episode(first_id + len(out), Path(path).stem, obs[idx], act[idx], rew[idx], no, t, not t))
+            out.append(episode(first_id + len(out), Path(path).stem, obs[idx], act[idx], rew[idx], no, t, not t, None if succ is None else succ[idx]))
         s = e + 1
     return out, "terminals-or-timeouts" if has_timeouts else "terminals"
 
@@ -174,7 +183,9 @@ def minari_expected(path, first_id):
             if "infos" in g and "success" in g["infos"]:
                 s = g["infos"]["success"][:]
                 succ = s[1:] if len(s) == len(o) else s
-            out.append(episode(first_id + len(out), Path(path).stem, o[:-1], g["actions"][:], g["rewards"][:], o[1:], term, not term, succ))
+            source = g.attrs["source"] if "source" in g.attrs else Path(path).stem
+            source = source.decode() if isinstance(source, bytes) else str(source)
+            out.append(episode(first_id + len(out), source, o[:-1], g["actions"][:], g["rewards"][:], o[1:], term, not term, succ))
     return out, "episode-groups"
 
 
@@ -392,6 +403,80 @@ def engines(args):
     print(f"ok: pyarrow, polars and duckdb agree on {manifest['episodes']} episodes / {manifest['transitions']} transitions")
 
 
+def export_ends(e):
+    """An episode's (terminals, timeouts) as the exports write them: an end with neither flag
+    set becomes a time-limit end."""
+    term, tout = e["terminated"].copy(), e["truncated"].copy()
+    if not term[-1] and not tout[-1]:
+        tout[-1] = True
+    return term, tout
+
+
+def check_export(args):
+    manifest, index, eps = read_store(args.store)
+    has_success = any(e["success"] is not None for e in eps)
+    succ_of = lambda e: e["success"] if e["success"] is not None else np.zeros(len(e["reward"]), bool)
+    cat = lambda k: np.concatenate([e[k] for e in eps])
+    ends = [export_ends(e) for e in eps]
+    path = Path(args.export)
+    if args.format == "d4rl-hdf5":
+        import h5py
+
+        with h5py.File(path, "r") as f:
+            # the keys and dtypes CORL's and d3rlpy's loaders read
+            d = {k: f[k][()] for k in ("observations", "actions", "rewards", "next_observations", "terminals", "timeouts")}
+            need(("infos" in f and "success" in f["infos"]) == has_success, "infos/success presence differs from the store's success flags")
+            if has_success:
+                d["success"] = f["infos"]["success"][()]
+        for k, (store_key, dt) in {"observations": ("obs", F32), "actions": ("action", F32), "rewards": ("reward", F32), "next_observations": ("next_obs", F32)}.items():
+            need(d[k].dtype == dt, f"{k} has dtype {d[k].dtype}, expected {dt}")
+            need(bits_equal(d[k], cat(store_key)), f"{k} differs from the store")
+        for k, want in (("terminals", np.concatenate([t for t, _ in ends])), ("timeouts", np.concatenate([u for _, u in ends]))):
+            need(d[k].dtype == bool and np.array_equal(d[k], want), f"{k} differs from the store's episode ends")
+        if has_success:
+            need(np.array_equal(d["success"], np.concatenate([succ_of(e) for e in eps])), "infos/success differs")
+    elif args.format == "lire-pickle":
+        with open(path, "rb") as f:
+            d = pickle.load(f)
+        want_keys = {"observations", "actions", "next_observations", "rewards", "dones", "timeouts"} | ({"success"} if has_success else set())
+        need(set(d) == want_keys, f"keys {sorted(d)}, expected {sorted(want_keys)}")
+        for k, store_key in {"observations": "obs", "actions": "action", "rewards": "reward", "next_observations": "next_obs"}.items():
+            need(isinstance(d[k], np.ndarray) and d[k].dtype == F32, f"{k} is not a float32 numpy array")
+            need(bits_equal(d[k], cat(store_key)), f"{k} differs from the store")
+        need(np.array_equal(d["dones"], np.concatenate([t for t, _ in ends]).astype(F32)), "dones are not the store's terminations")
+        need(np.array_equal(d["timeouts"], np.concatenate([u for _, u in ends]).astype(F32)), "timeouts are not the store's other episode ends")
+        if has_success:
+            need(d["success"].dtype == bool and np.array_equal(d["success"], np.concatenate([succ_of(e) for e in eps])), "success differs")
+    elif args.format == "minari":
+        import os
+
+        meta = json.loads((path / "data" / "metadata.json").read_text())
+        dataset_id = meta["dataset_id"]
+        namespace = dataset_id.rsplit("/", 1)[0] if "/" in dataset_id else None
+        need(path.name == dataset_id.rsplit("/", 1)[-1], f"directory {path.name} does not match dataset_id {dataset_id}")
+        root = path.parent.parent if namespace else path.parent
+        os.environ["MINARI_DATASETS_PATH"] = str(root)
+        import minari
+
+        ds = minari.load_dataset(dataset_id)
+        need(ds.total_episodes == len(eps) and ds.total_steps == sum(len(e["reward"]) for e in eps), f"minari sees {ds.total_episodes} episodes / {ds.total_steps} steps")
+        need(ds.observation_space.shape == (manifest["obs_dim"],) and ds.action_space.shape == (manifest["action_dim"],), "spaces differ")
+        for e, (term, tout), got in zip(eps, ends, ds.iterate_episodes()):
+            eid = e["episode_id"]
+            o = np.concatenate([e["obs"], e["next_obs"][-1:]])
+            need(bits_equal(got.observations.astype(F32), o), f"episode {eid}: observations differ")
+            need(bits_equal(got.actions.astype(F32), e["action"]), f"episode {eid}: actions differ")
+            need(got.rewards.dtype == np.float64 and np.array_equal(got.rewards, e["reward"].astype(np.float64)), f"episode {eid}: rewards differ")
+            need(np.array_equal(got.terminations, term) and np.array_equal(got.truncations, tout), f"episode {eid}: terminations/truncations differ")
+            if has_success:
+                need(np.array_equal(got.infos["success"], np.r_[False, succ_of(e)]), f"episode {eid}: infos/success differs")
+        sampled = ds.sample_episodes(min(2, len(eps)))
+        need(len(sampled) == min(2, len(eps)), "sample_episodes failed")
+    else:
+        raise SystemExit(f"unknown export format {args.format}")
+    print(f"ok: {args.format} export holds the store's {len(eps)} episodes")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -405,9 +490,13 @@ def main():
     c.add_argument("inputs", nargs="+")
     e = sub.add_parser("engines")
     e.add_argument("--store", required=True)
+    x = sub.add_parser("export")
+    x.add_argument("--store", required=True)
+    x.add_argument("--format", required=True)
+    x.add_argument("export")
     args = ap.parse_args()
     try:
-        compare(args) if args.cmd == "compare" else engines(args)
+        {"compare": compare, "engines": engines, "export": check_export}[args.cmd](args)
     except Mismatch as m:
         print(f"mismatch: {m}", file=sys.stderr)
         sys.exit(1)

@@ -217,3 +217,17 @@ fn interrupted_run_leaves_nothing() {
 fn send_sigint(pid: i32) -> i32 {
     std::process::Command::new("kill").args(["-INT", &pid.to_string()]).status().map(|s| s.code().unwrap_or(1)).unwrap_or(1)
 }
+
+#[test]
+fn output_into_a_closed_pipe_ends_quietly() {
+    // `pbrl-data inspect ... | head -1`: the reader goes away before the output is written.
+    let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_pbrl-data"));
+    c.current_dir(root()).args(["inspect", "--json"]).arg(fixture("ipl/mw_drawer_open.npz"));
+    c.stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped());
+    let mut child = c.spawn().unwrap();
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert_eq!(out.status.code(), Some(0), "{stderr}");
+}

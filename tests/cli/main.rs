@@ -7,6 +7,7 @@
 mod bad_input;
 mod collect_mix;
 mod convert;
+mod export;
 mod memory;
 mod mutation;
 mod pairs;

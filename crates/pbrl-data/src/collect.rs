@@ -110,9 +110,9 @@ pub fn run(args: CollectArgs, quiet: bool) -> Result<()> {
     let summary = writer.into_inner().expect("created").finish().with_context(|| format!("failed to finish '{}'", out.display()))?;
     let secs = started.elapsed().as_secs_f64();
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "output": summary, "success_rate": successes as f64 / summary.episodes as f64, "seconds": secs, "composition": composition }))?);
+        outln!("{}", serde_json::to_string_pretty(&serde_json::json!({ "output": summary, "success_rate": successes as f64 / summary.episodes as f64, "seconds": secs, "composition": composition }))?);
     } else {
-        println!(
+        outln!(
             "wrote {}: {} episodes, {} transitions of {} in {:.1} s; success in {} of {} episodes",
             summary.path.display(), summary.episodes, transitions, args.env, secs, successes, summary.episodes
         );

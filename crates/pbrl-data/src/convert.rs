@@ -40,6 +40,28 @@ pub enum ToFormat {
     Parquet,
     /// One MCAP file.
     Mcap,
+    /// Export a store to a D4RL-style HDF5 file (observations, actions, rewards,
+    /// next_observations, terminals, timeouts, infos/success), as CORL and d3rlpy read it.
+    D4rlHdf5,
+    /// Export a store to a Minari 0.5 dataset directory (OUT/data/metadata.json and
+    /// main_data.hdf5), loadable by `minari.load_dataset` when OUT is
+    /// $MINARI_DATASETS_PATH/NAMESPACE/NAME-vN.
+    Minari,
+    /// Export a store to a LiRE-style pickled dict of numpy arrays (dones = terminations,
+    /// timeouts = other episode ends, success).
+    LirePickle,
+}
+
+impl ToFormat {
+    /// The export format, for the targets that are not pbrl stores.
+    fn export(self) -> Option<pbrl_export::ExportFormat> {
+        match self {
+            ToFormat::Parquet | ToFormat::Mcap => None,
+            ToFormat::D4rlHdf5 => Some(pbrl_export::ExportFormat::D4rlHdf5),
+            ToFormat::Minari => Some(pbrl_export::ExportFormat::Minari),
+            ToFormat::LirePickle => Some(pbrl_export::ExportFormat::LirePickle),
+        }
+    }
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -62,9 +84,15 @@ pub struct ConvertArgs {
     /// Input format (detected from the file when omitted).
     #[arg(long, value_enum)]
     pub from: Option<FromFormat>,
-    /// Output flavour (default: from the output name).
+    /// Output flavour (default: from the output name). d4rl-hdf5, minari and lire-pickle
+    /// export one pbrl store to the formats other tools load; converting the export back
+    /// gives the store's episodes bit for bit (D4RL and LiRE keep no episode sources).
     #[arg(long, value_enum)]
     pub to: Option<ToFormat>,
+    /// Minari dataset id for --to minari (default: pbrl/NAME with NAME the output
+    /// directory's name, which must then look like NAME-vN).
+    #[arg(long)]
+    pub dataset_id: Option<String>,
     /// Environment id recorded in the manifest, e.g. metaworld:drawer-open-v3 or dmc:walker-walk.
     #[arg(long)]
     pub env: Option<String>,
@@ -108,6 +136,12 @@ pub fn run(args: ConvertArgs, quiet: bool) -> Result<()> {
             bail!("{}: input and output are the same path", input.display());
         }
     }
+    if let Some(format) = args.to.and_then(ToFormat::export) {
+        return export(&args, format, quiet);
+    }
+    if args.dataset_id.is_some() {
+        bail!("--dataset-id is only for --to minari");
+    }
     let opts = IngestOptions {
         source_label: args.source.clone(),
         env: args.env.clone(),
@@ -136,6 +170,7 @@ pub fn run(args: ConvertArgs, quiet: bool) -> Result<()> {
     let kind = match args.to {
         Some(ToFormat::Parquet) => StoreKind::Parquet,
         Some(ToFormat::Mcap) => StoreKind::Mcap,
+        Some(ToFormat::D4rlHdf5 | ToFormat::Minari | ToFormat::LirePickle) => unreachable!("exports return above"),
         None => StoreKind::for_output(&args.output),
     };
     let mut wopts = StoreWriterOptions::new(obs_dim, action_dim)
@@ -181,7 +216,7 @@ pub fn run(args: ConvertArgs, quiet: bool) -> Result<()> {
     let summary = writer.finish().with_context(|| format!("failed to finish '{}'", args.output.display()))?;
     if args.json {
         let out = serde_json::json!({ "output": summary, "inputs": infos, "peak_rss_bytes": crate::peak_rss_bytes() });
-        println!("{}", serde_json::to_string_pretty(&out)?);
+        outln!("{}", serde_json::to_string_pretty(&out)?);
     } else {
         for i in &infos {
             eprintln!(
@@ -196,13 +231,52 @@ pub fn run(args: ConvertArgs, quiet: bool) -> Result<()> {
                 eprintln!("  note: {n}");
             }
         }
-        println!(
+        outln!(
             "wrote {} ({} store): {} episodes, {} transitions",
             summary.path.display(),
             match summary.kind { StoreKind::Parquet => "Parquet", StoreKind::Mcap => "MCAP" },
             summary.episodes,
             summary.transitions
         );
+    }
+    Ok(())
+}
+
+/// `convert STORE -o OUT --to d4rl-hdf5|minari|lire-pickle`.
+fn export(args: &ConvertArgs, format: pbrl_export::ExportFormat, quiet: bool) -> Result<()> {
+    let [input] = args.inputs.as_slice() else {
+        bail!("--to {} exports one pbrl store; convert the {} inputs into one store first", format.name(), args.inputs.len());
+    };
+    let ignored = [("--env", args.env.is_some()), ("--source", args.source.is_some()), ("--episode-len", args.episode_len.is_some()), ("--group-rows", args.group_rows.is_some()), ("--allow-non-finite", args.allow_non_finite)];
+    if let Some((flag, _)) = ignored.iter().find(|(_, given)| *given) {
+        bail!("{flag} does not apply to --to {} (the export keeps the store's values)", format.name());
+    }
+    if args.dataset_id.is_some() && format != pbrl_export::ExportFormat::Minari {
+        bail!("--dataset-id is only for --to minari");
+    }
+    if matches!(args.from, Some(f) if !matches!(f, FromFormat::Mcap | FromFormat::Parquet)) {
+        bail!("{}: --to {} exports a pbrl store; convert the input into a store first", input.display(), format.name());
+    }
+    let reader = pbrl_store::StoreReader::open(input).with_context(|| format!("failed to read '{}' (--to {} exports a pbrl store)", input.display(), format.name()))?;
+    let bar = transitions_bar(quiet || args.json, None);
+    bar.set_message(format!("export {}", format.name()));
+    let opts = pbrl_export::ExportOptions { force: args.force, dataset_id: args.dataset_id.clone() };
+    let mut progress = |done: u64, total: u64| {
+        if bar.length() != Some(total) {
+            bar.set_length(total);
+        }
+        bar.set_position(done);
+    };
+    let summary = pbrl_export::export(&reader, input, format, &args.output, &opts, &mut progress).with_context(|| format!("failed to export '{}'", input.display()))?;
+    bar.finish_and_clear();
+    if args.json {
+        let out = serde_json::json!({ "output": summary, "input": input.display().to_string(), "peak_rss_bytes": crate::peak_rss_bytes() });
+        outln!("{}", serde_json::to_string_pretty(&out)?);
+    } else {
+        for d in &summary.dropped {
+            eprintln!("  note: not carried: {d}");
+        }
+        outln!("wrote {} ({}): {} episodes, {} transitions", summary.path, summary.format, summary.episodes, summary.transitions);
     }
     Ok(())
 }

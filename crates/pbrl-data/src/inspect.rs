@@ -178,28 +178,28 @@ fn inspect_prefs(args: &InspectArgs) -> Result<()> {
         meta,
     };
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&s)?);
+        outln!("{}", serde_json::to_string_pretty(&s)?);
         return Ok(());
     }
     let m = &s.meta;
-    println!("{}  (pbrl preference set)", s.path);
-    println!("  store        {}  (manifest sha256 {})", m.store, &m.store_manifest_sha256[..12.min(m.store_manifest_sha256.len())]);
-    println!("  env          {}", m.env.as_deref().unwrap_or("(not recorded)"));
+    outln!("{}  (pbrl preference set)", s.path);
+    outln!("  store        {}  (manifest sha256 {})", m.store, &m.store_manifest_sha256[..12.min(m.store_manifest_sha256.len())]);
+    outln!("  env          {}", m.env.as_deref().unwrap_or("(not recorded)"));
     match (&m.teacher, &m.labels_file) {
-        (Some(t), _) => println!("  teacher      {}  seed {}", serde_json::to_string(t)?, m.seed),
-        (None, Some(f)) => println!("  labels       from {f}"),
+        (Some(t), _) => outln!("  teacher      {}  seed {}", serde_json::to_string(t)?, m.seed),
+        (None, Some(f)) => outln!("  labels       from {f}"),
         _ => {}
     }
-    println!("  pairs        {}  of {} steps ({:?} starts{}{})", s.pairs, m.segment_len, m.start_mode, if m.distinct { ", distinct segments" } else { "" }, if m.embedded { ", segments embedded" } else { "" });
-    println!("  labels       1.0: {:.3}  0.0: {:.3}  tie: {:.3}{}", s.label_1, s.label_0, s.ties, if s.soft > 0.0 { format!("  soft: {:.3}", s.soft) } else { String::new() });
+    outln!("  pairs        {}  of {} steps ({:?} starts{}{})", s.pairs, m.segment_len, m.start_mode, if m.distinct { ", distinct segments" } else { "" }, if m.embedded { ", segments embedded" } else { "" });
+    outln!("  labels       1.0: {:.3}  0.0: {:.3}  tie: {:.3}{}", s.label_1, s.label_0, s.ties, if s.soft > 0.0 { format!("  soft: {:.3}", s.soft) } else { String::new() });
     if let Some(a) = s.agrees_with_returns {
-        println!("  agreement    {a:.3} of strict labels prefer the higher return");
+        outln!("  agreement    {a:.3} of strict labels prefer the higher return");
     }
     if let Some(q) = &s.return_gap {
-        println!("  |R0 - R1|    min {:.3}  p25 {:.3}  median {:.3}  mean {:.3}  p75 {:.3}  max {:.3}", q.min, q.p25, q.median, q.mean, q.p75, q.max);
+        outln!("  |R0 - R1|    min {:.3}  p25 {:.3}  median {:.3}  mean {:.3}  p75 {:.3}  max {:.3}", q.min, q.p25, q.median, q.mean, q.p75, q.max);
     }
     if m.skipped_by_teacher > 0 {
-        println!("  skipped      {} pairs dropped by the teacher", m.skipped_by_teacher);
+        outln!("  skipped      {} pairs dropped by the teacher", m.skipped_by_teacher);
     }
     Ok(())
 }
@@ -239,7 +239,7 @@ pub fn run(args: InspectArgs, quiet: bool) -> Result<()> {
         }
     };
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&summary)?);
+        outln!("{}", serde_json::to_string_pretty(&summary)?);
     } else {
         print_human(&summary);
     }
@@ -247,33 +247,33 @@ pub fn run(args: InspectArgs, quiet: bool) -> Result<()> {
 }
 
 fn print_human(s: &Summary) {
-    println!("{}  ({})", s.path, s.kind);
-    println!("  env          {}", s.env.as_deref().unwrap_or("(not recorded)"));
-    println!("  episodes     {}", s.episodes);
-    println!("  transitions  {}", s.transitions);
-    println!("  obs_dim      {}    action_dim {}", s.obs_dim, s.action_dim);
+    outln!("{}  ({})", s.path, s.kind);
+    outln!("  env          {}", s.env.as_deref().unwrap_or("(not recorded)"));
+    outln!("  episodes     {}", s.episodes);
+    outln!("  transitions  {}", s.transitions);
+    outln!("  obs_dim      {}    action_dim {}", s.obs_dim, s.action_dim);
     if let Some(l) = &s.length {
-        println!("  length       min {}  median {}  mean {:.1}  max {}", l.min, l.median, l.mean, l.max);
+        outln!("  length       min {}  median {}  mean {:.1}  max {}", l.min, l.median, l.mean, l.max);
     }
     if let Some(r) = &s.episode_return {
-        println!("  return       min {:.3}  mean {:.3}  max {:.3}", r.min, r.mean, r.max);
+        outln!("  return       min {:.3}  mean {:.3}  max {:.3}", r.min, r.mean, r.max);
     }
     match s.success_rate {
-        Some(r) => println!("  success      {:.3}  ({} episodes with a success flag)", r, s.episodes_with_success_flag),
-        None => println!("  success      (not recorded)"),
+        Some(r) => outln!("  success      {:.3}  ({} episodes with a success flag)", r, s.episodes_with_success_flag),
+        None => outln!("  success      (not recorded)"),
     }
-    println!("  ends         {} terminated, {} truncated", s.terminated, s.truncated);
-    println!("  sources");
+    outln!("  ends         {} terminated, {} truncated", s.terminated, s.truncated);
+    outln!("  sources");
     for (name, src) in &s.sources {
         let succ = src.success_rate.map(|r| format!("  success {r:.3}")).unwrap_or_default();
-        println!("    {name:<24} {:>7} episodes {:>10} transitions  return mean {:.3}{succ}", src.episodes, src.transitions, src.return_mean);
+        outln!("    {name:<24} {:>7} episodes {:>10} transitions  return mean {:.3}{succ}", src.episodes, src.transitions, src.return_mean);
     }
-    println!("  inputs");
+    outln!("  inputs");
     for i in &s.inputs {
         let sha = if i.sha256.is_empty() { String::new() } else { format!("  sha256 {}", &i.sha256[..12.min(i.sha256.len())]) };
-        println!("    {}  [{}]  boundaries: {}{sha}", i.path, i.format, i.boundaries.as_deref().unwrap_or("-"));
+        outln!("    {}  [{}]  boundaries: {}{sha}", i.path, i.format, i.boundaries.as_deref().unwrap_or("-"));
         for n in &i.notes {
-            println!("      note: {n}");
+            outln!("      note: {n}");
         }
     }
 }

@@ -2,6 +2,19 @@
 //!
 //! Thin on purpose: flags are parsed here and handed to the library crates; only this
 //! binary prints, shows progress and maps errors to exit codes (0 ok, 1 error, 2 usage).
+
+/// `println!` that ends the process quietly (exit 0) when stdout is a closed pipe (`| head`),
+/// where `println!` would panic; SIGPIPE stays ignored, as the simulator bridge's pipes need.
+macro_rules! outln {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        if writeln!(std::io::stdout(), $($arg)*).is_err() {
+            pbrl_store::remove_pending_outputs();
+            std::process::exit(0);
+        }
+    }};
+}
+
 mod collect;
 mod convert;
 mod inspect;
@@ -26,7 +39,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Convert LiRE pickles, IPL npz logs, D4RL/Minari HDF5 or pbrl stores into one store.
+    /// Convert LiRE pickles, IPL npz logs, D4RL/Minari HDF5 or pbrl stores into one store,
+    /// or export a store to D4RL HDF5, Minari or a LiRE pickle (--to).
     ///
     /// OUT ending in .mcap is written as an MCAP store, anything else as a Parquet store
     /// directory. Several INPUTs (for example LiRE's three seed files) go into one store,
@@ -89,3 +103,4 @@ pub fn peak_rss_bytes() -> Option<u64> {
 fn is_broken_pipe(e: &anyhow::Error) -> bool {
     e.chain().any(|c| c.downcast_ref::<std::io::Error>().is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe))
 }
+

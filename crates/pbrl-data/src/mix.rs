@@ -50,9 +50,9 @@ pub fn run(args: MixArgs, _quiet: bool) -> Result<()> {
     ];
     let summary = mix(&inputs, args.seed, &args.output, args.force).with_context(|| format!("failed to mix into '{}'", args.output.display()))?;
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "output": summary, "expert": ne, "random": nr }))?);
+        outln!("{}", serde_json::to_string_pretty(&serde_json::json!({ "output": summary, "expert": ne, "random": nr }))?);
     } else {
-        println!("wrote {}: {ne} expert + {nr} random = {} episodes, {} transitions", summary.path.display(), summary.episodes, summary.transitions);
+        outln!("wrote {}: {ne} expert + {nr} random = {} episodes, {} transitions", summary.path.display(), summary.episodes, summary.transitions);
     }
     Ok(())
 }

@@ -221,10 +221,10 @@ pub fn run(args: PairsArgs, _quiet: bool) -> Result<()> {
     };
     prefs::write_prefs(&args.output, &set, args.force).with_context(|| format!("failed to write '{}'", args.output.display()))?;
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&set.meta)?);
+        outln!("{}", serde_json::to_string_pretty(&set.meta)?);
     } else {
         let ties = set.rows.iter().filter(|r| r.label == 0.5).count();
-        println!(
+        outln!(
             "wrote {}: {} pairs of {} steps, teacher {}, {} ties{}",
             args.output.display(),
             set.rows.len(),

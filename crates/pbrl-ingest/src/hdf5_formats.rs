@@ -2,7 +2,9 @@
 //!
 //! **D4RL**: root datasets `observations (N, obs_dim)`, `actions (N, action_dim)`,
 //! `rewards (N,)`, `terminals (N,)`, `timeouts (N,)` and optionally
-//! `next_observations`. An episode ends at a step with `terminals` or `timeouts` set;
+//! `next_observations`, and `infos/success (N,)` per-step success flags (as the Meta-World
+//! D4RL-style files and `pbrl-data convert --to d4rl-hdf5` write them). An episode ends at a
+//! step with `terminals` or `timeouts` set;
 //! rows after the last flag form a final episode cut by the end of the log. Without
 //! `next_observations`, `next_obs[t] = obs[t+1]` inside an episode, and the last step
 //! is handled as `d4rl.qlearning_dataset` does: after a timeout (or the end of the log)
@@ -16,6 +18,8 @@
 //! `episode_{id}` with `observations (T+1, obs_dim)`, `actions (T, action_dim)`,
 //! `rewards`, `terminations`, `truncations (T,)` and optionally `infos/success`
 //! (T or T+1 entries; with T+1 the reset entry is dropped). One episode is read at a time.
+//! The extras `pbrl-data convert --to minari` writes are read back: each group's `source`
+//! attribute (unless `--source` is given) and the metadata's `pbrl_env`.
 use crate::{end_flags, Error, Format, IngestOptions, Result, Sink, Source, SourceInfo};
 use pbrl_store::Episode;
 use std::path::{Path, PathBuf};
@@ -74,6 +78,7 @@ pub struct D4rlSource {
     dims: (usize, usize),
     has_next_obs: bool,
     has_timeouts: bool,
+    has_success: bool,
     chunk_rows: usize,
     label: String,
 }
@@ -105,6 +110,15 @@ impl D4rlSource {
             }
             lens.push(("next_observations", r));
         }
+        let has_success = file.group("infos").map(|g| g.link_exists("success")).unwrap_or(false);
+        if has_success {
+            let infos = file.group("infos").map_err(|e| h5err(path, "'infos' is not a group", e))?;
+            let (r, w) = rows_width(path, "infos/success", &dataset(path, &infos, "success", "infos/")?)?;
+            if w != 1 {
+                return Err(Error::format(path, format!("'infos/success' has width {w}, expected ({n},)")));
+            }
+            lens.push(("infos/success", r));
+        }
         for (name, r) in lens {
             if r != n {
                 return Err(Error::format(path, format!("datasets of mismatched length: observations has {n} rows, {name} has {r}")));
@@ -113,7 +127,7 @@ impl D4rlSource {
         if n == 0 {
             return Err(Error::format(path, "the dataset is empty"));
         }
-        Ok(D4rlSource { path: path.to_path_buf(), file, rows: n, dims: (od, ad), has_next_obs, has_timeouts, chunk_rows: opts.chunk_rows(), label: opts.label_for(path) })
+        Ok(D4rlSource { path: path.to_path_buf(), file, rows: n, dims: (od, ad), has_next_obs, has_timeouts, has_success, chunk_rows: opts.chunk_rows(), label: opts.label_for(path) })
     }
 }
 
@@ -136,6 +150,7 @@ impl Source for D4rlSource {
         let term_ds = dataset(p, &self.file, "terminals", "")?;
         let time_ds = if self.has_timeouts { Some(dataset(p, &self.file, "timeouts", "")?) } else { None };
         let next_ds = if self.has_next_obs { Some(dataset(p, &self.file, "next_observations", "")?) } else { None };
+        let success_ds = if self.has_success { Some(dataset(p, &self.file.group("infos").map_err(|e| h5err(p, "'infos' is not a group", e))?, "success", "infos/")?) } else { None };
         let n = self.rows;
         let mut next_id = first_episode_id;
         let mut transitions = 0u64;
@@ -158,6 +173,10 @@ impl Source for D4rlSource {
                 Some(ds) => Some(read_f32(p, "next_observations", ds, a, b)?),
                 None => None,
             };
+            let success = match &success_ds {
+                Some(ds) => Some(read_flags(p, "infos/success", ds, a, b)?),
+                None => None,
+            };
             for i in 0..b - a {
                 let row = a + i;
                 let terminal = term[i];
@@ -170,7 +189,7 @@ impl Source for D4rlSource {
                     None => None,
                 };
                 match next_obs {
-                    Some(no) => ep.push_step(o, &act[i * ad..(i + 1) * ad], rew[i], no, false, false, None),
+                    Some(no) => ep.push_step(o, &act[i * ad..(i + 1) * ad], rew[i], no, false, false, success.as_ref().map(|s| s[i])),
                     None => dropped_steps += 1,
                 }
                 if end {
@@ -220,6 +239,8 @@ pub struct MinariSource {
     dims: (usize, usize),
     env: Option<String>,
     label: String,
+    /// `--source`, which wins over the groups' `source` attributes.
+    label_given: bool,
 }
 
 impl MinariSource {
@@ -232,13 +253,15 @@ impl MinariSource {
             .unwrap_or_else(|| dir.join("data").join("metadata.json"));
         let text = std::fs::read_to_string(&meta_path).map_err(|e| Error::io(&meta_path, e))?;
         let meta: serde_json::Value = serde_json::from_str(&text).map_err(|e| Error::format(&meta_path, format!("invalid JSON: {e}")))?;
+        let pbrl_env = meta.get("pbrl_env").and_then(|e| e.as_str()).map(str::to_string);
         let env = meta
             .get("env_spec")
             .and_then(|s| match s {
                 serde_json::Value::String(t) => serde_json::from_str::<serde_json::Value>(t).ok(),
                 other => Some(other.clone()),
             })
-            .and_then(|s| s.get("id").and_then(|i| i.as_str()).map(|i| format!("gymnasium:{i}")));
+            .and_then(|s| s.get("id").and_then(|i| i.as_str()).map(|i| format!("gymnasium:{i}")))
+            .or(pbrl_env);
         let path = dir.join("data").join("main_data.hdf5");
         let file = open_file(&path)?;
         let mut episodes: Vec<(u64, String)> = file
@@ -257,7 +280,7 @@ impl MinariSource {
         }
         let (_, od) = rows_width(&path, "observations", &dataset(&path, &g, "observations", &format!("{first}/"))?)?;
         let (_, ad) = rows_width(&path, "actions", &dataset(&path, &g, "actions", &format!("{first}/"))?)?;
-        Ok(MinariSource { path, file, episodes, dims: (od, ad), env, label: opts.label_for(dir) })
+        Ok(MinariSource { path, file, episodes, dims: (od, ad), env, label: opts.label_for(dir), label_given: opts.source_label.is_some() })
     }
 
     fn read_episode(&self, name: &str, id: u64) -> Result<Episode> {
@@ -275,7 +298,11 @@ impl MinariSource {
             return Err(Error::format(p, format!("{name}: observations has {no} rows, expected actions + 1 = {}", t + 1)));
         }
         let obs = read_f32(p, &format!("{w}observations"), &obs_ds, 0, no)?;
-        let mut ep = Episode::new(id, self.label.clone(), od, ad);
+        let source = match g.attr("source") {
+            Ok(a) if !self.label_given => a.read_scalar::<hdf5::types::VarLenUnicode>().map(|s| s.as_str().to_string()).map_err(|e| h5err(p, &format!("{name}: 'source' attribute is not a string"), e))?,
+            _ => self.label.clone(),
+        };
+        let mut ep = Episode::new(id, source, od, ad);
         ep.obs = obs[..t * od].to_vec();
         ep.next_obs = obs[od..].to_vec();
         ep.action = read_f32(p, &format!("{w}actions"), &act_ds, 0, t)?;

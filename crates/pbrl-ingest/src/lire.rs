@@ -14,6 +14,7 @@
 //! | `continuity-only` | dones all false | breaks | never |
 //! | `dones-unvalidated` | no breaks at all but dones present | dones | as for episode ends |
 //! | `fixed-length-L` | no breaks, no dones | blocks of L (`--episode-len`, the env's length, or the one of 500/1000 that divides N) | never |
+//! | `dones-and-timeouts` | a `timeouts` array beside `dones` (D4RL's convention; `pbrl-data convert --to lire-pickle` writes it) | dones or timeouts, as in D4RL | done at the last step |
 //!
 //! With a `metaworld:` environment no episode is marked terminated (Meta-World never
 //! terminates; every episode ends at its time limit).
@@ -35,6 +36,7 @@ pub struct LireSource {
     actions: Rc<NdArray>,
     rewards: Rc<NdArray>,
     dones: Rc<NdArray>,
+    timeouts: Option<Rc<NdArray>>,
     success: Option<Rc<NdArray>>,
     label: String,
     opts: IngestOptions,
@@ -90,10 +92,16 @@ impl LireSource {
         let rewards = get(&["rewards"])?;
         let dones = get(&["dones", "terminals"])?;
         let success = get(&["success", "successes"]).ok();
+        let timeouts = if keys.contains(&"timeouts") { Some(get(&["timeouts"])?) } else { None };
         let n = obs.rows();
-        for (name, a) in [("actions", &actions), ("next_observations", &next_obs), ("rewards", &rewards), ("dones", &dones)] {
+        for (name, a) in [("actions", &actions), ("next_observations", &next_obs), ("rewards", &rewards), ("dones", &dones)].into_iter().chain(timeouts.as_ref().map(|t| ("timeouts", t))) {
             if a.rows() != n {
                 return Err(Error::format(path, format!("arrays of mismatched length: observations has {n} rows, {name} has {}", a.rows())));
+            }
+        }
+        if let Some(t) = &timeouts {
+            if t.width() != 1 || t.shape.len() > 2 {
+                return Err(Error::format(path, format!("'timeouts' has shape {:?}, expected ({n},) or ({n}, 1)", t.shape)));
             }
         }
         if let Some(s) = &success {
@@ -125,6 +133,7 @@ impl LireSource {
             actions,
             rewards,
             dones,
+            timeouts,
             success,
             label: opts.label_for(path),
             opts: opts.clone(),
@@ -169,7 +178,15 @@ impl LireSource {
             out
         };
         let is_sub = |small: &[usize], big: &[usize]| small.iter().all(|x| big.binary_search(x).is_ok());
-        let (semantics, spans, termination): (String, Vec<(usize, usize)>, Termination) = if breaks.is_empty() {
+        let (semantics, spans, termination): (String, Vec<(usize, usize)>, Termination) = if let Some(t) = &self.timeouts {
+            // The flags are the boundaries (as in D4RL); continuity is only reported.
+            let ends: Vec<usize> = (0..n - 1).filter(|&i| self.dones.flag(&self.map, i) || t.flag(&self.map, i)).collect();
+            let inside = breaks.iter().filter(|b| ends.binary_search(b).is_err()).count();
+            if inside > 0 {
+                self.notes.push(format!("{inside} steps inside episodes have next_observations[t] != observations[t+1]"));
+            }
+            ("dones-and-timeouts".into(), ranges(&ends), Termination::DoneAtEnd)
+        } else if breaks.is_empty() {
             if !dones.is_empty() {
                 ("dones-unvalidated".into(), ranges(&dones), Termination::ShorterThanLongest)
             } else {

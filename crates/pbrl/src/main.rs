@@ -1,4 +1,17 @@
 //! `pbrl`: training on pbrl stores. Thin: flags here, the work in `pbrl-learn`.
+
+/// `println!` that ends the process quietly (exit 0) when stdout is a closed pipe (`| head`),
+/// where `println!` would panic; SIGPIPE stays ignored, as the simulator bridge's pipes need.
+macro_rules! outln {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        if writeln!(std::io::stdout(), $($arg)*).is_err() {
+            pbrl_store::remove_pending_outputs();
+            std::process::exit(0);
+        }
+    }};
+}
+
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
@@ -62,13 +75,13 @@ fn report(a: ReportArgs) -> Result<()> {
     let path = pbrl_experiment::health::draw(&runs, &title, &a.output)?;
     let health: Vec<_> = runs.iter().map(pbrl_experiment::health::health).collect();
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "plot": path, "runs": health }))?);
+        outln!("{}", serde_json::to_string_pretty(&serde_json::json!({ "plot": path, "runs": health }))?);
         return Ok(());
     }
     let f = |v: Option<f64>, prec: usize| v.map(|x| format!("{x:.prec$}")).unwrap_or_else(|| "-".into());
-    println!("{:<40} {:>7} {:>6} {:>6} {:>10} {:>9} {:>10} {:>7} {:>7} {:>9} {:>9}", "run", "steps", "final", "best", "loss@10k", "max/10k", "loss@end", "capped", "adv std", "loss/varQ", "adv/stdQ");
+    outln!("{:<40} {:>7} {:>6} {:>6} {:>10} {:>9} {:>10} {:>7} {:>7} {:>9} {:>9}", "run", "steps", "final", "best", "loss@10k", "max/10k", "loss@end", "capped", "adv std", "loss/varQ", "adv/stdQ");
     for h in &health {
-        println!(
+        outln!(
             "{:<40} {:>7} {:>6} {:>6} {:>10} {:>9} {:>10} {:>7} {:>7} {:>9} {:>9}",
             h.run, h.steps, f(h.final_success, 2), f(h.best_success, 2), f(h.q_loss_at_10k, 3), f(h.q_loss_max_ratio_after_10k, 2), f(h.final_q_loss, 3), f(h.final_weight_capped, 3), f(h.final_adv_std, 3), f(h.final_q_loss_per_q_var, 4), f(h.final_adv_std_per_q_std, 4)
         );
@@ -152,9 +165,9 @@ fn experiment(a: ExperimentArgs, quiet: bool) -> Result<()> {
     let executed = if a.report_only { runner::Executed::default() } else { runner::execute(&slice, &layout, &tools, &log)? };
     let report = pbrl_experiment::write_report(&plan, &layout)?;
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "executed": executed, "report": report, "seconds": t.elapsed().as_secs_f64() }))?);
+        outln!("{}", serde_json::to_string_pretty(&serde_json::json!({ "executed": executed, "report": report, "seconds": t.elapsed().as_secs_f64() }))?);
     } else {
-        println!(
+        outln!(
             "{}: {} of {} runs finished ({} jobs run, {} skipped, {:.0} s); wrote {}, {} and {} plots",
             a.output.display(),
             report.runs,
@@ -219,12 +232,12 @@ fn eval(a: EvalArgs, _quiet: bool) -> Result<()> {
     })
     .with_context(|| format!("failed to evaluate on {}", a.env))?;
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        outln!("{}", serde_json::to_string_pretty(&report)?);
     } else {
         if a.env.starts_with("dmc:") {
-            println!("{} on {}: mean return {:.2} over {} episodes", a.policy, a.env, report.mean_return, report.episodes);
+            outln!("{} on {}: mean return {:.2} over {} episodes", a.policy, a.env, report.mean_return, report.episodes);
         } else {
-            println!("{} on {}: success {:.3} over {} episodes, mean return {:.2}", a.policy, a.env, report.success_rate, report.episodes, report.mean_return);
+            outln!("{} on {}: success {:.3} over {} episodes, mean return {:.2}", a.policy, a.env, report.success_rate, report.episodes, report.mean_return);
         }
     }
     Ok(())
@@ -383,9 +396,9 @@ fn train_dynamics(a: DynamicsArgs, quiet: bool) -> Result<()> {
     model.save(&a.output, &cfg, &report, &reader).with_context(|| format!("failed to write '{}'", a.output.display()))?;
     let secs = t.elapsed().as_secs_f64();
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "output": a.output, "report": report, "seconds": secs, "peak_rss_bytes": peak_rss_bytes() }))?);
+        outln!("{}", serde_json::to_string_pretty(&serde_json::json!({ "output": a.output, "report": report, "seconds": secs, "peak_rss_bytes": peak_rss_bytes() }))?);
     } else {
-        println!(
+        outln!(
             "wrote {}: {} members on {} of {} transitions; held-out step MSE {:.3e} (no-change baseline {:.3e}), {:.1} s",
             a.output.display(), a.ensemble, report.train_transitions, report.store_transitions, report.heldout_mse, report.heldout_mse_no_change, secs
         );
@@ -784,9 +797,9 @@ fn train_agent<A: pbrl_learn::agent::Agent>(a: TrainArgs, quiet: bool, name: &st
     if a.json {
         let mut v = serde_json::to_value(&summary)?;
         v["peak_rss_bytes"] = peak_rss_bytes().into();
-        println!("{}", serde_json::to_string_pretty(&v)?);
+        outln!("{}", serde_json::to_string_pretty(&v)?);
     } else {
-        println!("wrote {}: {} {name} steps at {:.1} steps/s", a.output.display(), summary.steps, summary.steps_per_second);
+        outln!("wrote {}: {} {name} steps at {:.1} steps/s", a.output.display(), summary.steps, summary.steps_per_second);
     }
     Ok(())
 }
@@ -896,10 +909,10 @@ fn train_reward(a: RewardArgs, quiet: bool) -> Result<()> {
     }
     let secs = t.elapsed().as_secs_f64();
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "output": a.output, "report": report, "seconds": secs }))?);
+        outln!("{}", serde_json::to_string_pretty(&serde_json::json!({ "output": a.output, "report": report, "seconds": secs }))?);
     } else {
         let pct = |v: Option<f64>| v.map(|x| format!("{:.1}%", 100.0 * x)).unwrap_or_else(|| "n/a".into());
-        println!(
+        outln!(
             "wrote {}: {} members, accuracy train {} ({} pairs), held-out {} ({} pairs), {:.1} s",
             a.output.display(),
             file.ensemble,
@@ -950,3 +963,4 @@ fn main() -> ExitCode {
         }
     }
 }
+
