@@ -11,5 +11,6 @@ mod export;
 mod memory;
 mod mutation;
 mod pairs;
+mod query;
 mod roundtrip;
 mod util;

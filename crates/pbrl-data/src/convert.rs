@@ -184,6 +184,10 @@ pub fn run(args: ConvertArgs, quiet: bool) -> Result<()> {
     if let Some(rows) = args.group_rows {
         wopts = wopts.with_group_target_rows(rows);
     }
+    // One store converted into the other flavour keeps what its manifest records.
+    if let [(_, only)] = sources.as_slice() {
+        wopts.extra = only.manifest_extra();
+    }
     let mut writer = StoreWriter::create_kind(&args.output, kind, wopts)
         .with_context(|| format!("failed to create '{}'", args.output.display()))?;
 

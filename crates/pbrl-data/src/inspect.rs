@@ -89,16 +89,6 @@ fn summarise(path: String, kind: String, env: Option<String>, dims: (usize, usiz
     });
     let flagged: Vec<bool> = index.iter().filter_map(|e| e.success).collect();
     let rate = |v: &[bool]| (!v.is_empty()).then(|| v.iter().filter(|&&b| b).count() as f64 / v.len() as f64);
-    let mut sources: BTreeMap<String, (u64, u64, f64, Vec<bool>)> = BTreeMap::new();
-    for e in index {
-        let s = sources.entry(e.source.clone()).or_default();
-        s.0 += 1;
-        s.1 += e.length as u64;
-        s.2 += e.episode_return;
-        if let Some(b) = e.success {
-            s.3.push(b);
-        }
-    }
     Summary {
         path,
         kind,
@@ -113,14 +103,38 @@ fn summarise(path: String, kind: String, env: Option<String>, dims: (usize, usiz
         episodes_with_success_flag: flagged.len() as u64,
         terminated: index.iter().filter(|e| e.terminated).count() as u64,
         truncated: index.iter().filter(|e| e.truncated).count() as u64,
-        sources: sources
-            .into_iter()
-            .map(|(k, (e, t, r, s))| (k, SourceSummary { episodes: e, transitions: t, return_mean: r / e as f64, success_rate: rate(&s) }))
-            .collect(),
+        sources: per_source(index),
         inputs,
         obs_mean: None,
         obs_std: None,
     }
+}
+
+/// Episodes, transitions, mean return and success rate (over the episodes with a flag) per
+/// source: a polars group-by over the episode index.
+fn per_source(index: &[EpisodeMeta]) -> BTreeMap<String, SourceSummary> {
+    use pbrl_query::polars::prelude::*;
+    let table = pbrl_query::episodes_frame(index).and_then(|df| {
+        df.lazy()
+            .group_by([col("source")])
+            .agg([len().cast(DataType::UInt64).alias("episodes"), col("length").cast(DataType::UInt64).sum().alias("transitions"), col("return").mean().alias("return_mean"), col("success").cast(DataType::Float64).mean().alias("success_rate")])
+            .collect()
+    });
+    let table = table.expect("a group-by over an in-memory index of fixed columns");
+    let column = |name: &str| table.column(name).expect("aggregated column").as_materialized_series().clone();
+    let (source, episodes, transitions, returns, success) = (column("source"), column("episodes"), column("transitions"), column("return_mean"), column("success_rate"));
+    let (source, episodes, transitions, returns, success) = (source.str().expect("str"), episodes.u64().expect("u64"), transitions.u64().expect("u64"), returns.f64().expect("f64"), success.f64().expect("f64"));
+    (0..table.height())
+        .map(|i| {
+            let summary = SourceSummary {
+                episodes: episodes.get(i).unwrap_or(0),
+                transitions: transitions.get(i).unwrap_or(0),
+                return_mean: returns.get(i).unwrap_or(f64::NAN),
+                success_rate: success.get(i),
+            };
+            (source.get(i).unwrap_or_default().to_string(), summary)
+        })
+        .collect()
 }
 
 #[derive(Serialize)]

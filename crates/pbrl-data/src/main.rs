@@ -17,10 +17,12 @@ macro_rules! outln {
 
 mod collect;
 mod convert;
+mod filter;
 mod inspect;
 mod mix;
 mod pairs;
 mod progress;
+mod query;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -57,6 +59,12 @@ enum Command {
     Collect(collect::CollectArgs),
     /// Mix expert and random trajectories in an exact ratio into a new store.
     Mix(mix::MixArgs),
+    /// Ask a store or preference set a question in SQL (polars): tables episodes,
+    /// transitions, pairs. See --help for the columns and examples.
+    Query(query::QueryArgs),
+    /// Keep the episodes of a store for which an SQL predicate over `episodes` holds, as a
+    /// new store (statistics recomputed). See --help for examples.
+    Filter(filter::FilterArgs),
 }
 
 fn main() -> ExitCode {
@@ -79,6 +87,8 @@ fn main() -> ExitCode {
         Command::Pairs(args) => pairs::run(args, cli.quiet),
         Command::Collect(args) => collect::run(args, cli.quiet),
         Command::Mix(args) => mix::run(args, cli.quiet),
+        Command::Query(args) => query::run(args, cli.quiet),
+        Command::Filter(args) => filter::run(args, cli.quiet),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

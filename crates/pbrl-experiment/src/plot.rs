@@ -2,7 +2,7 @@
 //! the mean over seeds and a ± std band. Drawn with plotters' bitmap backend; text needs a
 //! TrueType font, found at the usual Debian path (`fonts-dejavu-core`) or `PBRL_FONT`.
 use crate::plan::Plan;
-use crate::report::{mean_std, scores_success};
+use crate::report::scores_success;
 use crate::runner::RunResult;
 use crate::{Error, Result};
 use plotters::prelude::*;
@@ -40,25 +40,31 @@ pub struct Curve {
     pub points: Vec<(f64, f64, f64)>,
 }
 
-/// The curves of one dataset, in plan order (labels, then algorithm).
+/// The curves of one dataset, in plan order (labels, then algorithm): mean and population
+/// std over seeds at each step every seed evaluated, by a polars group-by over the points.
 pub fn curves(plan: &Plan, runs: &[RunResult], dataset: &str, success: bool) -> Vec<Curve> {
+    use pbrl_query::polars::prelude::*;
     let mut out = Vec::new();
     for &labels in &plan.labels {
         for a in &plan.algorithms {
             let group: Vec<&RunResult> = runs.iter().filter(|r| r.dataset == dataset && r.labels == labels && r.algorithm == a.name()).collect();
-            let Some(first) = group.first() else { continue };
-            let mut points = Vec::new();
-            for p in &first.curve {
-                let ys: Vec<f64> = group
-                    .iter()
-                    .filter_map(|r| r.curve.iter().find(|q| q.step == p.step))
-                    .map(|q| if success { 100.0 * q.success } else { q.episode_return })
-                    .collect();
-                if ys.len() == group.len() {
-                    let (m, s) = mean_std(&ys);
-                    points.push((p.step as f64, m, s));
-                }
+            if group.is_empty() {
+                continue;
             }
+            let (steps, ys): (Vec<u64>, Vec<f64>) = group.iter().flat_map(|r| r.curve.iter().map(|q| (q.step, if success { 100.0 * q.success } else { q.episode_return }))).unzip();
+            let stats = df!("step" => steps, "y" => ys).and_then(|df| {
+                df.lazy()
+                    .group_by([col("step")])
+                    .agg([col("y").mean().alias("mean"), col("y").std(0).alias("std"), len().cast(DataType::UInt64).alias("n")])
+                    .filter(col("n").eq(lit(group.len() as u64)))
+                    .sort(["step"], Default::default())
+                    .collect()
+            });
+            let df = stats.expect("a group-by over fixed in-memory columns");
+            let column = |name: &str| df.column(name).expect("aggregated column").as_materialized_series().clone();
+            let (st, m, s) = (column("step"), column("mean"), column("std"));
+            let (st, m, s) = (st.u64().expect("u64"), m.f64().expect("f64"), s.f64().expect("f64"));
+            let points = (0..df.height()).map(|i| (st.get(i).unwrap_or(0) as f64, m.get(i).unwrap_or(f64::NAN), s.get(i).unwrap_or(0.0))).collect();
             out.push(Curve { label: format!("{} ({labels} labels, {} seeds)", a.display(), group.len()), points });
         }
     }

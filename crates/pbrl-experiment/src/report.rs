@@ -18,40 +18,54 @@ pub fn csv(runs: &[RunResult]) -> String {
     s
 }
 
-/// Mean and population standard deviation (ddof 0, as numpy's default `std`).
-pub fn mean_std(xs: &[f64]) -> (f64, f64) {
-    let n = xs.len() as f64;
-    let mean = xs.iter().sum::<f64>() / n;
-    let var = xs.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / n;
-    (mean, var.sqrt())
-}
-
 /// Whether a dataset's environment scores by success rate (Meta-World) or return (DMControl).
 pub fn scores_success(env: &str) -> bool {
     !env.starts_with("dmc:")
 }
 
-/// A table cell: mean ± std of the final (or best) score over the seeds found, in percent
-/// for success rates; `n/m` appended when seeds are missing.
-fn cell(plan: &Plan, runs: &[RunResult], dataset: &str, labels: usize, algorithm: &str, what: Score) -> String {
-    let env = &plan.datasets.iter().find(|d| d.name == dataset).expect("planned").env;
-    let xs: Vec<f64> = runs
-        .iter()
-        .filter(|r| r.dataset == dataset && r.labels == labels && r.algorithm == algorithm)
-        .map(|r| match (scores_success(env), what) {
+/// Mean, population standard deviation (ddof 0) and seed count of a score per
+/// (dataset, labels, algorithm): one polars group-by over the finished runs.
+type CellStats = std::collections::HashMap<(String, u64, String), (f64, f64, usize)>;
+
+fn cell_stats(plan: &Plan, runs: &[RunResult], what: Score) -> CellStats {
+    use pbrl_query::polars::prelude::*;
+    let score = |r: &RunResult| {
+        let success = plan.datasets.iter().find(|d| d.name == r.dataset).is_none_or(|d| scores_success(&d.env));
+        match (success, what) {
             (true, Score::Final) => 100.0 * r.final_success,
             (true, Score::Best) => 100.0 * r.best_success,
             (false, Score::Final) | (_, Score::FinalReturn) => r.final_return,
             (false, Score::Best) => r.best_return,
+        }
+    };
+    let stats = df!(
+        "dataset" => runs.iter().map(|r| r.dataset.as_str()).collect::<Vec<_>>(),
+        "labels" => runs.iter().map(|r| r.labels as u64).collect::<Vec<_>>(),
+        "algorithm" => runs.iter().map(|r| r.algorithm.as_str()).collect::<Vec<_>>(),
+        "score" => runs.iter().map(score).collect::<Vec<_>>(),
+    )
+    .and_then(|df| df.lazy().group_by([col("dataset"), col("labels"), col("algorithm")]).agg([col("score").mean().alias("mean"), col("score").std(0).alias("std"), len().cast(DataType::UInt64).alias("n")]).collect());
+    let df = stats.expect("a group-by over fixed in-memory columns");
+    let column = |name: &str| df.column(name).expect("aggregated column").as_materialized_series().clone();
+    let (d, l, a, m, s, n) = (column("dataset"), column("labels"), column("algorithm"), column("mean"), column("std"), column("n"));
+    let (d, l, a, m, s, n) = (d.str().expect("str"), l.u64().expect("u64"), a.str().expect("str"), m.f64().expect("f64"), s.f64().expect("f64"), n.u64().expect("u64"));
+    (0..df.height())
+        .map(|i| {
+            let key = (d.get(i).unwrap_or_default().to_string(), l.get(i).unwrap_or(0), a.get(i).unwrap_or_default().to_string());
+            (key, (m.get(i).unwrap_or(f64::NAN), s.get(i).unwrap_or(0.0), n.get(i).unwrap_or(0) as usize))
         })
-        .collect();
-    if xs.is_empty() {
+        .collect()
+}
+
+/// A table cell: mean ± std of the final (or best) score over the seeds found, in percent
+/// for success rates; `n/m` appended when seeds are missing.
+fn cell(plan: &Plan, stats: &CellStats, dataset: &str, labels: usize, algorithm: &str) -> String {
+    let Some(&(m, s, n)) = stats.get(&(dataset.to_string(), labels as u64, algorithm.to_string())) else {
         return "–".into();
-    }
-    let (m, s) = mean_std(&xs);
+    };
     let mut c = format!("{m:.1} ± {s:.1}");
-    if xs.len() < plan.seeds.len() {
-        let _ = write!(c, " ({}/{})", xs.len(), plan.seeds.len());
+    if n < plan.seeds.len() {
+        let _ = write!(c, " ({n}/{})", plan.seeds.len());
     }
     c
 }
@@ -68,6 +82,7 @@ enum Score {
 }
 
 fn table(plan: &Plan, runs: &[RunResult], what: Score) -> String {
+    let stats = cell_stats(plan, runs, what);
     let mut s = String::from("| Dataset |");
     let mut rule = String::from("|---|");
     for l in &plan.labels {
@@ -84,7 +99,7 @@ fn table(plan: &Plan, runs: &[RunResult], what: Score) -> String {
         let _ = write!(s, "| {}{unit} |", d.name);
         for &l in &plan.labels {
             for a in &plan.algorithms {
-                let _ = write!(s, " {} |", cell(plan, runs, &d.name, l, a.name(), what));
+                let _ = write!(s, " {} |", cell(plan, &stats, &d.name, l, a.name()));
             }
         }
         s.push('\n');
@@ -156,17 +171,4 @@ pub fn iqm_rows(plan: &Plan, runs: &[RunResult]) -> Vec<IqmRow> {
         }
     }
     rows
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn mean_std_is_numpys_default() {
-        // numpy: np.mean([0.3, 0.9, 0.6]) = 0.6, np.std(...) = 0.2449489742783178
-        let (m, s) = mean_std(&[0.3, 0.9, 0.6]);
-        assert!((m - 0.6).abs() < 1e-12 && (s - 0.2449489742783178).abs() < 1e-12, "{m} {s}");
-        assert_eq!(mean_std(&[5.0]), (5.0, 0.0));
-    }
 }

@@ -199,6 +199,11 @@ pub trait Source {
     fn upstream_sources(&self) -> Vec<SourceInfo> {
         Vec::new()
     }
+    /// The manifest's added fields the input carries (a store's mixture, filters, collection
+    /// recipe, ...); empty for raw files.
+    fn manifest_extra(&self) -> serde_json::Map<String, serde_json::Value> {
+        serde_json::Map::new()
+    }
     /// Streams every episode to `sink`, numbering them from `first_episode_id` (stores
     /// read as the first input keep their ids). Returns what was taken, for the manifest.
     fn stream(&mut self, first_episode_id: u64, sink: &mut Sink<'_>) -> Result<SourceInfo>;

@@ -44,6 +44,10 @@ impl Source for StoreSource {
         self.reader.manifest().sources.clone()
     }
 
+    fn manifest_extra(&self) -> serde_json::Map<String, serde_json::Value> {
+        self.reader.manifest().extra.clone()
+    }
+
     fn stream(&mut self, first_episode_id: u64, sink: &mut Sink<'_>) -> Result<SourceInfo> {
         // The first input keeps its episode ids, so a store converts to the other flavour
         // unchanged; later inputs are renumbered after the ones already written.

@@ -1,0 +1,202 @@
+//! SQL over pbrl stores and preference sets, with polars: lazy plans whose predicates and
+//! projections are pushed into the Parquet scans, run by polars' streaming engine, so a
+//! query reads only the columns and row groups it needs.
+//!
+//! Tables a store exposes:
+//!
+//! | table | rows | columns |
+//! |---|---|---|
+//! | `episodes` | one per episode | `episode_id`, `source`, `length`, `return`, `success`, `terminated`, `truncated`, `first_row` |
+//! | `transitions` | one per step | `episode_id`, `step`, `obs`, `action`, `reward`, `next_obs`, `terminated`, `truncated`, `success` |
+//!
+//! and a preference set: `pairs` (its Parquet columns: `pair_id`, `episode_0`, `start_0`,
+//! `episode_1`, `start_1`, `length`, `label`, `return_0`, `return_1`, `teacher`, ...).
+//! `obs`, `action` and `next_obs` are lists of float32, indexed from 1 as in SQL (`obs[1]`);
+//! `reward` is float64 (exactly the stored float32); `return` is an SQL keyword and is written
+//! `"return"`.
+//!
+//! A Parquet store is scanned in place. An MCAP store's episode index is read into memory
+//! (one row per episode); its transitions, when a query names them, are first streamed into
+//! a temporary Parquet copy (one chunk in memory at a time), removed afterwards.
+use pbrl_store::{EpisodeMeta, StoreKind, StoreReader};
+use polars::prelude::*;
+use polars::sql::SQLContext;
+use std::path::{Path, PathBuf};
+
+pub use polars;
+
+/// Errors of a query.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// Opening or reading the store.
+    #[error(transparent)]
+    Store(#[from] pbrl_store::Error),
+    /// The query could not be planned or run (bad SQL, unknown table or column, ...).
+    #[error("{path}: {message}")]
+    Query { path: PathBuf, message: String },
+    /// Writing the result.
+    #[error("{path}: {message}")]
+    Write { path: PathBuf, message: String },
+}
+
+/// Result of this crate.
+pub type Result<T> = std::result::Result<T, Error>;
+
+/// polars' error text on one line (its messages can span several).
+pub fn polars_message(e: &PolarsError) -> String {
+    e.to_string().split_whitespace().collect::<Vec<_>>().join(" ")
+}
+
+/// The tables of one store or preference set, ready for SQL.
+pub struct Tables {
+    path: PathBuf,
+    ctx: SQLContext,
+    names: Vec<&'static str>,
+    /// The temporary Parquet copy of an MCAP store's transitions, when one was made.
+    _scratch: Option<tempfile::TempDir>,
+}
+
+/// Whether `sql` names `table` as a word (so an MCAP store's transitions are copied only
+/// for queries that read them).
+fn mentions(sql: &str, table: &str) -> bool {
+    let lower = sql.to_ascii_lowercase();
+    lower.match_indices(table).any(|(i, _)| {
+        let before = lower[..i].chars().next_back();
+        let after = lower[i + table.len()..].chars().next();
+        let word = |c: Option<char>| c.is_some_and(|c| c.is_ascii_alphanumeric() || c == '_');
+        !word(before) && !word(after)
+    })
+}
+
+/// The `episodes` table of an in-memory index (MCAP stores, and any index a caller holds).
+pub fn episodes_frame(index: &[EpisodeMeta]) -> PolarsResult<DataFrame> {
+    df!(
+        "episode_id" => index.iter().map(|e| e.episode_id).collect::<Vec<_>>(),
+        "source" => index.iter().map(|e| e.source.as_str()).collect::<Vec<_>>(),
+        "length" => index.iter().map(|e| e.length).collect::<Vec<_>>(),
+        "return" => index.iter().map(|e| e.episode_return).collect::<Vec<_>>(),
+        "success" => index.iter().map(|e| e.success).collect::<Vec<_>>(),
+        "terminated" => index.iter().map(|e| e.terminated).collect::<Vec<_>>(),
+        "truncated" => index.iter().map(|e| e.truncated).collect::<Vec<_>>(),
+        "first_row" => index.iter().map(|e| e.first_row).collect::<Vec<_>>(),
+    )
+}
+
+const EPISODE_COLUMNS: [&str; 8] = ["episode_id", "source", "length", "return", "success", "terminated", "truncated", "first_row"];
+
+fn scan(path: &Path, files: Vec<PathBuf>) -> Result<LazyFrame> {
+    let paths: Vec<PlRefPath> = files.iter().map(|f| PlRefPath::try_from_path(f)).collect::<PolarsResult<_>>().map_err(|e| query_error(path, &e))?;
+    LazyFrame::scan_parquet_files(paths.into_iter().collect(), ScanArgsParquet::default()).map_err(|e| query_error(path, &e))
+}
+
+fn query_error(path: &Path, e: &PolarsError) -> Error {
+    Error::Query { path: path.to_path_buf(), message: polars_message(e) }
+}
+
+/// Vector columns as lists, so that SQL can index them (`obs[1]`), and `reward` as float64
+/// (exact), so that `SUM(reward)` is a return as `episodes."return"` is (polars would sum a
+/// float32 column in float32).
+fn indexable(lf: LazyFrame, names: &[&str]) -> LazyFrame {
+    let mut exprs: Vec<Expr> = names.iter().map(|n| col(*n).cast(DataType::List(Box::new(DataType::Float32)))).collect();
+    exprs.push(col("reward").cast(DataType::Float64));
+    lf.with_columns(exprs)
+}
+
+impl Tables {
+    /// Opens a store (Parquet directory or MCAP file) or a preference set (Parquet file) and
+    /// registers its tables; `sql` decides whether an MCAP store's transitions are needed.
+    pub fn open(path: &Path, sql: &str) -> Result<Tables> {
+        let ctx = SQLContext::new();
+        if path.is_file() && pbrl_store::StoreKind::detect(path).is_err() {
+            // Not a store: a preference set is a Parquet file.
+            ctx.register("pairs", scan(path, vec![path.to_path_buf()])?);
+            return Ok(Tables { path: path.to_path_buf(), ctx, names: vec!["pairs"], _scratch: None });
+        }
+        let reader = StoreReader::open(path)?;
+        let (obs_dim, action_dim) = (reader.manifest().obs_dim, reader.manifest().action_dim);
+        let vectors = ["obs", "action", "next_obs"];
+        let mut scratch = None;
+        match reader.kind() {
+            StoreKind::Parquet => {
+                let episodes = scan(path, vec![path.join("episodes.parquet")])?.select(EPISODE_COLUMNS.iter().map(|c| col(*c)).collect::<Vec<_>>());
+                ctx.register("episodes", episodes);
+                ctx.register("transitions", indexable(scan(path, transition_files(path)?)?, &vectors));
+            }
+            StoreKind::Mcap => {
+                let episodes = episodes_frame(reader.index()).map_err(|e| query_error(path, &e))?;
+                ctx.register("episodes", episodes.lazy());
+                if mentions(sql, "transitions") {
+                    let dir = tempfile::Builder::new().prefix(".pbrl-query-").tempdir().map_err(|e| Error::Write { path: std::env::temp_dir(), message: e.to_string() })?;
+                    let copy = dir.path().join("store");
+                    let opts = pbrl_store::StoreWriterOptions::new(obs_dim, action_dim).with_allow_non_finite(true).with_compression(pbrl_store::Compression::None);
+                    let mut w = pbrl_store::StoreWriter::create_kind(&copy, StoreKind::Parquet, opts)?;
+                    for ep in reader.episodes()? {
+                        w.write_episode(&ep?)?;
+                    }
+                    w.finish()?;
+                    ctx.register("transitions", indexable(scan(path, transition_files(&copy)?)?, &vectors));
+                    scratch = Some(dir);
+                }
+            }
+        }
+        let names = if scratch.is_some() || reader.kind() == StoreKind::Parquet { vec!["episodes", "transitions"] } else { vec!["episodes"] };
+        Ok(Tables { path: path.to_path_buf(), ctx, names, _scratch: scratch })
+    }
+
+    /// The table names registered.
+    pub fn names(&self) -> &[&'static str] {
+        &self.names
+    }
+
+    /// Plans `sql` (lazily; nothing is read yet).
+    pub fn plan(&mut self, sql: &str) -> Result<LazyFrame> {
+        self.ctx.execute(sql).map_err(|e| query_error(&self.path, &e))
+    }
+
+    /// Runs `sql` with polars' streaming engine.
+    pub fn run(&mut self, sql: &str) -> Result<DataFrame> {
+        let lf = self.plan(sql)?;
+        collect(&self.path, lf)
+    }
+}
+
+/// Collects a plan with the streaming engine.
+pub fn collect(path: &Path, lf: LazyFrame) -> Result<DataFrame> {
+    // One plan root gives one frame (several arise only from several sinks).
+    lf.collect_with_engine(Engine::Streaming).map(|r| r.unwrap_single()).map_err(|e| query_error(path, &e))
+}
+
+fn transition_files(store: &Path) -> Result<Vec<PathBuf>> {
+    let dir = store.join("transitions");
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .map_err(|e| Error::Query { path: dir.clone(), message: format!("cannot list the transition files: {e}") })?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "parquet"))
+        .collect();
+    files.sort();
+    Ok(files)
+}
+
+/// The ids, in store order, of the episodes for which `predicate` (SQL over `episodes`)
+/// holds.
+pub fn matching_episodes(store: &Path, predicate: &str) -> Result<Vec<u64>> {
+    let sql = format!("SELECT episode_id FROM episodes WHERE {predicate} ORDER BY episode_id");
+    let mut t = Tables::open(store, &sql)?;
+    let df = t.run(&sql)?;
+    let ids = df.column("episode_id").and_then(|c| c.cast(&DataType::UInt64)).map_err(|e| query_error(store, &e))?;
+    let ids = ids.u64().map_err(|e| query_error(store, &e))?;
+    Ok(ids.into_no_null_iter().collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn table_names_are_found_as_words() {
+        assert!(mentions("SELECT * FROM transitions", "transitions"));
+        assert!(mentions("select avg(reward) from Transitions t", "transitions"));
+        assert!(!mentions("SELECT * FROM episodes WHERE source = 'my_transitions_x'", "transitions"));
+        assert!(!mentions("SELECT transitions_count FROM episodes", "transitions"));
+    }
+}

@@ -1,0 +1,83 @@
+#!/usr/bin/env python3
+"""`pbrl-data query` vs duckdb on the same Parquet store: each query run by both, interleaved,
+3 times; medians, the ratio ours/duckdb, and whether both gave the same rows.
+
+Our time is the whole command (process start, plan, scan, print JSON); duckdb's is an
+in-process connect + query + fetch, with as many threads as polars uses (all cores).
+"""
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import time
+
+import duckdb
+
+QUERIES = [
+    ("mean reward by source (join over transitions)",
+     "SELECT e.source, AVG(t.reward) AS r FROM transitions t JOIN episodes e ON t.episode_id = e.episode_id GROUP BY e.source ORDER BY e.source"),
+    ("mean reward by episode_id % 7 (transitions only)",
+     "SELECT episode_id % 7 AS k, AVG(reward) AS r, COUNT(*) AS n FROM transitions GROUP BY k ORDER BY k"),
+    ("range of observation dimension 1",
+     "SELECT MIN(obs[1]) AS lo, MAX(obs[1]) AS hi FROM transitions"),
+    ("success rate by source (episodes)",
+     "SELECT source, AVG(CAST(success AS DOUBLE)) AS s, COUNT(*) AS n FROM episodes GROUP BY source ORDER BY source"),
+]
+
+
+def ours(binary, store, sql):
+    t = time.perf_counter()
+    out = subprocess.run([binary, "query", store, sql, "--json"], check=True, capture_output=True).stdout
+    return time.perf_counter() - t, [list(r.values()) for r in json.loads(out)]
+
+
+def theirs(store, sql):
+    t = time.perf_counter()
+    c = duckdb.connect()
+    c.execute(f"CREATE VIEW episodes AS SELECT * FROM '{store}/episodes.parquet'")
+    c.execute(f"CREATE VIEW transitions AS SELECT * FROM '{store}/transitions/*.parquet'")
+    rows = [list(r) for r in c.execute(sql).fetchall()]
+    c.close()
+    return time.perf_counter() - t, rows
+
+
+def same(a, b):
+    if len(a) != len(b):
+        return False
+    for x, y in zip(a, b):
+        for u, v in zip(x, y):
+            if isinstance(u, float) or isinstance(v, float):
+                if abs(float(u) - float(v)) > 1e-9 * max(1.0, abs(float(u)), abs(float(v))):
+                    return False
+            elif u != v:
+                return False
+    return True
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("store")
+    ap.add_argument("--bin", default="target/release/pbrl-data")
+    ap.add_argument("--reps", type=int, default=3)
+    a = ap.parse_args()
+    meta = json.load(open(f"{a.store}/manifest.json"))
+    print(f"store {a.store}: {meta['transitions']} transitions, {meta['episodes']} episodes")
+    results = []
+    for name, sql in QUERIES:
+        t_ours, t_duck = [], []
+        for _ in range(a.reps):
+            t, r1 = ours(a.bin, a.store, sql)
+            t_ours.append(t)
+            t, r2 = theirs(a.store, sql)
+            t_duck.append(t)
+        mo, md = statistics.median(t_ours), statistics.median(t_duck)
+        ok = same(r1, r2)
+        results.append(dict(query=name, ours_s=mo, duckdb_s=md, ratio=mo / md, same_rows=ok))
+        print(f"{name:<55} ours {mo:7.3f} s  duckdb {md:7.3f} s  ratio {mo / md:5.2f}  {'same rows' if ok else 'ROWS DIFFER'}")
+    print(json.dumps(results))
+    sys.exit(0 if all(r["same_rows"] for r in results) else 1)
+
+
+if __name__ == "__main__":
+    main()
