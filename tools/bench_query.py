@@ -13,6 +13,7 @@ import sys
 import time
 
 import duckdb
+import numpy as np
 
 QUERIES = [
     ("mean reward by source (join over transitions)",
@@ -48,7 +49,8 @@ def same(a, b):
     for x, y in zip(a, b):
         for u, v in zip(x, y):
             if isinstance(u, float) or isinstance(v, float):
-                if abs(float(u) - float(v)) > 1e-9 * max(1.0, abs(float(u)), abs(float(v))):
+                # a float32 result prints as its shortest f32 text from us, as f64 from duckdb
+                if np.float32(u) != np.float32(v) and abs(float(u) - float(v)) > 1e-9 * max(1.0, abs(float(u)), abs(float(v))):
                     return False
             elif u != v:
                 return False

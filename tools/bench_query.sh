@@ -4,14 +4,14 @@
 #   bash tools/bench_query.sh [STORE]
 # Without STORE it collects a Meta-World medium-expert dataset (300k transitions) and converts
 # 34 copies of it into data/bench/query-10m (10.2M transitions, about 0.5 GB). The goal of
-# issue 15 is a ratio of at most 1.5.
+# issue 15 is a ratio of at most 1.5. BASE=STORE uses an existing 300k-transition store instead.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bin=target/release/pbrl-data
-[ -x "$bin" ] || cargo build --release -p pbrl-data
+[ -x "$bin" ] || cargo build --release --workspace   # one feature set for the whole workspace: no second polars build
 store="${1:-data/bench/query-10m}"
 if [ ! -e "$store" ]; then
-  base=data/bench/dial-turn-medium-expert
+  base="${BASE:-data/bench/dial-turn-medium-expert}"
   mkdir -p data/bench
   [ -e "$base" ] || "$bin" collect --env metaworld:dial-turn-v3 --recipe medium-expert --seed 0 -o "$base" -q
   inputs=()
