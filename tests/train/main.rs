@@ -613,7 +613,7 @@ fn stability_flags_log_diagnostics_record_the_scaling_and_resume_exactly() {
     let (a, b) = (dir.path().join("a"), dir.path().join("b"));
     let flags = |out: &Path, steps: &str| -> Vec<std::ffi::OsString> {
         ["train", "pvo", "--store"].iter().map(|x| x.into()).chain([s.clone().into_os_string(), "--reward".into(), rm.clone().into_os_string(), "-o".into(), out.to_path_buf().into_os_string()])
-            .chain(["--steps", steps, "--log-every", "20", "--checkpoint-every", "60", "--hidden", "32,32", "--threads", "1", "-q", "--next-v", "target", "--pairing", "all", "--reward-scale", "standard"].iter().map(|x| x.into()))
+            .chain(["--steps", steps, "--log-every", "20", "--checkpoint-every", "60", "--hidden", "32,32", "--threads", "1", "-q", "--next-v", "target", "--pairing", "all", "--reward-scale", "standard", "--actor-lr-schedule", "cosine"].iter().map(|x| x.into()))
             .collect()
     };
     let st = Command::new(env!("CARGO_BIN_EXE_pbrl")).current_dir(root()).args(flags(&a, "120")).status().unwrap();
@@ -655,6 +655,8 @@ fn stability_flags_log_diagnostics_record_the_scaling_and_resume_exactly() {
     let sc = &cfg["reward_hat_scaling"];
     assert_eq!(sc["kind"], "standardised over the dataset");
     assert_eq!((sc["shift"].as_f64(), sc["divisor"].as_f64()), (sc["mean"].as_f64(), sc["std"].as_f64()));
+    // the actor's cosine schedule spans the run's steps
+    assert_eq!(cfg["agent"]["actor_lr_cosine_steps"], 120);
     let code = r#"
 import sys, json, struct, numpy as np
 sys.path.insert(0, 'tools')
@@ -687,6 +689,9 @@ print(json.dumps([r.min(), r.max(), r.mean(), r.std()]))
     ok("pbrl", &[&"train", &"iql", &"--store", &s, &"--reward", &rm, &"-o", &iql, &"--steps", &"20", &"--log-every", &"20", &"--hidden", &"32,32", &"--threads", &"1", &"-q", &"--reward-scale", &"raw"]);
     let m = &lines(&iql)[0];
     assert!(m["va_residual_abs"].is_null() && m["adv_std"].as_f64().is_some(), "{m}");
+    // a constant actor rate (the default) writes the config.json it wrote before the schedule
+    let icfg: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(iql.join("config.json")).unwrap()).unwrap();
+    assert!(icfg["agent"].get("actor_lr_cosine_steps").is_none(), "{icfg}");
     // A run's health as one picture.
     let png = dir.path().join("health.png");
     ok("pbrl", &[&"report", &a, &iql, &"-o", &png]);

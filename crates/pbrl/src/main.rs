@@ -504,6 +504,23 @@ struct ExpectileAwrArgs {
     /// Expectile tau of the V regression (Eq. 5).
     #[arg(long, default_value_t = 0.7)]
     expectile: f64,
+    /// The policy's learning rate over the run: constant (Table 7), or annealed to 0 by a
+    /// cosine over --steps, as the IQL implementation the paper used does (LiRE/CORL).
+    #[arg(long, value_enum, default_value_t = ActorLrSchedule::Constant)]
+    actor_lr_schedule: ActorLrSchedule,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum ActorLrSchedule {
+    Constant,
+    Cosine,
+}
+
+impl ExpectileAwrArgs {
+    /// The agents' `actor_lr_cosine_steps` for a run of `steps`.
+    fn actor_lr_cosine_steps(&self, steps: usize) -> Option<u64> {
+        (self.actor_lr_schedule == ActorLrSchedule::Cosine).then_some(steps as u64)
+    }
 }
 
 /// The unlabelled segment pairs of the value alignment loss (PVO, and `--va`).
@@ -655,6 +672,7 @@ fn train_pvo(a: PvoArgs, quiet: bool) -> Result<()> {
             PairingArg::Independent => pbrl_learn::agents::pvo::Pairing::Independent,
             PairingArg::All => pbrl_learn::agents::pvo::Pairing::All,
         },
+        actor_lr_cosine_steps: a.awr.actor_lr_cosine_steps(c.steps),
         transition_model: a.transition_model.as_ref().map(|p| pbrl_learn::agents::pvo::TransitionModelUse { path: p.display().to_string(), samples: a.model_samples, seed: c.seed }),
     };
     let model = match &a.transition_model {
@@ -683,7 +701,7 @@ fn train_pvo(a: PvoArgs, quiet: bool) -> Result<()> {
 
 fn train_iql(a: IqlArgs, quiet: bool) -> Result<()> {
     let c = &a.common;
-    let cfg = pbrl_learn::agents::iql::IqlConfig { gamma: c.gamma, expectile: a.awr.expectile, beta: a.awr.beta, lr: c.lr, target_tau: 0.005, hidden: c.hidden.clone(), batch: c.batch, adam_eps: 1e-8 };
+    let cfg = pbrl_learn::agents::iql::IqlConfig { gamma: c.gamma, expectile: a.awr.expectile, beta: a.awr.beta, lr: c.lr, target_tau: 0.005, hidden: c.hidden.clone(), batch: c.batch, adam_eps: 1e-8, actor_lr_cosine_steps: a.awr.actor_lr_cosine_steps(c.steps) };
     train_agent(a.common, quiet, "IQL", |od, ad, device| pbrl_learn::agents::iql::Iql::new(od, ad, cfg, device))
 }
 

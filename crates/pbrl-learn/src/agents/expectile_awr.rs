@@ -30,6 +30,21 @@ pub fn awr_weights(adv: &Tensor, beta: f64) -> Tensor {
     (adv * beta).exp().clamp_max(EXP_ADV_MAX)
 }
 
+/// The actor's learning rate at its Adam step `t` (0-based) of a run of `steps`: the base
+/// rate annealed to 0 by a half cosine, `lr · (1 + cos(π t / steps)) / 2` (PyTorch's
+/// `CosineAnnealingLR(actor_optimizer, T_max=steps)` stepped after every update, as the
+/// IQL implementation the paper names does: LiRE's `algorithms/iql.py`, from CORL).
+pub fn cosine_lr(lr: f64, t: u64, steps: u64) -> f64 {
+    let x = t.min(steps) as f64 / steps.max(1) as f64;
+    lr * 0.5 * (1.0 + (std::f64::consts::PI * x).cos())
+}
+
+/// `skip_serializing_if` of the agents' `actor_lr_cosine_steps`: a run with a constant actor
+/// rate writes the config.json it wrote before the schedule existed, so `--resume` accepts it.
+pub fn is_constant(cosine_steps: &Option<u64>) -> bool {
+    cosine_steps.is_none()
+}
+
 /// Losses and diagnostics of one IQL or PVO step (the batch statistics are over its
 /// transitions).
 #[derive(Debug, Clone, Default, serde::Serialize)]
@@ -125,6 +140,9 @@ pub struct ExpectileAwr {
     pub v_opt: Adam,
     /// Adam of π.
     pub pi_opt: Adam,
+    /// π's base learning rate and the steps of its cosine annealing ([`cosine_lr`]); `None`:
+    /// constant (Table 7).
+    pi_lr_cosine: Option<(f64, u64)>,
     grads: Grads,
 }
 
@@ -149,7 +167,15 @@ impl ExpectileAwr {
         let v_opt = Adam::with_eps(&v_vs, lr, adam_eps);
         let pi_opt = Adam::with_eps(&pi_vs, lr, adam_eps);
         let grads = Grads { q: bind(&q_opt, q.variables()), v: bind(&v_opt, v.variables()), pi: bind(&pi_opt, pi.net.variables()), log_std: pi_opt.grad_view(&pi.log_std) };
-        Ok(ExpectileAwr { q_vs, q_target_vs, q_target_flat, v_vs, pi_vs, q, q_target, v, pi, q_opt, v_opt, pi_opt, grads })
+        Ok(ExpectileAwr { q_vs, q_target_vs, q_target_flat, v_vs, pi_vs, q, q_target, v, pi, q_opt, v_opt, pi_opt, pi_lr_cosine: None, grads })
+    }
+
+    /// Anneals π's learning rate to 0 over `steps` updates by [`cosine_lr`] (`None`: keep it
+    /// constant). The rate is a function of the optimiser's step count, so a resumed run
+    /// continues the schedule where it stopped.
+    pub fn with_actor_lr_cosine(mut self, steps: Option<u64>) -> Self {
+        self.pi_lr_cosine = steps.map(|s| (self.pi_opt.lr, s));
+        self
     }
 
     /// The Q networks' input: `[obs, action]`.
@@ -210,6 +236,9 @@ impl ExpectileAwr {
 
     /// One Adam step of π by AWR (Eq. 7) with the advantages `adv [B]` of the batch.
     pub fn update_pi(&mut self, t: &TransitionBatch, adv: &Tensor, beta: f64) -> PiUpdate {
+        if let Some((lr, steps)) = self.pi_lr_cosine {
+            self.pi_opt.lr = cosine_lr(lr, self.pi_opt.t as u64, steps);
+        }
         let weights = awr_weights(adv, beta);
         let awr = self.pi.awr_loss(&t.obs, &t.action, &weights);
         self.pi.net.backward(&awr.trace, &awr.d_pre, &self.grads.pi);
@@ -302,6 +331,42 @@ mod tests {
         let want = want.double_value(&[]);
         assert!((l.double_value(&[]) - want).abs() <= 1e-5 * want.abs().max(1.0));
         assert!((g - &want_g).abs().max().double_value(&[]) <= 1e-5 * want_g.abs().max().double_value(&[]).max(1.0));
+    }
+
+    #[test]
+    fn cosine_lr_is_pytorchs_cosine_annealing() {
+        // CosineAnnealingLR(T_max = 4, eta_min = 0) from lr 1: 1, 0.8536, 0.5, 0.1464, 0, then 0
+        for (t, want) in [(0, 1.0), (1, 0.853_553_4), (2, 0.5), (3, 0.146_446_6), (4, 0.0), (9, 0.0)] {
+            assert!((cosine_lr(1.0, t, 4) - want).abs() < 1e-6, "t = {t}: {}", cosine_lr(1.0, t, 4));
+        }
+    }
+
+    #[test]
+    fn the_actor_rate_follows_the_schedule_and_resumes_with_it() {
+        use crate::agent::TransitionBatch;
+        let (b, od, ad) = (8i64, 3i64, 2i64);
+        let opts = (Kind::Float, Device::Cpu);
+        let t = TransitionBatch { obs: Tensor::randn([b, od], opts), action: Tensor::randn([b, ad], opts).tanh() * 0.9, reward_hat: Tensor::rand([b], opts), next_obs: Tensor::randn([b, od], opts), not_done: Tensor::ones([b], opts) };
+        let mut nets = ExpectileAwr::new(od as usize, ad as usize, &[8], 1e-3, 1e-8, Device::Cpu).unwrap().with_actor_lr_cosine(Some(10));
+        let adv = Tensor::zeros([b], opts);
+        let mut seen = Vec::new();
+        for _ in 0..12 {
+            tch::no_grad(|| nets.update_pi(&t, &adv, 3.0));
+            seen.push(nets.pi_opt.lr);
+        }
+        for (k, lr) in seen.iter().enumerate() {
+            assert!((lr - cosine_lr(1e-3, k as u64, 10)).abs() < 1e-15, "update {k}: {lr}");
+        }
+        assert_eq!(*seen.last().unwrap(), 0.0);
+        // a restored optimiser (its step count) picks the schedule up where it was
+        let mut again = ExpectileAwr::new(od as usize, ad as usize, &[8], 1e-3, 1e-8, Device::Cpu).unwrap().with_actor_lr_cosine(Some(10));
+        again.pi_opt.t = 5;
+        tch::no_grad(|| again.update_pi(&t, &adv, 3.0));
+        assert!((again.pi_opt.lr - seen[5]).abs() < 1e-15);
+        // constant without the schedule
+        let mut constant = ExpectileAwr::new(od as usize, ad as usize, &[8], 1e-3, 1e-8, Device::Cpu).unwrap();
+        tch::no_grad(|| constant.update_pi(&t, &adv, 3.0));
+        assert_eq!(constant.pi_opt.lr, 1e-3);
     }
 
     #[test]

@@ -25,11 +25,15 @@ pub struct IqlConfig {
     pub batch: usize,
     /// Adam's ε (PyTorch's default 1e-8).
     pub adam_eps: f64,
+    /// Anneal π's learning rate to 0 by a cosine over this many steps (the run's length);
+    /// `None`: constant ([`super::expectile_awr::cosine_lr`]).
+    #[serde(default, skip_serializing_if = "super::expectile_awr::is_constant")]
+    pub actor_lr_cosine_steps: Option<u64>,
 }
 
 impl Default for IqlConfig {
     fn default() -> Self {
-        IqlConfig { gamma: 0.99, expectile: 0.7, beta: 10.0, lr: 3e-4, target_tau: 0.005, hidden: vec![256, 256, 256], batch: 256, adam_eps: 1e-8 }
+        IqlConfig { gamma: 0.99, expectile: 0.7, beta: 10.0, lr: 3e-4, target_tau: 0.005, hidden: vec![256, 256, 256], batch: 256, adam_eps: 1e-8, actor_lr_cosine_steps: None }
     }
 }
 
@@ -52,7 +56,7 @@ pub struct Iql {
 impl Iql {
     /// Fresh networks (seeded through `tch::manual_seed` by the caller).
     pub fn new(obs_dim: usize, action_dim: usize, cfg: IqlConfig, device: Device) -> tch::Result<Self> {
-        let nets = ExpectileAwr::new(obs_dim, action_dim, &cfg.hidden, cfg.lr, cfg.adam_eps, device)?;
+        let nets = ExpectileAwr::new(obs_dim, action_dim, &cfg.hidden, cfg.lr, cfg.adam_eps, device)?.with_actor_lr_cosine(cfg.actor_lr_cosine_steps);
         Ok(Iql { cfg, nets })
     }
 

@@ -75,6 +75,10 @@ pub struct PvoConfig {
     pub next_v: NextV,
     /// How the batch's segments are paired in Eq. 6.
     pub pairing: Pairing,
+    /// Anneal π's learning rate to 0 by a cosine over this many steps (the run's length);
+    /// `None`: constant ([`super::expectile_awr::cosine_lr`]).
+    #[serde(default, skip_serializing_if = "super::expectile_awr::is_constant")]
+    pub actor_lr_cosine_steps: Option<u64>,
     /// V(s_{l+1}) as an expectation over a learned transition model's next states (appendix
     /// F.1) instead of the dataset's next state.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -94,7 +98,7 @@ pub struct TransitionModelUse {
 
 impl Default for PvoConfig {
     fn default() -> Self {
-        PvoConfig { gamma: 0.99, expectile: 0.7, beta: 10.0, lr: 3e-4, target_tau: 0.005, hidden: vec![256, 256, 256], batch: 256, pairs: 16, segment_len: 25, adam_eps: 1e-8, next_v: NextV::Updated, pairing: Pairing::Independent, transition_model: None }
+        PvoConfig { gamma: 0.99, expectile: 0.7, beta: 10.0, lr: 3e-4, target_tau: 0.005, hidden: vec![256, 256, 256], batch: 256, pairs: 16, segment_len: 25, adam_eps: 1e-8, next_v: NextV::Updated, pairing: Pairing::Independent, actor_lr_cosine_steps: None, transition_model: None }
     }
 }
 
@@ -150,7 +154,7 @@ pub struct Pvo {
 impl Pvo {
     /// Fresh networks (seeded through `tch::manual_seed` by the caller).
     pub fn new(obs_dim: usize, action_dim: usize, cfg: PvoConfig, device: Device) -> tch::Result<Self> {
-        let nets = ExpectileAwr::new(obs_dim, action_dim, &cfg.hidden, cfg.lr, cfg.adam_eps, device)?;
+        let nets = ExpectileAwr::new(obs_dim, action_dim, &cfg.hidden, cfg.lr, cfg.adam_eps, device)?.with_actor_lr_cosine(cfg.actor_lr_cosine_steps);
         let (v_target_vs, v_target) = if cfg.next_v == NextV::Target {
             let mut vs = nn::VarStore::new(device);
             let net = Mlp::new(&vs.root(), &[&[obs_dim as i64][..], &cfg.hidden, &[1]].concat());
