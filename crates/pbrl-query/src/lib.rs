@@ -112,17 +112,21 @@ impl Tables {
             ctx.register("pairs", scan(path, vec![path.to_path_buf()])?);
             return Ok(Tables { path: path.to_path_buf(), ctx, names: vec!["pairs"], _scratch: None });
         }
-        let reader = StoreReader::open(path)?;
-        let (obs_dim, action_dim) = (reader.manifest().obs_dim, reader.manifest().action_dim);
+        let kind = StoreKind::detect(path)?;
         let vectors = ["obs", "action", "next_obs"];
         let mut scratch = None;
-        match reader.kind() {
+        match kind {
             StoreKind::Parquet => {
+                // Scanned in place: only the manifest is read here (so that a directory
+                // without a valid one is refused in pbrl's words), not the episode index.
+                pbrl_store::Manifest::read(&path.join("manifest.json"))?;
                 let episodes = scan(path, vec![path.join("episodes.parquet")])?.select(EPISODE_COLUMNS.iter().map(|c| col(*c)).collect::<Vec<_>>());
                 ctx.register("episodes", episodes);
                 ctx.register("transitions", indexable(scan(path, transition_files(path)?)?, &vectors));
             }
             StoreKind::Mcap => {
+                let reader = StoreReader::open(path)?;
+                let (obs_dim, action_dim) = (reader.manifest().obs_dim, reader.manifest().action_dim);
                 let episodes = episodes_frame(reader.index()).map_err(|e| query_error(path, &e))?;
                 ctx.register("episodes", episodes.lazy());
                 if mentions(sql, "transitions") {
@@ -139,7 +143,7 @@ impl Tables {
                 }
             }
         }
-        let names = if scratch.is_some() || reader.kind() == StoreKind::Parquet { vec!["episodes", "transitions"] } else { vec!["episodes"] };
+        let names = if scratch.is_some() || kind == StoreKind::Parquet { vec!["episodes", "transitions"] } else { vec!["episodes"] };
         Ok(Tables { path: path.to_path_buf(), ctx, names, _scratch: scratch })
     }
 

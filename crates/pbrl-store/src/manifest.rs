@@ -74,6 +74,12 @@ impl Default for WriterInfo {
 }
 
 impl Manifest {
+    /// Reads, parses and checks the manifest file at `path`.
+    pub fn read(path: &Path) -> Result<Manifest> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        Manifest::from_json(path, &text)
+    }
+
     /// Parses and checks a manifest read from `path`.
     pub fn from_json(path: &Path, text: &str) -> Result<Manifest> {
         let m: Manifest = serde_json::from_str(text)

@@ -461,8 +461,7 @@ impl ParquetStoreReader {
     /// Opens the store at `root`.
     pub fn try_new(root: &Path) -> Result<Self> {
         let mpath = root.join(MANIFEST_FILE);
-        let text = std::fs::read_to_string(&mpath).map_err(|e| Error::io(&mpath, e))?;
-        let manifest = Manifest::from_json(&mpath, &text)?;
+        let manifest = Manifest::read(&mpath)?;
         let ipath = root.join(EPISODES_FILE);
         let file = File::open(&ipath).map_err(|e| Error::io(&ipath, e))?;
         let reader = ParquetRecordBatchReaderBuilder::try_new(file)
