@@ -59,7 +59,7 @@ pub fn run(args: FilterArgs, quiet: bool) -> Result<()> {
         bail!("{shown}: input and output are the same path");
     }
     let reader = StoreReader::open(&args.store).with_context(|| format!("failed to open store '{shown}'"))?;
-    let keep: BTreeSet<u64> = pbrl_query::matching_episodes(&args.store, &args.predicate).with_context(|| format!("failed to filter '{shown}'"))?.into_iter().collect();
+    let keep: BTreeSet<u64> = pbrl_query::matching_episodes(&reader, &args.store, &args.predicate).with_context(|| format!("failed to filter '{shown}'"))?.into_iter().collect();
     if keep.is_empty() {
         bail!("{shown}: the predicate matches no episode ({})", args.predicate);
     }

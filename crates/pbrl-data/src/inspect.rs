@@ -121,18 +121,12 @@ fn per_source(index: &[EpisodeMeta]) -> BTreeMap<String, SourceSummary> {
             .collect()
     });
     let table = table.expect("a group-by over an in-memory index of fixed columns");
-    let column = |name: &str| table.column(name).expect("aggregated column").as_materialized_series().clone();
-    let (source, episodes, transitions, returns, success) = (column("source"), column("episodes"), column("transitions"), column("return_mean"), column("success_rate"));
-    let (source, episodes, transitions, returns, success) = (source.str().expect("str"), episodes.u64().expect("u64"), transitions.u64().expect("u64"), returns.f64().expect("f64"), success.f64().expect("f64"));
+    use pbrl_query::{column_f64, column_str, column_u64};
+    let (source, episodes, transitions, returns, success) = (column_str(&table, "source"), column_u64(&table, "episodes"), column_u64(&table, "transitions"), column_f64(&table, "return_mean"), column_f64(&table, "success_rate"));
     (0..table.height())
         .map(|i| {
-            let summary = SourceSummary {
-                episodes: episodes.get(i).unwrap_or(0),
-                transitions: transitions.get(i).unwrap_or(0),
-                return_mean: returns.get(i).unwrap_or(f64::NAN),
-                success_rate: success.get(i),
-            };
-            (source.get(i).unwrap_or_default().to_string(), summary)
+            let summary = SourceSummary { episodes: episodes[i].unwrap_or(0), transitions: transitions[i].unwrap_or(0), return_mean: returns[i].unwrap_or(f64::NAN), success_rate: success[i] };
+            (source[i].clone().unwrap_or_default(), summary)
         })
         .collect()
 }

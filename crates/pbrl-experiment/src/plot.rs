@@ -61,10 +61,8 @@ pub fn curves(plan: &Plan, runs: &[RunResult], dataset: &str, success: bool) -> 
                     .collect()
             });
             let df = stats.expect("a group-by over fixed in-memory columns");
-            let column = |name: &str| df.column(name).expect("aggregated column").as_materialized_series().clone();
-            let (st, m, s) = (column("step"), column("mean"), column("std"));
-            let (st, m, s) = (st.u64().expect("u64"), m.f64().expect("f64"), s.f64().expect("f64"));
-            let points = (0..df.height()).map(|i| (st.get(i).unwrap_or(0) as f64, m.get(i).unwrap_or(f64::NAN), s.get(i).unwrap_or(0.0))).collect();
+            let (st, m, s) = (pbrl_query::column_u64(&df, "step"), pbrl_query::column_f64(&df, "mean"), pbrl_query::column_f64(&df, "std"));
+            let points = (0..df.height()).map(|i| (st[i].unwrap_or(0) as f64, m[i].unwrap_or(f64::NAN), s[i].unwrap_or(0.0))).collect();
             out.push(Curve { label: format!("{} ({labels} labels, {} seeds)", a.display(), group.len()), points });
         }
     }

@@ -46,13 +46,13 @@ fn cell_stats(plan: &Plan, runs: &[RunResult], what: Score) -> CellStats {
     )
     .and_then(|df| df.lazy().group_by([col("dataset"), col("labels"), col("algorithm")]).agg([col("score").mean().alias("mean"), col("score").std(0).alias("std"), len().cast(DataType::UInt64).alias("n")]).collect());
     let df = stats.expect("a group-by over fixed in-memory columns");
-    let column = |name: &str| df.column(name).expect("aggregated column").as_materialized_series().clone();
-    let (d, l, a, m, s, n) = (column("dataset"), column("labels"), column("algorithm"), column("mean"), column("std"), column("n"));
-    let (d, l, a, m, s, n) = (d.str().expect("str"), l.u64().expect("u64"), a.str().expect("str"), m.f64().expect("f64"), s.f64().expect("f64"), n.u64().expect("u64"));
+    use pbrl_query::{column_f64, column_str, column_u64};
+    let (d, l, a) = (column_str(&df, "dataset"), column_u64(&df, "labels"), column_str(&df, "algorithm"));
+    let (m, s, n) = (column_f64(&df, "mean"), column_f64(&df, "std"), column_u64(&df, "n"));
     (0..df.height())
         .map(|i| {
-            let key = (d.get(i).unwrap_or_default().to_string(), l.get(i).unwrap_or(0), a.get(i).unwrap_or_default().to_string());
-            (key, (m.get(i).unwrap_or(f64::NAN), s.get(i).unwrap_or(0.0), n.get(i).unwrap_or(0) as usize))
+            let key = (d[i].clone().unwrap_or_default(), l[i].unwrap_or(0), a[i].clone().unwrap_or_default());
+            (key, (m[i].unwrap_or(f64::NAN), s[i].unwrap_or(0.0), n[i].unwrap_or(0) as usize))
         })
         .collect()
 }

@@ -170,6 +170,29 @@ pub fn collect(path: &Path, lf: LazyFrame) -> Result<DataFrame> {
     lf.collect_with_engine(Engine::Streaming).map(|r| r.unwrap_single()).map_err(|e| query_error(path, &e))
 }
 
+/// A column of a frame whose schema the caller's own plan fixes (the reports' group-bys), as
+/// Rust values, `None` for nulls. Panics if the column is missing or not of that type: a bug in
+/// the plan, not bad input.
+pub fn column_u64(df: &DataFrame, name: &str) -> Vec<Option<u64>> {
+    let c = df.column(name).unwrap_or_else(|e| panic!("column {name}: {e}"));
+    let c = c.cast(&DataType::UInt64).unwrap_or_else(|e| panic!("column {name}: {e}")).u64().expect("cast to u64").clone();
+    (0..c.len()).map(|i| c.get(i)).collect()
+}
+
+/// See [`column_u64`].
+pub fn column_f64(df: &DataFrame, name: &str) -> Vec<Option<f64>> {
+    let c = df.column(name).unwrap_or_else(|e| panic!("column {name}: {e}"));
+    let c = c.cast(&DataType::Float64).unwrap_or_else(|e| panic!("column {name}: {e}")).f64().expect("cast to f64").clone();
+    (0..c.len()).map(|i| c.get(i)).collect()
+}
+
+/// See [`column_u64`].
+pub fn column_str(df: &DataFrame, name: &str) -> Vec<Option<String>> {
+    let c = df.column(name).unwrap_or_else(|e| panic!("column {name}: {e}"));
+    let c = c.str().unwrap_or_else(|e| panic!("column {name}: {e}"));
+    (0..c.len()).map(|i| c.get(i).map(str::to_string)).collect()
+}
+
 fn transition_files(store: &Path) -> Result<Vec<PathBuf>> {
     let dir = store.join("transitions");
     let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
@@ -181,15 +204,16 @@ fn transition_files(store: &Path) -> Result<Vec<PathBuf>> {
     Ok(files)
 }
 
-/// The ids, in store order, of the episodes for which `predicate` (SQL over `episodes`)
-/// holds.
-pub fn matching_episodes(store: &Path, predicate: &str) -> Result<Vec<u64>> {
+/// The ids, in store order, of the episodes of an opened store for which `predicate` (SQL
+/// over `episodes`) holds: evaluated on the reader's episode index, already in memory, the
+/// same table for both flavours (`path` names the store in errors).
+pub fn matching_episodes(reader: &StoreReader, path: &Path, predicate: &str) -> Result<Vec<u64>> {
     let sql = format!("SELECT episode_id FROM episodes WHERE {predicate} ORDER BY episode_id");
-    let mut t = Tables::open(store, &sql)?;
-    let df = t.run(&sql)?;
-    let ids = df.column("episode_id").and_then(|c| c.cast(&DataType::UInt64)).map_err(|e| query_error(store, &e))?;
-    let ids = ids.u64().map_err(|e| query_error(store, &e))?;
-    Ok(ids.into_no_null_iter().collect())
+    let ctx_error = |e: PolarsError| query_error(path, &e);
+    let mut ctx = SQLContext::new();
+    ctx.register("episodes", episodes_frame(reader.index()).map_err(ctx_error)?.lazy());
+    let df = collect(path, ctx.execute(&sql).map_err(ctx_error)?)?;
+    Ok(column_u64(&df, "episode_id").into_iter().flatten().collect())
 }
 
 #[cfg(test)]
