@@ -552,6 +552,15 @@ fn experiment_runs_a_tiny_plan_resumes_after_a_kill_and_reports_mean_and_std() {
         let row = table.lines().find(|l| l.starts_with("| drawer-open")).unwrap();
         assert_eq!(row, format!("| drawer-open | {} | {} |", cells[0], cells[1]), "{column}");
     }
+    // The drop from best to final: mean best − mean final per cell, marked at 20 points.
+    let drops = md.split("## Drop from the best").nth(1).unwrap_or_else(|| panic!("drop section missing:\n{md}"));
+    let row = drops.lines().find(|l| l.starts_with("| drawer-open")).unwrap();
+    let want: Vec<String> = ["iql", "pvo"].iter().map(|alg| {
+        let mean = |c: &str| all.iter().filter(|r| r[col("algorithm")] == *alg).map(|r| 100.0 * r[col(c)].parse::<f64>().unwrap()).sum::<f64>() / 2.0;
+        let d = mean("best_success") - mean("final_success");
+        if d >= 20.0 { format!("{d:.1} **collapse**") } else { format!("{d:.1}") }
+    }).collect();
+    assert_eq!(row, format!("| drawer-open | {} | {} |", want[0], want[1]));
     // The IQM section: scipy's trim_mean of each algorithm's final successes, inside its CI.
     let iqm_table = md.split("## Interquartile mean").nth(1).unwrap_or_else(|| panic!("IQM section missing:\n{md}"));
     for alg in ["IQL", "PVO"] {

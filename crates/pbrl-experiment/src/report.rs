@@ -107,6 +107,44 @@ fn table(plan: &Plan, runs: &[RunResult], what: Score) -> String {
     s
 }
 
+/// Points of success rate between a cell's mean best and mean final evaluation from which the
+/// report marks it a collapse.
+pub const COLLAPSE_POINTS: f64 = 20.0;
+
+/// Mean best − mean final of every cell (the same seeds on both sides: a run's best and final
+/// come from the same curve).
+fn drop_table(plan: &Plan, runs: &[RunResult]) -> String {
+    let (fin, best) = (cell_stats(plan, runs, Score::Final), cell_stats(plan, runs, Score::Best));
+    let mut s = String::from("| Dataset |");
+    let mut rule = String::from("|---|");
+    for l in &plan.labels {
+        for a in &plan.algorithms {
+            let _ = write!(s, " {} ({l}) |", a.display());
+            rule.push_str("---|");
+        }
+    }
+    let _ = write!(s, "\n{rule}\n");
+    for d in &plan.datasets {
+        let success = scores_success(&d.env);
+        let _ = write!(s, "| {}{} |", d.name, if success { "" } else { " (return)" });
+        for &l in &plan.labels {
+            for a in &plan.algorithms {
+                let key = (d.name.clone(), l as u64, a.name().to_string());
+                let c = match (fin.get(&key), best.get(&key)) {
+                    (Some(&(f, _, _)), Some(&(b, _, _))) => {
+                        let drop = b - f;
+                        if success && drop >= COLLAPSE_POINTS { format!("{drop:.1} **collapse**") } else { format!("{drop:.1}") }
+                    }
+                    _ => "–".into(),
+                };
+                let _ = write!(s, " {c} |");
+            }
+        }
+        s.push('\n');
+    }
+    s
+}
+
 /// `results.md`.
 pub fn markdown(plan: &Plan, runs: &[RunResult]) -> String {
     let mut s = format!("# {}\n\n", plan.name.as_deref().unwrap_or("Experiment results"));
@@ -127,6 +165,9 @@ pub fn markdown(plan: &Plan, runs: &[RunResult]) -> String {
     s.push_str(&table(plan, runs, Score::Final));
     s.push_str("\n## Best evaluation during training\n\n");
     s.push_str(&table(plan, runs, Score::Best));
+    s.push_str("\n## Drop from the best evaluation to the final one\n\n");
+    let _ = writeln!(s, "Mean best minus mean final over the seeds found, in points of success rate (return for DMControl). A drop of {COLLAPSE_POINTS} points or more on a success-scored dataset is marked **collapse** (issue 10's definition: a cell collapses when its mean final success is not within {COLLAPSE_POINTS} points of its mean best evaluation).\n");
+    s.push_str(&drop_table(plan, runs));
     s.push_str("\n## Mean return at the final evaluation\n\n");
     s.push_str(&table(plan, runs, Score::FinalReturn));
     let rows = iqm_rows(plan, runs);
