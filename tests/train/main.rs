@@ -558,7 +558,7 @@ fn experiment_runs_a_tiny_plan_resumes_after_a_kill_and_reports_mean_and_std() {
     let want: Vec<String> = ["iql", "pvo"].iter().map(|alg| {
         let mean = |c: &str| all.iter().filter(|r| r[col("algorithm")] == *alg).map(|r| 100.0 * r[col(c)].parse::<f64>().unwrap()).sum::<f64>() / 2.0;
         let d = mean("best_success") - mean("final_success");
-        if d >= 20.0 { format!("{d:.1} **collapse**") } else { format!("{d:.1}") }
+        if d > 20.0 { format!("{d:.1} **collapse**") } else { format!("{d:.1}") }
     }).collect();
     assert_eq!(row, format!("| drawer-open | {} | {} |", want[0], want[1]));
     // The IQM section: scipy's trim_mean of each algorithm's final successes, inside its CI.

@@ -133,7 +133,7 @@ fn drop_table(plan: &Plan, runs: &[RunResult]) -> String {
                 let c = match (fin.get(&key), best.get(&key)) {
                     (Some(&(f, _, _)), Some(&(b, _, _))) => {
                         let drop = b - f;
-                        if success && drop >= COLLAPSE_POINTS { format!("{drop:.1} **collapse**") } else { format!("{drop:.1}") }
+                        if success && drop > COLLAPSE_POINTS { format!("{drop:.1} **collapse**") } else { format!("{drop:.1}") }
                     }
                     _ => "–".into(),
                 };
@@ -166,7 +166,7 @@ pub fn markdown(plan: &Plan, runs: &[RunResult]) -> String {
     s.push_str("\n## Best evaluation during training\n\n");
     s.push_str(&table(plan, runs, Score::Best));
     s.push_str("\n## Drop from the best evaluation to the final one\n\n");
-    let _ = writeln!(s, "Mean best minus mean final over the seeds found, in points of success rate (return for DMControl). A drop of {COLLAPSE_POINTS} points or more on a success-scored dataset is marked **collapse** (issue 10's definition: a cell collapses when its mean final success is not within {COLLAPSE_POINTS} points of its mean best evaluation).\n");
+    let _ = writeln!(s, "Mean best minus mean final over the seeds found, in points of success rate (return for DMControl). A drop of more than {COLLAPSE_POINTS} points on a success-scored dataset is marked **collapse** (issue 10's definition: a cell collapses when its mean final success is not within {COLLAPSE_POINTS} points of its mean best evaluation).\n");
     s.push_str(&drop_table(plan, runs));
     s.push_str("\n## Mean return at the final evaluation\n\n");
     s.push_str(&table(plan, runs, Score::FinalReturn));
