@@ -193,11 +193,17 @@ pub struct ReplayState {
 /// A loader thread reads whole episodes from the store (one seek each) in a seeded,
 /// reshuffled-every-epoch order and hands them over a bounded channel; the trainer keeps
 /// as many as `budget_bytes` allows resident (observations normalised, rewards replaced by
-/// scaled r̂, computed as each episode enters) and, every `refresh_every` steps, swaps one
+/// scaled r̂) and, every `refresh_every` steps, swaps one
 /// seeded-random resident episode for the next one from the loader. The swap happens at a
 /// fixed step whatever the loader's timing (the trainer blocks on the channel if it must),
 /// so a run is deterministic. When the whole store fits, every episode is loaded once and
 /// the loader stops: plain uniform sampling over the dataset.
+///
+/// r̂ is computed once per transition, in the pass over the store that measures its range,
+/// and kept in a temporary file (4 bytes per transition, not in memory); the loader reads an
+/// episode's r̂ beside its transitions, so an episode entering the buffer costs the trainer
+/// no reward-model forward pass (it did: ≈ 115 MFLOP per 500-step episode, a quarter of a
+/// PVO step, every `refresh_every` steps).
 pub struct StreamingReplay {
     resident: Vec<Episode>,
     bytes: u64,
@@ -229,24 +235,21 @@ pub struct StreamingReplay {
 }
 
 impl StreamingReplay {
-    fn prepare(&self, mut ep: Episode, reward: &RewardEnsemble) -> Result<Episode> {
-        let (od, ad, n) = (ep.obs_dim, ep.action_dim, ep.len() as i64);
-        let r = reward.reward(&Tensor::from_slice(&ep.obs).view([n, od as i64]), &Tensor::from_slice(&ep.action).view([n, ad as i64]));
-        let r = Vec::<f32>::try_from(r.to_device(Device::Cpu).contiguous().view([-1]))?;
-        ep.reward = r
-            .into_iter()
-            .map(|v| {
-                let x = (v as f64 - self.shift) / self.divisor;
-                (if self.clamp_unit { x.clamp(0.0, 1.0) } else { x }) as f32
-            })
-            .collect();
+    /// Scales an episode's raw r̂ (in `ep.reward`, from the loader) and normalises its
+    /// observations.
+    fn prepare(&self, mut ep: Episode) -> Episode {
+        let od = ep.obs_dim;
+        for v in ep.reward.iter_mut() {
+            let x = (*v as f64 - self.shift) / self.divisor;
+            *v = (if self.clamp_unit { x.clamp(0.0, 1.0) } else { x }) as f32;
+        }
         for o in [&mut ep.obs, &mut ep.next_obs] {
             for (i, v) in o.iter_mut().enumerate() {
                 let j = i % od;
                 *v = (*v - self.mean[j]) / self.scale[j];
             }
         }
-        Ok(ep)
+        ep
     }
 
     fn next_raw(&mut self) -> Result<Option<(usize, Episode)>> {
@@ -281,10 +284,12 @@ impl StreamingReplay {
         }
         let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
         let (mut count, mut sum, mut sum_sq) = (0f64, 0f64, 0f64);
-        for ep in store.episodes()? {
+        let mut cache = RewardCache::new(store.index())?;
+        for (pos, ep) in store.episodes()?.enumerate() {
             let ep = ep?;
             let len = ep.len() as i64;
             let r = reward.reward(&Tensor::from_slice(&ep.obs).view([len, od as i64]), &Tensor::from_slice(&ep.action).view([len, ad as i64]));
+            cache.append(pos, ep.episode_id, &Vec::<f32>::try_from(r.to_device(Device::Cpu).contiguous().view([-1]))?)?;
             lo = lo.min(r.min().double_value(&[]));
             hi = hi.max(r.max().double_value(&[]));
             let r = r.to_kind(tch::Kind::Double);
@@ -292,6 +297,7 @@ impl StreamingReplay {
             sum += r.sum(tch::Kind::Double).double_value(&[]);
             sum_sq += r.square().sum(tch::Kind::Double).double_value(&[]);
         }
+        cache.check_complete()?;
         let r_mean = sum / count.max(1.0);
         let r_std = (sum_sq / count.max(1.0) - r_mean * r_mean).max(0.0).sqrt();
         let span = (hi - lo).max(1e-12);
@@ -300,8 +306,10 @@ impl StreamingReplay {
             RewardScale::Raw => (0.0, 1.0, false),
             RewardScale::Standard => (r_mean, r_std.max(1e-12), false),
         };
+        let cache = std::sync::Arc::new(cache);
         let (tx, rx) = std::sync::mpsc::sync_channel::<(usize, pbrl_store::Result<Episode>)>(4);
         let path = store_path.to_path_buf();
+        let loader_cache = cache.clone();
         // A resumed loader replays its seeded order and skips what the trainer took before.
         let mut skip = resume.map(|r| r.received).unwrap_or(0);
         let loader = std::thread::Builder::new()
@@ -325,7 +333,8 @@ impl StreamingReplay {
                             skip -= 1;
                             continue;
                         }
-                        if tx.send((pos, reader.read_episode_at(pos))).is_err() {
+                        let ep = reader.read_episode_at(pos).and_then(|mut ep| loader_cache.fill(pos, &mut ep).map(|()| ep));
+                        if tx.send((pos, ep)).is_err() {
                             return;
                         }
                     }
@@ -361,9 +370,10 @@ impl StreamingReplay {
             r.loaded = st.loaded;
             r.received = st.received;
             for &pos in &st.resident {
-                let ep = store.read_episode_at(pos)?;
+                let mut ep = store.read_episode_at(pos)?;
+                cache.fill(pos, &mut ep)?;
                 r.bytes += episode_bytes(&ep);
-                let ep = r.prepare(ep, reward)?;
+                let ep = r.prepare(ep);
                 r.resident.push(ep);
                 r.positions.push(pos);
             }
@@ -383,7 +393,7 @@ impl StreamingReplay {
                 pending = Some(ep);
                 break;
             }
-            let ep = r.prepare(ep, reward)?;
+            let ep = r.prepare(ep);
             r.bytes += cost;
             r.loaded += 1;
             r.resident.push(ep);
@@ -406,13 +416,13 @@ impl StreamingReplay {
     }
 
     /// Swaps one resident episode for the loader's next (no-op when everything is resident).
-    pub fn refresh(&mut self, reward: &RewardEnsemble) -> Result<()> {
+    pub fn refresh(&mut self) -> Result<()> {
         if self.all_resident {
             return Ok(());
         }
         let Some((pos, ep)) = self.next_raw()? else { return Ok(()) };
         let cost = episode_bytes(&ep);
-        let ep = self.prepare(ep, reward)?;
+        let ep = self.prepare(ep);
         while !self.resident.is_empty() && self.bytes + cost > self.budget {
             let victim = self.rng.below(self.resident.len() as u64) as usize;
             let old = self.resident.swap_remove(victim);
@@ -461,6 +471,66 @@ impl StreamingReplay {
             reward_hat: Tensor::from_slice(&rew).to_device(device),
             not_done: Tensor::from_slice(&not_done).to_device(device),
         }
+    }
+}
+
+/// The raw r̂ of every transition of a store, in store order, in an anonymous temporary
+/// file (removed when the last handle closes): read back by episode position with
+/// positional reads, from the loader thread and the trainer alike.
+struct RewardCache {
+    file: std::fs::File,
+    /// First row of each episode position, and its length.
+    rows: Vec<(u64, u32)>,
+    episode_ids: Vec<u64>,
+    writer: Option<std::io::BufWriter<std::fs::File>>,
+    written: usize,
+}
+
+impl RewardCache {
+    fn new(index: &[pbrl_store::EpisodeMeta]) -> Result<Self> {
+        let file = tempfile::tempfile().map_err(|e| Error::Invalid(format!("cannot create the temporary r̂ file in {}: {e}", std::env::temp_dir().display())))?;
+        let mut first = 0u64;
+        let rows = index.iter().map(|e| {
+            let r = (first, e.length);
+            first += e.length as u64;
+            r
+        }).collect();
+        let writer = Some(std::io::BufWriter::with_capacity(1 << 20, file.try_clone().map_err(|e| Error::Invalid(format!("temporary r̂ file: {e}")))?));
+        Ok(RewardCache { file, rows, episode_ids: index.iter().map(|e| e.episode_id).collect(), writer, written: 0 })
+    }
+
+    /// Appends episode `pos`'s r̂ (the range pass reads the episodes in index order).
+    fn append(&mut self, pos: usize, episode_id: u64, r: &[f32]) -> Result<()> {
+        use std::io::Write;
+        if pos != self.written || self.episode_ids.get(pos) != Some(&episode_id) || self.rows[pos].1 as usize != r.len() {
+            return Err(Error::Invalid(format!("the store's episodes are not read in index order (episode {episode_id} at position {pos})")));
+        }
+        let w = self.writer.as_mut().expect("appending before the first read");
+        let bytes: Vec<u8> = r.iter().flat_map(|v| v.to_le_bytes()).collect();
+        w.write_all(&bytes).map_err(|e| Error::Invalid(format!("temporary r̂ file: {e}")))?;
+        self.written += 1;
+        if self.written == self.rows.len() {
+            self.writer.take().expect("writer").flush().map_err(|e| Error::Invalid(format!("temporary r̂ file: {e}")))?;
+        }
+        Ok(())
+    }
+
+    /// Refuses a store whose episode stream ended before its index did.
+    fn check_complete(&self) -> Result<()> {
+        if self.written != self.rows.len() {
+            return Err(Error::Invalid(format!("the store yielded {} of the {} episodes of its index", self.written, self.rows.len())));
+        }
+        Ok(())
+    }
+
+    /// Replaces `ep.reward` by the raw r̂ of episode position `pos`.
+    fn fill(&self, pos: usize, ep: &mut Episode) -> pbrl_store::Result<()> {
+        use std::os::unix::fs::FileExt;
+        let (first, len) = self.rows[pos];
+        let mut bytes = vec![0u8; len as usize * 4];
+        self.file.read_exact_at(&mut bytes, first * 4).map_err(|e| pbrl_store::Error::Io { path: std::env::temp_dir(), source: e })?;
+        ep.reward = bytes.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+        Ok(())
     }
 }
 
@@ -560,7 +630,7 @@ pub fn train<A: Agent>(
     let start = std::time::Instant::now();
     for step in first..=opts.steps {
         if step % opts.refresh_every.max(1) == 0 {
-            replay.refresh(reward)?;
+            replay.refresh()?;
         }
         let t = replay.transitions(&mut rng, shape.transitions, device);
         // An agent without pairs (IQL) gets an empty pair batch, drawn once.
