@@ -24,6 +24,7 @@ pub mod nets;
 pub mod policy;
 pub mod reward;
 pub mod run;
+pub mod sac;
 #[cfg(test)]
 mod test_util;
 
