@@ -918,3 +918,56 @@ fn reward_models_and_checkpoints_survive_seeded_mutants() {
     eprintln!("pbrl mutants: {refused} of {total} refused");
     assert!(refused * 2 >= total, "only {refused} of {total} mutants were refused");
 }
+
+/// `pbrl collect --recipe sac-replay` on Meta-World reach: SAC learns (its final evaluation
+/// and its last phase of data far above a random policy's, measured here too), and the store
+/// is the replay buffer (every step, in order, episodes cut at the 500-step limit, continuous
+/// within an episode, labelled by phase), read back by numpy.
+#[test]
+fn sac_replay_learns_and_the_store_is_its_replay_buffer() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("reach");
+    let o = ok("pbrl", &[&"collect", &"--env", &"metaworld:reach-v3", &"--recipe", &"sac-replay", &"--steps", &"12000", &"--warmup", &"1000", &"--hidden", &"128,128", &"--batch", &"128", &"--lr", &"1e-3", &"--eval-every", &"6000", &"--eval-episodes", &"4", &"--phase-steps", &"4000", &"-o", &out, &"--json", &"-q"]);
+    let summary: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let last = summary["eval"].as_array().unwrap().last().unwrap().clone();
+    assert_eq!(last["step"], 12000);
+    let random: serde_json::Value = serde_json::from_slice(&ok("pbrl", &[&"eval", &"--policy", &"random", &"--env", &"metaworld:reach-v3", &"--episodes", &"4", &"--json"]).stdout).unwrap();
+    let (sac_return, random_return) = (last["mean_return"].as_f64().unwrap(), random["mean_return"].as_f64().unwrap());
+    assert!(sac_return > 2.0 * random_return, "SAC {sac_return} vs random {random_return}");
+    let code = r#"
+import sys, json, numpy as np
+sys.path.insert(0, 'tools')
+from check_store import read_store
+manifest, index, eps = read_store(sys.argv[1])
+steps = sum(len(e['reward']) for e in eps)
+cont = all(np.array_equal(e['obs'][1:], e['next_obs'][:-1]) for e in eps)
+lengths = sorted(set(len(e['reward']) for e in eps))
+cuts = all(bool(e['truncated'][-1]) and not e['truncated'][:-1].any() and not e['terminated'].any() for e in eps)
+phase = {}
+for e in eps:
+    phase.setdefault(e['source'], []).append(float(e['reward'].sum()))
+print(json.dumps(dict(steps=steps, continuous=bool(cont), lengths=lengths, cuts=bool(cuts), ids=[e['episode_id'] for e in eps],
+    sources=sorted(phase), returns={k: float(np.mean(v)) for k, v in phase.items()}, success=[bool(e['success'].any()) for e in eps], sac=manifest['sac']['steps'])))
+"#;
+    let o = Command::new(python()).current_dir(root()).arg("-c").arg(code).arg(&out).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let got: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(got["steps"], 12000, "every environment step is a transition");
+    assert_eq!(got["lengths"], serde_json::json!([500]), "Meta-World episodes end at the time limit");
+    assert!(got["continuous"].as_bool().unwrap() && got["cuts"].as_bool().unwrap(), "{got}");
+    assert_eq!(got["ids"], serde_json::json!((0..24).collect::<Vec<u64>>()));
+    assert_eq!(got["sources"], serde_json::json!(["sac-0-4k", "sac-4k-8k", "sac-8k-12k"]));
+    assert_eq!(got["sac"], 12000);
+    let r = &got["returns"];
+    assert!(r["sac-8k-12k"].as_f64().unwrap() > 1.3 * r["sac-0-4k"].as_f64().unwrap(), "the buffer's last phase is better than its first: {r}");
+    // bad flags: one line, nothing written
+    let bad = dir.path().join("bad");
+    for args in [vec!["collect", "--env", "metaworld:reach-v3", "--steps", "0", "-o"], vec!["collect", "--env", "gym:CartPole-v1", "--steps", "10", "-o"]] {
+        let mut a: Vec<&dyn AsRef<std::ffi::OsStr>> = args.iter().map(|x| x as &dyn AsRef<std::ffi::OsStr>).collect();
+        a.push(&bad);
+        let o = run("pbrl", &a);
+        assert_eq!(o.status.code(), Some(1), "{args:?}");
+        assert_eq!(String::from_utf8_lossy(&o.stderr).trim().lines().count(), 1, "{}", String::from_utf8_lossy(&o.stderr));
+        assert!(!bad.exists());
+    }
+}

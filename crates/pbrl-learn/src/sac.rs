@@ -55,7 +55,7 @@ pub struct SacConfig {
 
 impl Default for SacConfig {
     fn default() -> Self {
-        SacConfig { gamma: 0.99, lr: 3e-4, target_tau: 0.005, hidden: vec![256, 256, 256], batch: 512, init_alpha: 1.0, target_entropy: None, seed: 0 }
+        SacConfig { gamma: 0.99, lr: 3e-4, target_tau: 0.005, hidden: vec![256, 256, 256], batch: 512, init_alpha: 0.1, target_entropy: None, seed: 0 }
     }
 }
 

@@ -326,6 +326,15 @@ impl StoreWriter {
         }
     }
 
+    /// Sets an extra manifest field (known only at the end, e.g. a collecting agent's
+    /// evaluation curve).
+    pub fn set_extra(&mut self, key: &str, value: serde_json::Value) {
+        match &mut self.encoder {
+            Encoder::Parquet(w) => w.options_mut().extra.insert(key.to_string(), value),
+            Encoder::Mcap(w) => w.options_mut().extra.insert(key.to_string(), value),
+        };
+    }
+
     /// Episodes written so far.
     pub fn episodes_written(&self) -> u64 {
         self.written

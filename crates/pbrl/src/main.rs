@@ -12,6 +12,8 @@ macro_rules! outln {
     }};
 }
 
+mod collect_sac;
+
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
@@ -43,6 +45,11 @@ enum Command {
     /// pairs, reward model, training and evaluation; resumable; writes results.csv,
     /// results.md and plots/DATASET.png.
     Experiment(ExperimentArgs),
+    /// Collect a dataset by training an agent online in the real simulator: --recipe
+    /// sac-replay writes the whole replay buffer of SAC (Haarnoja et al. 2018, automatic
+    /// entropy tuning), in collection order, as a store (medium-replay data, paper Tables 3
+    /// and 5); each episode's source is the training phase it started in.
+    Collect(collect_sac::CollectArgs),
     /// Draw runs' health as one PNG: evaluation success beside the Q loss, Q/V levels and
     /// spreads, advantage spread, capped AWR weights, value alignment residual and policy
     /// log std, read from each RUN_DIR/metrics.jsonl.
@@ -966,6 +973,7 @@ fn main() -> ExitCode {
         Command::Eval(a) => eval(a, cli.quiet),
         Command::Experiment(a) => experiment(a, cli.quiet),
         Command::Report(a) => report(a),
+        Command::Collect(a) => collect_sac::run(a, cli.quiet),
         Command::Train(Train::Iql(a)) => train_iql(a, cli.quiet),
         Command::Train(Train::Xql(a)) => train_xql(a, cli.quiet),
         Command::Train(Train::Td3bc(a)) => train_td3bc(a, cli.quiet),

@@ -1,0 +1,264 @@
+//! `pbrl collect --recipe sac-replay`: online SAC in the real simulator, whose whole replay
+//! buffer, in the order it was collected, becomes a store (the *medium-replay* datasets of
+//! the paper's Tables 3 and 5, made the way Choi et al.'s were). It lives in `pbrl`, not
+//! `pbrl-data`, because SAC needs libtorch and `pbrl-data` stays free of it.
+//!
+//! Each finished episode is written to the store at once (the store grows while SAC trains);
+//! its `source` is the training phase it started in (`sac-0-100k`, `sac-100k-200k`, ... by
+//! `--phase-steps`), so `pbrl-data filter --where "source = 'sac-0-100k'"` selects early data.
+//! The manifest's `sac` field holds the agent's configuration and its own evaluation curve.
+use anyhow::{bail, Context, Result};
+use clap::{Args, ValueEnum};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use pbrl_learn::agent::TransitionBatch;
+use pbrl_learn::sac::{Sac, SacConfig, SacMetrics};
+use pbrl_pairs::rng::Rng;
+use pbrl_sim::bridge::{Bridge, BridgeLocation};
+use pbrl_store::{Episode, StoreWriter, StoreWriterOptions};
+use std::path::PathBuf;
+use tch::{Device, Tensor};
+
+#[derive(Clone, Copy, ValueEnum)]
+pub enum CollectRecipe {
+    /// The replay buffer of online SAC (medium-replay).
+    SacReplay,
+}
+
+/// Flags of `pbrl collect`.
+#[derive(Args)]
+pub struct CollectArgs {
+    /// Environment: metaworld:TASK-v3 or dmc:DOMAIN-TASK.
+    #[arg(long)]
+    env: String,
+    /// What to collect.
+    #[arg(long, value_enum, default_value_t = CollectRecipe::SacReplay)]
+    recipe: CollectRecipe,
+    /// Environment steps (= transitions in the store; SAC updates once per step after the
+    /// warm-up).
+    #[arg(long)]
+    steps: u64,
+    /// Uniformly random actions for this many first steps, no updates.
+    #[arg(long, default_value_t = 5000)]
+    warmup: u64,
+    /// Transitions per SAC update.
+    #[arg(long, default_value_t = 512)]
+    batch: usize,
+    /// Hidden widths of SAC's critics and actor.
+    #[arg(long, value_delimiter = ',', default_values_t = vec![256i64, 256, 256])]
+    hidden: Vec<i64>,
+    /// Adam learning rate (critics, actor, temperature).
+    #[arg(long, default_value_t = 3e-4)]
+    lr: f64,
+    /// Discount.
+    #[arg(long, default_value_t = 0.99)]
+    gamma: f64,
+    /// Evaluate the deterministic policy every this many steps (0: only at the end).
+    #[arg(long, default_value_t = 10_000)]
+    eval_every: u64,
+    /// Episodes per evaluation.
+    #[arg(long, default_value_t = 5)]
+    eval_episodes: usize,
+    /// Length of a training phase in the episodes' `source` labels.
+    #[arg(long, default_value_t = 100_000)]
+    phase_steps: u64,
+    /// Seed (environment layouts, warm-up actions, SAC's networks and draws).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Torch threads.
+    #[arg(long, default_value_t = 1)]
+    threads: i32,
+    /// Output store (a directory, or FILE.mcap).
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Replace OUTPUT if it exists.
+    #[arg(long)]
+    force: bool,
+    /// Print the summary as JSON on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+/// One evaluation of the deterministic policy.
+#[derive(Debug, Clone)]
+struct EvalPoint {
+    step: u64,
+    success_rate: f64,
+    mean_return: f64,
+}
+
+/// The replay buffer: every transition, in collection order.
+struct Replay {
+    od: usize,
+    ad: usize,
+    obs: Vec<f32>,
+    action: Vec<f32>,
+    reward: Vec<f32>,
+    next_obs: Vec<f32>,
+    not_done: Vec<f32>,
+}
+
+impl Replay {
+    fn len(&self) -> usize {
+        self.reward.len()
+    }
+
+    fn push(&mut self, obs: &[f32], action: &[f32], reward: f32, next_obs: &[f32], terminated: bool) {
+        self.obs.extend_from_slice(obs);
+        self.action.extend_from_slice(action);
+        self.reward.push(reward);
+        self.next_obs.extend_from_slice(next_obs);
+        self.not_done.push(if terminated { 0.0 } else { 1.0 });
+    }
+
+    fn sample(&self, rng: &mut Rng, n: usize) -> TransitionBatch {
+        let (od, ad) = (self.od, self.ad);
+        let (mut o, mut a, mut r, mut o2, mut d) = (Vec::with_capacity(n * od), Vec::with_capacity(n * ad), Vec::with_capacity(n), Vec::with_capacity(n * od), Vec::with_capacity(n));
+        for _ in 0..n {
+            let i = rng.below(self.len() as u64) as usize;
+            o.extend_from_slice(&self.obs[i * od..(i + 1) * od]);
+            a.extend_from_slice(&self.action[i * ad..(i + 1) * ad]);
+            r.push(self.reward[i]);
+            o2.extend_from_slice(&self.next_obs[i * od..(i + 1) * od]);
+            d.push(self.not_done[i]);
+        }
+        let n = n as i64;
+        TransitionBatch {
+            obs: Tensor::from_slice(&o).view([n, od as i64]),
+            action: Tensor::from_slice(&a).view([n, ad as i64]),
+            reward_hat: Tensor::from_slice(&r),
+            next_obs: Tensor::from_slice(&o2).view([n, od as i64]),
+            not_done: Tensor::from_slice(&d),
+        }
+    }
+}
+
+fn phase(step: u64, len: u64) -> String {
+    let k = |x: u64| if x % 1000 == 0 { format!("{}k", x / 1000) } else { x.to_string() };
+    let a = step / len * len;
+    format!("sac-{}-{}", if a == 0 { "0".into() } else { k(a) }, k(a + len))
+}
+
+pub fn run(a: CollectArgs, quiet: bool) -> Result<()> {
+    let CollectRecipe::SacReplay = a.recipe;
+    if a.steps == 0 || a.batch == 0 || a.phase_steps == 0 || a.hidden.iter().any(|&h| h <= 0) {
+        bail!("--steps, --batch, --phase-steps and every --hidden width must be at least 1");
+    }
+    if !(a.lr > 0.0 && a.lr.is_finite()) || !(0.0..=1.0).contains(&a.gamma) {
+        bail!("--lr must be a positive number and --gamma in [0, 1]");
+    }
+    if a.output.exists() && !a.force {
+        bail!("{}: output exists (use --force to overwrite)", a.output.display());
+    }
+    let family = a.env.split_once(':').map(|(f, _)| f).unwrap_or("");
+    if family != "metaworld" && family != "dmc" {
+        bail!("environment '{}' is not metaworld:TASK-v3 or dmc:DOMAIN-TASK", a.env);
+    }
+    pbrl_learn::configure_cpu(a.threads);
+    tch::manual_seed(a.seed as i64);
+    let loc = BridgeLocation::find()?;
+    let mut env = Bridge::spawn(&loc, &a.env, a.seed).with_context(|| format!("failed to start the simulator for '{}'", a.env))?;
+    let (od, ad) = (env.info.obs_dim, env.info.action_dim);
+    let cfg = SacConfig { gamma: a.gamma, lr: a.lr, hidden: a.hidden.clone(), batch: a.batch, seed: a.seed, ..Default::default() };
+    let mut sac = Sac::new(od, ad, cfg.clone(), Device::Cpu)?;
+    let opts = StoreWriterOptions::new(od, ad).with_env(Some(a.env.clone())).with_force(a.force);
+    let mut writer = StoreWriter::create(&a.output, opts).with_context(|| format!("failed to create '{}'", a.output.display()))?;
+    let bar = ProgressBar::new(a.steps).with_style(ProgressStyle::with_template("{spinner} SAC [{bar:30}] {pos}/{len} steps ({per_sec}, {eta}) {msg}").expect("valid template").progress_chars("=> "));
+    bar.set_draw_target(if quiet || a.json { ProgressDrawTarget::hidden() } else { ProgressDrawTarget::stderr_with_hz(5) });
+    let started = std::time::Instant::now();
+    let mut rng = Rng::new(a.seed ^ 0x5AC0_5AC0_5AC0_5AC0);
+    let mut replay = Replay { od, ad, obs: Vec::new(), action: Vec::new(), reward: Vec::new(), next_obs: Vec::new(), not_done: Vec::new() };
+    let metaworld = family == "metaworld";
+    let mut episode_id = 0u64;
+    let reset = |env: &mut Bridge, rng: &mut Rng| env.reset(rng.next_u64() >> 1, true);
+    let mut obs = reset(&mut env, &mut rng)?;
+    let mut ep = Episode::new(episode_id, phase(0, a.phase_steps), od, ad);
+    if metaworld {
+        ep.success = Some(Vec::new());
+    }
+    let (mut curve, mut last): (Vec<EvalPoint>, Option<SacMetrics>) = (Vec::new(), None);
+    let mut updates = 0u64;
+    let eval = |sac: &Sac, step: u64| -> Result<EvalPoint> {
+        let r = pbrl_sim::collect::evaluate(&loc, &a.env, a.eval_episodes, a.seed ^ 0xE7A1, &mut |_, o: &[f32]| {
+            let x = Tensor::from_slice(o).view([1, od as i64]);
+            Ok(Vec::<f32>::try_from(sac.mean_action(&x).view([-1])).expect("f32 actions"))
+        })?;
+        Ok(EvalPoint { step, success_rate: r.success_rate, mean_return: r.mean_return })
+    };
+    for step in 0..a.steps {
+        let action: Vec<f32> = if step < a.warmup {
+            (0..ad).map(|_| (2.0 * rng.unit() - 1.0) as f32).collect()
+        } else {
+            let x = Tensor::from_slice(&obs).view([1, od as i64]);
+            let eps: Vec<f32> = (0..ad).map(|_| rng.normal() as f32).collect();
+            Vec::<f32>::try_from(sac.sample(&x, &Tensor::from_slice(&eps).view([1, ad as i64])).action.view([-1]))?
+        };
+        let r = env.step(&action)?;
+        replay.push(&obs, &action, r.reward, &r.obs, r.terminated);
+        ep.push_step(&obs, &action, r.reward, &r.obs, r.terminated, r.truncated, metaworld.then_some(r.success));
+        obs = r.obs;
+        if r.terminated || r.truncated || step + 1 == a.steps {
+            if !(r.terminated || r.truncated) {
+                // the budget ended mid-episode: a time-limit cut, as a truncation
+                if let Some(t) = ep.truncated.last_mut() {
+                    *t = true;
+                }
+            }
+            writer.write_episode(&ep).with_context(|| format!("failed to write '{}'", a.output.display()))?;
+            episode_id += 1;
+            obs = reset(&mut env, &mut rng)?;
+            ep = Episode::new(episode_id, phase(step + 1, a.phase_steps), od, ad);
+            if metaworld {
+                ep.success = Some(Vec::new());
+            }
+        }
+        if step + 1 >= a.warmup {
+            let batch = replay.sample(&mut rng, a.batch);
+            last = Some(sac.update(&batch));
+            updates += 1;
+        }
+        let done = step + 1;
+        if (a.eval_every > 0 && done % a.eval_every == 0) || done == a.steps {
+            if curve.last().is_none_or(|p: &EvalPoint| p.step != done) {
+                let p = eval(&sac, done)?;
+                bar.set_message(format!("eval success {:.2} return {:.1}", p.success_rate, p.mean_return));
+                curve.push(p);
+            }
+        }
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let wall = started.elapsed().as_secs_f64();
+    let summary = serde_json::json!({
+        "env": a.env, "steps": a.steps, "episodes": episode_id, "updates": updates, "warmup": a.warmup,
+        "config": cfg, "eval": curve.iter().map(|p| serde_json::json!({"step": p.step, "success_rate": p.success_rate, "mean_return": p.mean_return})).collect::<Vec<_>>(), "final": last, "wall_seconds": wall,
+    });
+    writer.set_extra("sac", summary.clone());
+    writer.finish().with_context(|| format!("failed to finish '{}'", a.output.display()))?;
+    if a.json {
+        outln!("{}", serde_json::to_string(&summary)?);
+    } else if !quiet {
+        let p = curve.last();
+        outln!(
+            "wrote {} ({} episodes, {} transitions, {:.0} s): final evaluation success {:.2}, return {:.1}",
+            a.output.display(),
+            episode_id,
+            a.steps,
+            wall,
+            p.map_or(f64::NAN, |p| p.success_rate),
+            p.map_or(f64::NAN, |p| p.mean_return)
+        );
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn phases_are_labelled_by_their_start() {
+        assert_eq!(super::phase(0, 100_000), "sac-0-100k");
+        assert_eq!(super::phase(99_999, 100_000), "sac-0-100k");
+        assert_eq!(super::phase(250_000, 100_000), "sac-200k-300k");
+        assert_eq!(super::phase(1500, 1000), "sac-1k-2k");
+        assert_eq!(super::phase(10, 250), "sac-0-250");
+    }
+}
