@@ -971,3 +971,65 @@ print(json.dumps(dict(steps=steps, continuous=bool(cont), lengths=lengths, cuts=
         assert!(!bad.exists());
     }
 }
+
+/// A collection killed (SIGKILL) after a checkpoint and resumed gives the store, the
+/// evaluation curve and the agent's last metrics of an uninterrupted one; resuming with other
+/// flags or a damaged checkpoint is a one-line error.
+#[test]
+fn sac_replay_resumes_after_a_kill_to_the_same_store() {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+    let flags = |out: &Path| -> Vec<std::ffi::OsString> {
+        ["collect", "--env", "dmc:cartpole-balance", "--steps", "3500", "--warmup", "500", "--hidden", "32,32", "--batch", "64", "--eval-every", "1000", "--eval-episodes", "1", "--checkpoint-every", "1000", "--phase-steps", "1000", "--json", "-q", "-o"]
+            .iter().map(|x| x.into()).chain([out.to_path_buf().into_os_string()]).collect()
+    };
+    let ra = Command::new(env!("CARGO_BIN_EXE_pbrl")).current_dir(root()).args(flags(&a)).output().unwrap();
+    assert!(ra.status.success(), "{}", String::from_utf8_lossy(&ra.stderr));
+    assert!(!dir.path().join("a.sac-checkpoint").exists(), "a finished collection leaves no checkpoint");
+    let ckpt = dir.path().join("b.sac-checkpoint");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_pbrl")).current_dir(root()).args(flags(&b)).stdout(std::process::Stdio::null()).spawn().unwrap();
+    let t0 = std::time::Instant::now();
+    while !ckpt.join("state.json").exists() {
+        assert!(t0.elapsed().as_secs() < 120, "no checkpoint appeared");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    child.kill().unwrap();
+    let _ = child.wait();
+    assert!(!b.exists(), "a killed collection leaves no store under the final name");
+    let mut other = flags(&b);
+    other.extend(["--resume".into(), "--lr".into(), "1e-3".into()]);
+    let o = Command::new(env!("CARGO_BIN_EXE_pbrl")).current_dir(root()).args(&other).output().unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("different flags"), "{}", String::from_utf8_lossy(&o.stderr));
+    let mut resume = flags(&b);
+    resume.push("--resume".into());
+    let rb = Command::new(env!("CARGO_BIN_EXE_pbrl")).current_dir(root()).args(&resume).output().unwrap();
+    assert!(rb.status.success(), "{}", String::from_utf8_lossy(&rb.stderr));
+    let (sa, sb): (serde_json::Value, serde_json::Value) = (serde_json::from_slice(&ra.stdout).unwrap(), serde_json::from_slice(&rb.stdout).unwrap());
+    assert_eq!((&sa["eval"], &sa["final"], &sa["updates"]), (&sb["eval"], &sb["final"], &sb["updates"]));
+    let code = r#"
+import sys, numpy as np
+sys.path.insert(0, 'tools')
+from check_store import read_store
+(_, _, ea), (_, _, eb) = read_store(sys.argv[1]), read_store(sys.argv[2])
+assert len(ea) == len(eb) == 4, (len(ea), len(eb))
+for x, y in zip(ea, eb):
+    for k in x:
+        same = np.array_equal(x[k], y[k]) if isinstance(x[k], np.ndarray) else x[k] == y[k]
+        assert same, (x['episode_id'], k)
+print('ok')
+"#;
+    let o = Command::new(python()).current_dir(root()).arg("-c").arg(code).arg(&a).arg(&b).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // nothing to resume any more; a damaged checkpoint is named
+    let o = Command::new(env!("CARGO_BIN_EXE_pbrl")).current_dir(root()).args(&resume).output().unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    std::fs::create_dir_all(&ckpt).unwrap();
+    std::fs::write(ckpt.join("state.json"), "{ not json").unwrap();
+    std::fs::remove_dir_all(&b).unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_pbrl")).current_dir(root()).args(&resume).output().unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{e}");
+    assert!(e.contains("corrupt checkpoint") && e.trim().lines().count() == 1, "{e}");
+}

@@ -263,6 +263,42 @@ impl Sac {
     pub fn optimizers_mut(&mut self) -> Vec<(&'static str, &mut Adam)> {
         vec![("adam_q", &mut self.q_opt), ("adam_pi", &mut self.pi_opt), ("adam_alpha", &mut self.alpha_opt)]
     }
+
+    /// Every tensor a checkpoint needs (`{store}.{name}` and the Adam moments) and the Adam
+    /// step counts.
+    pub fn checkpoint(&self) -> (Vec<(String, Tensor)>, [i64; 3]) {
+        let mut out: Vec<(String, Tensor)> = Vec::new();
+        for (prefix, vs) in self.stores() {
+            for (n, t) in vs.variables() {
+                out.push((format!("{prefix}.{n}"), t.detach().copy()));
+            }
+        }
+        for (prefix, opt) in [("adam_q", &self.q_opt), ("adam_pi", &self.pi_opt), ("adam_alpha", &self.alpha_opt)] {
+            out.extend(opt.state(prefix).into_iter().map(|(n, t)| (n, t.copy())));
+        }
+        (out, [self.q_opt.t, self.pi_opt.t, self.alpha_opt.t])
+    }
+
+    /// Restores what [`Sac::checkpoint`] wrote.
+    pub fn restore(&mut self, tensors: &std::collections::HashMap<String, Tensor>, adam_steps: [i64; 3]) -> Result<(), String> {
+        tch::no_grad(|| -> Result<(), String> {
+            for (prefix, vs) in self.stores() {
+                for (n, mut t) in vs.variables() {
+                    let key = format!("{prefix}.{n}");
+                    let src = tensors.get(&key).ok_or_else(|| format!("checkpoint lacks '{key}'"))?;
+                    if src.size() != t.size() {
+                        return Err(format!("checkpoint '{key}' has shape {:?}, expected {:?}", src.size(), t.size()));
+                    }
+                    t.copy_(src);
+                }
+            }
+            Ok(())
+        })?;
+        for ((prefix, opt), t) in self.optimizers_mut().into_iter().zip(adam_steps) {
+            opt.load_state(prefix, t, tensors)?;
+        }
+        Ok(())
+    }
 }
 
 #[cfg(test)]
@@ -367,6 +403,24 @@ mod tests {
         let g = -(-m.entropy - 2.0);
         let want_alpha = (0.5f64.ln() - lr * g.signum()).exp();
         assert!((m.alpha - want_alpha).abs() < 1e-6, "{} vs {want_alpha}", m.alpha);
+    }
+
+    #[test]
+    fn a_restored_agent_updates_exactly_as_the_original() {
+        tch::manual_seed(1);
+        let cfg = SacConfig { hidden: vec![8], ..Default::default() };
+        let mut a = Sac::new(3, 2, cfg.clone(), Device::Cpu).unwrap();
+        let t = batch(6, 3, 2);
+        a.update(&t);
+        let (tensors, steps) = a.checkpoint();
+        tch::manual_seed(2);
+        let mut b = Sac::new(3, 2, cfg, Device::Cpu).unwrap();
+        b.restore(&tensors.into_iter().collect(), steps).unwrap();
+        let (ma, mb) = (a.update(&t), b.update(&t));
+        assert_eq!((ma.q_loss, ma.pi_loss, ma.alpha), (mb.q_loss, mb.pi_loss, mb.alpha));
+        for (n, x) in a.pi_vs.variables() {
+            assert_eq!(max_diff(&x, &b.pi_vs.variables()[&n]), 0.0, "{n}");
+        }
     }
 
     #[test]

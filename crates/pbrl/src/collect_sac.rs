@@ -71,8 +71,17 @@ pub struct CollectArgs {
     #[arg(short, long)]
     output: PathBuf,
     /// Replace OUTPUT if it exists.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "resume")]
     force: bool,
+    /// Save the agent, the replay buffer and the generator at the first episode end after
+    /// every this many steps, in OUTPUT.sac-checkpoint/ (0: never); removed when the store
+    /// is complete.
+    #[arg(long, default_value_t = 10_000)]
+    checkpoint_every: u64,
+    /// Continue a killed collection from OUTPUT.sac-checkpoint/ (same flags): the finished
+    /// store equals an uninterrupted one.
+    #[arg(long)]
+    resume: bool,
     /// Print the summary as JSON on stdout.
     #[arg(long)]
     json: bool,
@@ -95,6 +104,8 @@ struct Replay {
     reward: Vec<f32>,
     next_obs: Vec<f32>,
     not_done: Vec<f32>,
+    truncated: Vec<f32>,
+    success: Vec<f32>,
 }
 
 impl Replay {
@@ -102,12 +113,56 @@ impl Replay {
         self.reward.len()
     }
 
-    fn push(&mut self, obs: &[f32], action: &[f32], reward: f32, next_obs: &[f32], terminated: bool) {
+    #[allow(clippy::too_many_arguments)]
+    fn push(&mut self, obs: &[f32], action: &[f32], reward: f32, next_obs: &[f32], terminated: bool, truncated: bool, success: bool) {
         self.obs.extend_from_slice(obs);
         self.action.extend_from_slice(action);
         self.reward.push(reward);
         self.next_obs.extend_from_slice(next_obs);
         self.not_done.push(if terminated { 0.0 } else { 1.0 });
+        self.truncated.push(if truncated { 1.0 } else { 0.0 });
+        self.success.push(if success { 1.0 } else { 0.0 });
+    }
+
+    /// Rows `[first, first + len)` as the store's episode.
+    fn episode(&self, id: u64, source: &str, first: usize, len: usize, with_success: bool) -> Episode {
+        let (od, ad) = (self.od, self.ad);
+        let mut ep = Episode::new(id, source, od, ad);
+        if with_success {
+            ep.success = Some(Vec::new());
+        }
+        for i in first..first + len {
+            ep.push_step(&self.obs[i * od..(i + 1) * od], &self.action[i * ad..(i + 1) * ad], self.reward[i], &self.next_obs[i * od..(i + 1) * od], self.not_done[i] == 0.0, self.truncated[i] != 0.0, with_success.then_some(self.success[i] != 0.0));
+        }
+        ep
+    }
+
+    fn tensors(&self) -> Vec<(String, Tensor)> {
+        let n = self.len() as i64;
+        vec![
+            ("replay.obs".into(), Tensor::from_slice(&self.obs).view([n, self.od as i64])),
+            ("replay.action".into(), Tensor::from_slice(&self.action).view([n, self.ad as i64])),
+            ("replay.reward".into(), Tensor::from_slice(&self.reward)),
+            ("replay.next_obs".into(), Tensor::from_slice(&self.next_obs).view([n, self.od as i64])),
+            ("replay.not_done".into(), Tensor::from_slice(&self.not_done)),
+            ("replay.truncated".into(), Tensor::from_slice(&self.truncated)),
+            ("replay.success".into(), Tensor::from_slice(&self.success)),
+        ]
+    }
+
+    fn restore(&mut self, t: &std::collections::HashMap<String, Tensor>, rows: usize) -> Result<()> {
+        let get = |k: &str, width: usize| -> Result<Vec<f32>> {
+            let x = t.get(k).with_context(|| format!("checkpoint lacks '{k}'"))?;
+            let v = Vec::<f32>::try_from(x.reshape([-1]))?;
+            if v.len() != rows * width {
+                bail!("checkpoint '{k}' holds {} values, expected {}", v.len(), rows * width);
+            }
+            Ok(v)
+        };
+        (self.obs, self.action, self.reward) = (get("replay.obs", self.od)?, get("replay.action", self.ad)?, get("replay.reward", 1)?);
+        (self.next_obs, self.not_done) = (get("replay.next_obs", self.od)?, get("replay.not_done", 1)?);
+        (self.truncated, self.success) = (get("replay.truncated", 1)?, get("replay.success", 1)?);
+        Ok(())
     }
 
     fn sample(&self, rng: &mut Rng, n: usize) -> TransitionBatch {
@@ -138,6 +193,29 @@ fn phase(step: u64, len: u64) -> String {
     format!("sac-{}-{}", if a == 0 { "0".into() } else { k(a) }, k(a + len))
 }
 
+/// Where a collection's checkpoint lives: `OUTPUT.sac-checkpoint/` beside the output.
+fn checkpoint_dir(output: &std::path::Path) -> PathBuf {
+    let name = output.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "store".into());
+    output.with_file_name(format!("{name}.sac-checkpoint"))
+}
+
+/// Writes the checkpoint atomically (a temporary directory renamed over the old one).
+fn save_checkpoint(dir: &std::path::Path, state: &serde_json::Value, tensors: Vec<(String, Tensor)>) -> Result<()> {
+    let tmp = dir.with_extension(format!("tmp-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    std::fs::create_dir_all(&tmp).with_context(|| format!("cannot create '{}'", tmp.display()))?;
+    let refs: Vec<(&str, &Tensor)> = tensors.iter().map(|(n, t)| (n.as_str(), t)).collect();
+    Tensor::write_safetensors(&refs, tmp.join("state.safetensors")).with_context(|| format!("cannot write '{}'", tmp.display()))?;
+    std::fs::write(tmp.join("state.json"), serde_json::to_string_pretty(state)?).with_context(|| format!("cannot write '{}'", tmp.display()))?;
+    let old = dir.with_extension(format!("old-{}", std::process::id()));
+    if dir.exists() {
+        std::fs::rename(dir, &old).with_context(|| format!("cannot replace '{}'", dir.display()))?;
+    }
+    std::fs::rename(&tmp, dir).with_context(|| format!("cannot write '{}'", dir.display()))?;
+    let _ = std::fs::remove_dir_all(&old);
+    Ok(())
+}
+
 pub fn run(a: CollectArgs, quiet: bool) -> Result<()> {
     let CollectRecipe::SacReplay = a.recipe;
     if a.steps == 0 || a.batch == 0 || a.phase_steps == 0 || a.hidden.iter().any(|&h| h <= 0) {
@@ -148,6 +226,10 @@ pub fn run(a: CollectArgs, quiet: bool) -> Result<()> {
     }
     if a.output.exists() && !a.force {
         bail!("{}: output exists (use --force to overwrite)", a.output.display());
+    }
+    let ckpt = checkpoint_dir(&a.output);
+    if a.resume && !ckpt.join("state.json").is_file() {
+        bail!("{}: nothing to resume (no checkpoint)", ckpt.display());
     }
     let family = a.env.split_once(':').map(|(f, _)| f).unwrap_or("");
     if family != "metaworld" && family != "dmc" {
@@ -166,17 +248,51 @@ pub fn run(a: CollectArgs, quiet: bool) -> Result<()> {
     bar.set_draw_target(if quiet || a.json { ProgressDrawTarget::hidden() } else { ProgressDrawTarget::stderr_with_hz(5) });
     let started = std::time::Instant::now();
     let mut rng = Rng::new(a.seed ^ 0x5AC0_5AC0_5AC0_5AC0);
-    let mut replay = Replay { od, ad, obs: Vec::new(), action: Vec::new(), reward: Vec::new(), next_obs: Vec::new(), not_done: Vec::new() };
+    let mut replay = Replay { od, ad, obs: Vec::new(), action: Vec::new(), reward: Vec::new(), next_obs: Vec::new(), not_done: Vec::new(), truncated: Vec::new(), success: Vec::new() };
     let metaworld = family == "metaworld";
     let mut episode_id = 0u64;
-    let reset = |env: &mut Bridge, rng: &mut Rng| env.reset(rng.next_u64() >> 1, true);
-    let mut obs = reset(&mut env, &mut rng)?;
-    let mut ep = Episode::new(episode_id, phase(0, a.phase_steps), od, ad);
+    // (source, first row, length) of every finished episode
+    let mut finished: Vec<(String, usize, usize)> = Vec::new();
+    let (mut curve, mut last): (Vec<EvalPoint>, Option<SacMetrics>) = (Vec::new(), None);
+    let mut updates = 0u64;
+    let mut start = 0u64;
+    let flags = serde_json::json!({"env": a.env, "seed": a.seed, "steps": a.steps, "warmup": a.warmup, "batch": a.batch, "hidden": a.hidden, "lr": a.lr, "gamma": a.gamma, "eval_every": a.eval_every, "eval_episodes": a.eval_episodes, "phase_steps": a.phase_steps, "checkpoint_every": a.checkpoint_every, "output_kind": format!("{:?}", pbrl_store::StoreKind::for_output(&a.output))});
+    let mut reset_seed = rng.next_u64() >> 1;
+    if a.resume {
+        let bad = |m: String| anyhow::anyhow!("{}: corrupt checkpoint ({m})", ckpt.display());
+        let state: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(ckpt.join("state.json")).with_context(|| format!("cannot read '{}'", ckpt.display()))?).map_err(|e| bad(e.to_string()))?;
+        if state["flags"] != flags {
+            bail!("{}: --resume with different flags than the checkpointed collection", ckpt.display());
+        }
+        let tensors: std::collections::HashMap<String, Tensor> = Tensor::read_safetensors(ckpt.join("state.safetensors")).map_err(|e| bad(e.to_string()))?.into_iter().collect();
+        let num = |k: &str| state[k].as_u64().ok_or_else(|| bad(format!("no '{k}'")));
+        start = num("step")?;
+        (episode_id, updates, reset_seed) = (num("episode_id")?, num("updates")?, num("reset_seed")?);
+        rng = serde_json::from_value(state["rng"].clone()).map_err(|e| bad(e.to_string()))?;
+        let steps: Vec<i64> = state["adam_steps"].as_array().map(|v| v.iter().filter_map(|x| x.as_i64()).collect()).unwrap_or_default();
+        let steps: [i64; 3] = steps.try_into().map_err(|_| bad("adam_steps".into()))?;
+        sac.restore(&tensors, steps).map_err(bad)?;
+        replay.restore(&tensors, start as usize).map_err(|e| bad(e.to_string()))?;
+        for e in state["episodes"].as_array().ok_or_else(|| bad("no 'episodes'".into()))? {
+            let (src, first, len) = (e[0].as_str(), e[1].as_u64(), e[2].as_u64());
+            let (Some(src), Some(first), Some(len)) = (src, first, len) else { return Err(bad("episodes".into())) };
+            finished.push((src.to_string(), first as usize, len as usize));
+        }
+        for p in state["eval"].as_array().ok_or_else(|| bad("no 'eval'".into()))? {
+            let (Some(step), Some(sr), Some(mr)) = (p[0].as_u64(), p[1].as_u64(), p[2].as_u64()) else { return Err(bad("eval".into())) };
+            curve.push(EvalPoint { step, success_rate: f64::from_bits(sr), mean_return: f64::from_bits(mr) });
+        }
+        for (i, (src, first, len)) in finished.iter().enumerate() {
+            writer.write_episode(&replay.episode(i as u64, src, *first, *len, metaworld)).with_context(|| format!("failed to write '{}'", a.output.display()))?;
+        }
+        bar.set_position(start);
+    }
+    let mut obs = env.reset(reset_seed, true)?;
+    let mut ep = Episode::new(episode_id, phase(start, a.phase_steps), od, ad);
     if metaworld {
         ep.success = Some(Vec::new());
     }
-    let (mut curve, mut last): (Vec<EvalPoint>, Option<SacMetrics>) = (Vec::new(), None);
-    let mut updates = 0u64;
+    let mut next_checkpoint = if a.checkpoint_every > 0 { (start / a.checkpoint_every + 1) * a.checkpoint_every } else { u64::MAX };
     let eval = |sac: &Sac, step: u64| -> Result<EvalPoint> {
         let r = pbrl_sim::collect::evaluate(&loc, &a.env, a.eval_episodes, a.seed ^ 0xE7A1, &mut |_, o: &[f32]| {
             let x = Tensor::from_slice(o).view([1, od as i64]);
@@ -184,7 +300,8 @@ pub fn run(a: CollectArgs, quiet: bool) -> Result<()> {
         })?;
         Ok(EvalPoint { step, success_rate: r.success_rate, mean_return: r.mean_return })
     };
-    for step in 0..a.steps {
+    for step in start..a.steps {
+        let mut episode_ended = false;
         let action: Vec<f32> = if step < a.warmup {
             (0..ad).map(|_| (2.0 * rng.unit() - 1.0) as f32).collect()
         } else {
@@ -193,7 +310,8 @@ pub fn run(a: CollectArgs, quiet: bool) -> Result<()> {
             Vec::<f32>::try_from(sac.sample(&x, &Tensor::from_slice(&eps).view([1, ad as i64])).action.view([-1]))?
         };
         let r = env.step(&action)?;
-        replay.push(&obs, &action, r.reward, &r.obs, r.terminated);
+        let truncated = r.truncated || (step + 1 == a.steps && !r.terminated);
+        replay.push(&obs, &action, r.reward, &r.obs, r.terminated, truncated, r.success);
         ep.push_step(&obs, &action, r.reward, &r.obs, r.terminated, r.truncated, metaworld.then_some(r.success));
         obs = r.obs;
         if r.terminated || r.truncated || step + 1 == a.steps {
@@ -204,8 +322,11 @@ pub fn run(a: CollectArgs, quiet: bool) -> Result<()> {
                 }
             }
             writer.write_episode(&ep).with_context(|| format!("failed to write '{}'", a.output.display()))?;
+            finished.push((ep.source.clone(), (step + 1) as usize - ep.len(), ep.len()));
             episode_id += 1;
-            obs = reset(&mut env, &mut rng)?;
+            episode_ended = true;
+            reset_seed = rng.next_u64() >> 1;
+            obs = env.reset(reset_seed, true)?;
             ep = Episode::new(episode_id, phase(step + 1, a.phase_steps), od, ad);
             if metaworld {
                 ep.success = Some(Vec::new());
@@ -225,6 +346,21 @@ pub fn run(a: CollectArgs, quiet: bool) -> Result<()> {
             }
         }
         bar.inc(1);
+        // Only at an episode's start can the simulator be put back where it was (by its
+        // reset seed); the rest of the state is the agent's, the buffer's and the generator's.
+        if episode_ended && done >= next_checkpoint && done < a.steps {
+            let (mut tensors, adam_steps) = sac.checkpoint();
+            tensors.extend(replay.tensors());
+            let state = serde_json::json!({
+                "flags": flags, "step": done, "episode_id": episode_id, "updates": updates, "reset_seed": reset_seed,
+                "rng": serde_json::to_value(&rng)?, "adam_steps": adam_steps,
+                "episodes": finished.iter().map(|(s, f, l)| serde_json::json!([s, f, l])).collect::<Vec<_>>(),
+                // as bits: serde_json's float parsing is not exact in the last digit
+                "eval": curve.iter().map(|p| serde_json::json!([p.step, p.success_rate.to_bits(), p.mean_return.to_bits()])).collect::<Vec<_>>(),
+            });
+            save_checkpoint(&ckpt, &state, tensors)?;
+            next_checkpoint = (done / a.checkpoint_every + 1) * a.checkpoint_every;
+        }
     }
     bar.finish_and_clear();
     let wall = started.elapsed().as_secs_f64();
@@ -234,6 +370,7 @@ pub fn run(a: CollectArgs, quiet: bool) -> Result<()> {
     });
     writer.set_extra("sac", summary.clone());
     writer.finish().with_context(|| format!("failed to finish '{}'", a.output.display()))?;
+    let _ = std::fs::remove_dir_all(&ckpt);
     if a.json {
         outln!("{}", serde_json::to_string(&summary)?);
     } else if !quiet {
