@@ -593,6 +593,9 @@ fn experiment_rejects_bad_plans_in_one_line() {
         (TINY_PLAN.replace("parallel = 2", "paralel = 2"), "unknown field `paralel`"),
         (TINY_PLAN.replace("\"iql\", \"pvo\"", "\"iql\", \"sac\""), "algorithm 'sac' is neither iql, pvo, xql, td3bc, appo, pac nor a [[variant]] name"),
         (TINY_PLAN.replace("collect = { recipe = \"medium-expert\", episodes = 6, seed = 0 }", "store = \"nowhere\""), "does not exist"),
+        (TINY_PLAN.replace("recipe = \"medium-expert\"", "recipe = \"sac-replay\""), "takes steps, not episodes"),
+        (TINY_PLAN.replace("recipe = \"medium-expert\", episodes = 6", "recipe = \"sac-replay\""), "needs steps"),
+        (TINY_PLAN.replace("episodes = 6", "steps = 6"), "steps is for collect recipe 'sac-replay' only"),
     ] {
         let p = dir.path().join("p.toml");
         std::fs::write(&p, plan).unwrap();
@@ -1032,4 +1035,38 @@ print('ok')
     let e = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(1), "{e}");
     assert!(e.contains("corrupt checkpoint") && e.trim().lines().count() == 1, "{e}");
+}
+
+/// A plan whose dataset is a sac-replay collection: the runner makes it with `pbrl collect`
+/// (flags from the plan), then labels, trains and evaluates on it like any other store.
+#[test]
+fn experiment_collects_a_sac_replay_dataset() {
+    let dir = tempfile::tempdir().unwrap();
+    let plan = r#"
+labels = [20]
+algorithms = ["iql"]
+seeds = [0]
+steps = 40
+eval_every = 40
+eval_episodes = 1
+reward_epochs = 2
+parallel = 1
+reward_args = ["--hidden", "16,16"]
+train_args = ["--hidden", "16,16"]
+
+[[dataset]]
+name = "cartpole-replay"
+env = "dmc:cartpole-balance"
+collect = { recipe = "sac-replay", steps = 2000, seed = 0, args = ["--warmup", "500", "--hidden", "16,16", "--batch", "32", "--eval-every", "1000", "--eval-episodes", "1"] }
+"#;
+    let p = dir.path().join("p.toml");
+    std::fs::write(&p, plan).unwrap();
+    let out = dir.path().join("out");
+    ok("pbrl", &[&"experiment", &p, &"-o", &out, &"-q"]);
+    let store = out.join("datasets/cartpole-replay");
+    let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(store.join("manifest.json")).unwrap()).unwrap();
+    assert_eq!((m["transitions"].as_u64(), m["sac"]["steps"].as_u64(), m["env"].as_str()), (Some(2000), Some(2000), Some("dmc:cartpole-balance")));
+    assert_eq!(m["sac"]["config"]["hidden"], serde_json::json!([16, 16]), "the plan's collect args reach the collector");
+    let csv = std::fs::read_to_string(out.join("results.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 2, "{csv}");
 }

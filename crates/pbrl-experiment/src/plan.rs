@@ -95,18 +95,27 @@ impl AlgorithmSpec {
     }
 }
 
-/// `collect = { recipe = "medium-expert", episodes = 600, seed = 0 }`.
+/// `collect = { recipe = "medium-expert", episodes = 600, seed = 0 }`, or the replay buffer
+/// of online SAC: `collect = { recipe = "sac-replay", steps = 300000, seed = 0 }`.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Collect {
-    /// A `pbrl-data collect --recipe`.
+    /// A `pbrl-data collect --recipe`, or `sac-replay` (`pbrl collect`).
     pub recipe: String,
-    /// Episodes (the recipe's own size when absent).
+    /// Episodes (the recipe's own size when absent; not for sac-replay).
     pub episodes: Option<usize>,
+    /// Environment steps of a sac-replay collection (required there, only there).
+    pub steps: Option<u64>,
     /// Collection seed.
     #[serde(default)]
     pub seed: u64,
+    /// Extra flags for the collecting command (e.g. `["--hidden", "64,64"]`).
+    #[serde(default)]
+    pub args: Vec<String>,
 }
+
+/// The recipe that `pbrl collect` (online SAC), not `pbrl-data collect`, makes.
+pub const SAC_REPLAY: &str = "sac-replay";
 
 /// One `[[dataset]]`.
 #[derive(Debug, Clone, Deserialize)]
@@ -274,6 +283,14 @@ impl Plan {
                 (Some(_), Some(_)) => return Err(format!("dataset '{}': give either store or collect, not both", d.name)),
                 (None, None) => return Err(format!("dataset '{}': give a store or a collect recipe", d.name)),
                 _ => {}
+            }
+            if let Some(c) = &d.collect {
+                match (c.recipe == SAC_REPLAY, c.steps, c.episodes) {
+                    (true, _, Some(_)) => return Err(format!("dataset '{}': collect recipe '{SAC_REPLAY}' takes steps, not episodes", d.name)),
+                    (true, None, _) | (true, Some(0), _) => return Err(format!("dataset '{}': collect recipe '{SAC_REPLAY}' needs steps (at least 1)", d.name)),
+                    (false, Some(_), _) => return Err(format!("dataset '{}': steps is for collect recipe '{SAC_REPLAY}' only", d.name)),
+                    _ => {}
+                }
             }
             if !d.env.contains(':') {
                 return Err(format!("dataset '{}': env '{}' is not FAMILY:TASK (e.g. metaworld:drawer-open-v3)", d.name, d.env));

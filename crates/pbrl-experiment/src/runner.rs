@@ -133,11 +133,25 @@ pub fn execute(plan: &Plan, layout: &Layout, tools: &Tools, log: &(dyn Fn(&str) 
         } else if let Some(c) = &d.collect {
             log(&format!("collect dataset {} ({} on {})", d.name, c.recipe, d.env));
             let t = Instant::now();
-            let mut cmd = Command::new(&tools.pbrl_data);
-            cmd.args(["collect", "--env", &d.env, "--recipe", &c.recipe, "--seed", &c.seed.to_string(), "--workers", &plan.parallel.max(plan.threads()).to_string(), "-q", "-o"]).arg(&store);
-            if let Some(n) = c.episodes {
-                cmd.args(["--episodes", &n.to_string()]);
+            let mut cmd;
+            if c.recipe == crate::plan::SAC_REPLAY {
+                // online SAC: one process, all the threads the plan's jobs would use; resumes
+                // from its own checkpoint when a runner was killed during it
+                cmd = Command::new(&tools.pbrl);
+                let threads = (plan.parallel * plan.threads()).max(1);
+                cmd.args(["collect", "--env", &d.env, "--recipe", &c.recipe, "--steps", &c.steps.unwrap_or(0).to_string(), "--seed", &c.seed.to_string(), "--threads", &threads.to_string(), "-q", "-o"]).arg(&store);
+                let name = store.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+                if store.with_file_name(format!("{name}.sac-checkpoint")).join("state.json").is_file() {
+                    cmd.arg("--resume");
+                }
+            } else {
+                cmd = Command::new(&tools.pbrl_data);
+                cmd.args(["collect", "--env", &d.env, "--recipe", &c.recipe, "--seed", &c.seed.to_string(), "--workers", &plan.parallel.max(plan.threads()).to_string(), "-q", "-o"]).arg(&store);
+                if let Some(n) = c.episodes {
+                    cmd.args(["--episodes", &n.to_string()]);
+                }
             }
+            cmd.args(&c.args);
             run_child(&format!("collect {}", d.name), &mut cmd)?;
             ran.fetch_add(1, Ordering::Relaxed);
             log(&format!("done    dataset {} in {:.0} s", d.name, t.elapsed().as_secs_f64()));

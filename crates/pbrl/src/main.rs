@@ -144,6 +144,8 @@ const PLAN_HELP: &str = r#"A plan (every key but the [[dataset]] tables, labels,
   name = "drawer-open"
   env = "metaworld:drawer-open-v3"  # where runs are evaluated
   collect = { recipe = "medium-expert", episodes = 600, seed = 0 }   # or: store = "path/to/store"
+  # or the replay buffer of online SAC (medium-replay; `pbrl collect`, resumed if killed):
+  # collect = { recipe = "sac-replay", steps = 300000, seed = 0, args = ["--warmup", "5000"] }
 
   [[variant]]                       # an algorithm with its own flags, under its own name
   name = "pvo-p64"
