@@ -1070,3 +1070,20 @@ collect = { recipe = "sac-replay", steps = 2000, seed = 0, args = ["--warmup", "
     let csv = std::fs::read_to_string(out.join("results.csv")).unwrap();
     assert_eq!(csv.lines().count(), 2, "{csv}");
 }
+
+/// A second runner on an output a live runner holds is refused in one line (two runners
+/// would train the same jobs into the same run directories).
+#[test]
+fn experiment_refuses_a_second_runner_on_the_same_output() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("p.toml");
+    std::fs::write(&p, TINY_PLAN).unwrap();
+    let out = dir.path().join("out");
+    std::fs::create_dir_all(&out).unwrap();
+    std::fs::write(out.join(".lock"), "1").unwrap(); // held by a running process (init)
+    let o = run("pbrl", &[&"experiment", &p, &"-o", &out, &"-q"]);
+    let msg = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{msg}");
+    assert!(msg.contains("in use by another experiment runner (PID 1)") && msg.trim().lines().count() == 1, "{msg}");
+    assert!(!out.join("datasets").exists(), "nothing done");
+}

@@ -116,6 +116,8 @@ pub fn execute(plan: &Plan, layout: &Layout, tools: &Tools, log: &(dyn Fn(&str) 
             return Err(Error::Plan(format!("dataset '{}': store {} does not exist", d.name, store.display())));
         }
     }
+    // One runner per output: two would run the same jobs into the same run directories.
+    let _lock = pbrl_store::DirLock::acquire(&layout.root, "another experiment runner").map_err(|e| Error::Run(e.to_string()))?;
     for sub in ["datasets", "prefs", "reward", "runs"] {
         let p = layout.root.join(sub);
         std::fs::create_dir_all(&p).map_err(|e| Error::Io(p, e))?;

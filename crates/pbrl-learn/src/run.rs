@@ -586,6 +586,9 @@ pub fn train<A: Agent>(
     let config = serde_json::json!({ "algorithm": agent.algorithm(), "agent": agent.config(), "run": opts, "store": store_path, "store_manifest_sha256": pbrl_pairs::prefs::manifest_sha256(m) });
     let cpath = out_dir.join("config.json");
     let mpath = out_dir.join("metrics.jsonl");
+    // One process per run directory (a second `--resume` would interleave its metrics and
+    // checkpoints with the first's).
+    let _lock = if opts.resume && !out_dir.is_dir() { None } else { Some(pbrl_store::DirLock::acquire(out_dir, "another training process")?) };
     let resumed = if opts.resume {
         let old: serde_json::Value = std::fs::read_to_string(&cpath)
             .ok()

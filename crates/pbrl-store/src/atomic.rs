@@ -118,6 +118,21 @@ fn remove_any(p: &Path) {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn a_directory_lock_refuses_a_live_holder_and_takes_over_a_dead_one() {
+        let dir = tempfile::tempdir().unwrap();
+        let lock = dir.path().join(".lock");
+        std::fs::write(&lock, "1").unwrap(); // init: always running
+        let e = DirLock::acquire(dir.path(), "another runner").unwrap_err().to_string();
+        assert!(e.contains("in use by another runner (PID 1)"), "{e}");
+        let max: u32 = std::fs::read_to_string("/proc/sys/kernel/pid_max").unwrap().trim().parse().unwrap();
+        std::fs::write(&lock, (max + 1).to_string()).unwrap(); // no such process
+        let held = DirLock::acquire(dir.path(), "another runner").unwrap();
+        assert_eq!(std::fs::read_to_string(&lock).unwrap(), std::process::id().to_string());
+        drop(held);
+        assert!(!lock.exists(), "released on drop");
+    }
+
     use super::*;
 
     #[test]
@@ -141,5 +156,50 @@ mod tests {
         assert!(live.exists(), "a running process's output is kept");
         assert!(other.exists(), "another output's temporaries are not this one's to sweep");
         drop(out);
+    }
+}
+
+/// An exclusive claim on a directory by this process (`DIR/.lock` holding its PID), so that
+/// two processes never write one run or grid directory at once; released on drop. A lock
+/// whose process no longer runs (killed by SIGKILL) is taken over.
+#[derive(Debug)]
+pub struct DirLock {
+    path: PathBuf,
+}
+
+impl DirLock {
+    /// Claims `dir` (created if missing) for `what` (e.g. "an experiment runner").
+    pub fn acquire(dir: &Path, what: &str) -> Result<DirLock> {
+        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+        let path = dir.join(".lock");
+        for _ in 0..2 {
+            match std::fs::OpenOptions::new().write(true).create_new(true).open(&path) {
+                Ok(mut f) => {
+                    use std::io::Write;
+                    write!(f, "{}", std::process::id()).map_err(|e| Error::io(&path, e))?;
+                    return Ok(DirLock { path });
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                    let holder = std::fs::read_to_string(&path).ok().and_then(|s| s.trim().parse::<u32>().ok());
+                    match holder {
+                        Some(pid) if pid != std::process::id() && Path::new(&format!("/proc/{pid}")).exists() => {
+                            return Err(Error::format(dir, format!("in use by {what} (PID {pid}); wait for it to end or stop it")));
+                        }
+                        // a dead holder, an unreadable lock, or ourselves: take it over
+                        _ => {
+                            let _ = std::fs::remove_file(&path);
+                        }
+                    }
+                }
+                Err(e) => return Err(Error::io(&path, e)),
+            }
+        }
+        Err(Error::format(dir, "could not take the directory's lock"))
+    }
+}
+
+impl Drop for DirLock {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.path);
     }
 }

@@ -35,7 +35,7 @@ pub mod mcap_store;
 pub mod parquet_store;
 mod stats;
 
-pub use atomic::{remove_pending_outputs, TempOutput};
+pub use atomic::{remove_pending_outputs, DirLock, TempOutput};
 pub use episode::{Episode, EpisodeMeta};
 pub use error::{one_line, Error, Result};
 pub use manifest::{Manifest, SourceInfo, WriterInfo, FORMAT_NAME, FORMAT_VERSION};
