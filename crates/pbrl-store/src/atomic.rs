@@ -101,11 +101,21 @@ fn sweep_stale(parent: &Path, name: &str) {
         let Some(rest) = file.strip_prefix(&prefix) else { continue };
         let pid = rest.strip_suffix(".old").unwrap_or(rest);
         if let Ok(pid) = pid.parse::<u32>() {
-            if pid != std::process::id() && !Path::new(&format!("/proc/{pid}")).exists() {
+            if pid != std::process::id() && !process_runs(pid) {
                 remove_any(&e.path());
             }
         }
     }
+}
+
+/// Whether process `pid` runs: it has a `/proc` entry and is neither a zombie nor dead (a
+/// process killed by SIGKILL stays a zombie until its parent reaps it, forever where the
+/// container's PID 1 does not).
+fn process_runs(pid: u32) -> bool {
+    let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else { return false };
+    // "pid (comm) S ...": the state follows the last ')' (comm may hold spaces and parens)
+    let state = stat.rsplit_once(')').and_then(|(_, rest)| rest.trim_start().chars().next());
+    !matches!(state, Some('Z') | Some('X') | None)
 }
 
 fn remove_any(p: &Path) {
@@ -131,6 +141,19 @@ mod tests {
         assert_eq!(std::fs::read_to_string(&lock).unwrap(), std::process::id().to_string());
         drop(held);
         assert!(!lock.exists(), "released on drop");
+        // a zombie (killed, not yet reaped) holds nothing
+        let mut child = std::process::Command::new("sleep").arg("30").spawn().unwrap();
+        std::fs::write(&lock, child.id().to_string()).unwrap();
+        assert!(DirLock::acquire(dir.path(), "another runner").is_err(), "a live holder");
+        child.kill().unwrap();
+        let t0 = std::time::Instant::now();
+        while process_runs(child.id()) {
+            assert!(t0.elapsed().as_secs() < 10, "the killed child never became a zombie");
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        }
+        assert!(Path::new(&format!("/proc/{}", child.id())).exists(), "still a zombie: not reaped yet");
+        assert!(DirLock::acquire(dir.path(), "another runner").is_ok());
+        let _ = child.wait();
     }
 
     use super::*;
@@ -182,7 +205,7 @@ impl DirLock {
                 Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
                     let holder = std::fs::read_to_string(&path).ok().and_then(|s| s.trim().parse::<u32>().ok());
                     match holder {
-                        Some(pid) if pid != std::process::id() && Path::new(&format!("/proc/{pid}")).exists() => {
+                        Some(pid) if pid != std::process::id() && process_runs(pid) => {
                             return Err(Error::format(dir, format!("in use by {what} (PID {pid}); wait for it to end or stop it")));
                         }
                         // a dead holder, an unreadable lock, or ourselves: take it over
