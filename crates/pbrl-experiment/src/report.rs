@@ -81,8 +81,8 @@ enum Score {
     FinalReturn,
 }
 
-fn table(plan: &Plan, runs: &[RunResult], what: Score) -> String {
-    let stats = cell_stats(plan, runs, what);
+/// A table's header and rule: one column per (label count, algorithm).
+fn table_head(plan: &Plan) -> String {
     let mut s = String::from("| Dataset |");
     let mut rule = String::from("|---|");
     for l in &plan.labels {
@@ -91,9 +91,12 @@ fn table(plan: &Plan, runs: &[RunResult], what: Score) -> String {
             rule.push_str("---|");
         }
     }
-    s.push('\n');
-    s.push_str(&rule);
-    s.push('\n');
+    format!("{s}\n{rule}\n")
+}
+
+fn table(plan: &Plan, runs: &[RunResult], what: Score) -> String {
+    let stats = cell_stats(plan, runs, what);
+    let mut s = table_head(plan);
     for d in &plan.datasets {
         let unit = if scores_success(&d.env) || matches!(what, Score::FinalReturn) { "" } else { " (return)" };
         let _ = write!(s, "| {}{unit} |", d.name);
@@ -115,15 +118,7 @@ pub const COLLAPSE_POINTS: f64 = 20.0;
 /// come from the same curve).
 fn drop_table(plan: &Plan, runs: &[RunResult]) -> String {
     let (fin, best) = (cell_stats(plan, runs, Score::Final), cell_stats(plan, runs, Score::Best));
-    let mut s = String::from("| Dataset |");
-    let mut rule = String::from("|---|");
-    for l in &plan.labels {
-        for a in &plan.algorithms {
-            let _ = write!(s, " {} ({l}) |", a.display());
-            rule.push_str("---|");
-        }
-    }
-    let _ = write!(s, "\n{rule}\n");
+    let mut s = table_head(plan);
     for d in &plan.datasets {
         let success = scores_success(&d.env);
         let _ = write!(s, "| {}{} |", d.name, if success { "" } else { " (return)" });

@@ -53,6 +53,26 @@ pub struct LayerGrads {
     pub bias: Tensor,
 }
 
+impl LayerGrads {
+    /// The gradient views of `opt`'s flat buffer for every `(weight, bias)` of a network, in
+    /// layer order: where a hand-written backward pass writes.
+    pub fn bind(opt: &crate::adam::Adam, vars: Vec<(&Tensor, &Tensor)>) -> Vec<LayerGrads> {
+        vars.into_iter().map(|(w, b)| LayerGrads { weight: opt.grad_view(w), bias: opt.grad_view(b) }).collect()
+    }
+}
+
+/// A twin critic `dims` and its target, a frozen copy (created in this order, so that a
+/// seeded run draws the same initial weights as before).
+pub fn twin_with_target(device: tch::Device, dims: &[i64]) -> tch::Result<(nn::VarStore, TwinMlp, nn::VarStore, TwinMlp)> {
+    let vs = nn::VarStore::new(device);
+    let twin = TwinMlp::new(&vs.root(), dims);
+    let mut target_vs = nn::VarStore::new(device);
+    let target = TwinMlp::new(&target_vs.root(), dims);
+    target_vs.copy(&vs)?;
+    target_vs.freeze();
+    Ok((vs, twin, target_vs, target))
+}
+
 /// A ReLU MLP `dims[0] → … → dims[last]`, layers `nn::linear` named `l{i}.weight|bias`
 /// under its path (uniform ±1/√in initialisation), no activation after the last layer.
 pub struct Mlp {

@@ -74,9 +74,6 @@ pub struct SacMetrics {
     pub q_mean: f64,
 }
 
-fn bind(opt: &Adam, vars: Vec<(&Tensor, &Tensor)>) -> Vec<LayerGrads> {
-    vars.into_iter().map(|(w, b)| LayerGrads { weight: opt.grad_view(w), bias: opt.grad_view(b) }).collect()
-}
 
 /// A sample of the actor at a batch of states and what its gradient needs.
 pub struct ActorSample {
@@ -155,12 +152,7 @@ impl Sac {
     pub fn new(obs_dim: usize, action_dim: usize, cfg: SacConfig, device: Device) -> tch::Result<Self> {
         let (od, ad) = (obs_dim as i64, action_dim as i64);
         let q_dims = [&[od + ad][..], &cfg.hidden, &[1]].concat();
-        let q_vs = nn::VarStore::new(device);
-        let q = TwinMlp::new(&q_vs.root(), &q_dims);
-        let mut q_target_vs = nn::VarStore::new(device);
-        let q_target = TwinMlp::new(&q_target_vs.root(), &q_dims);
-        q_target_vs.copy(&q_vs)?;
-        q_target_vs.freeze();
+        let (q_vs, q, q_target_vs, q_target) = crate::nets::twin_with_target(device, &q_dims)?;
         let pi_vs = nn::VarStore::new(device);
         let pi = Mlp::new(&(pi_vs.root() / "actor"), &[&[od][..], &cfg.hidden, &[2 * ad]].concat());
         let alpha_vs = nn::VarStore::new(device);
@@ -170,7 +162,7 @@ impl Sac {
         let alpha_opt = Adam::with_eps(&alpha_vs, cfg.lr, 1e-8);
         let q_target_flat = FlatVars::new(&q_target_vs, false);
         assert_eq!(q_target_flat.layout(), q_opt.params().layout(), "target and online Q have the same variables");
-        let (q_grads, pi_grads, alpha_grad) = (bind(&q_opt, q.variables()), bind(&pi_opt, pi.variables()), alpha_opt.grad_view(&log_alpha));
+        let (q_grads, pi_grads, alpha_grad) = (LayerGrads::bind(&q_opt, q.variables()), LayerGrads::bind(&pi_opt, pi.variables()), alpha_opt.grad_view(&log_alpha));
         Ok(Sac { cfg, q_vs, q_target_vs, pi_vs, alpha_vs, q, q_target, q_target_flat, pi, log_alpha, q_opt, pi_opt, alpha_opt, q_grads, pi_grads, alpha_grad, action_dim: ad })
     }
 

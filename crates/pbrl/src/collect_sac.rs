@@ -288,10 +288,8 @@ pub fn run(a: CollectArgs, quiet: bool) -> Result<()> {
         bar.set_position(start);
     }
     let mut obs = env.reset(reset_seed, true)?;
-    let mut ep = Episode::new(episode_id, phase(start, a.phase_steps), od, ad);
-    if metaworld {
-        ep.success = Some(Vec::new());
-    }
+    // the running episode's first row; at its end it is written from the replay buffer
+    let mut ep_start = start as usize;
     let mut next_checkpoint = if a.checkpoint_every > 0 { (start / a.checkpoint_every + 1) * a.checkpoint_every } else { u64::MAX };
     let eval = |sac: &Sac, step: u64| -> Result<EvalPoint> {
         let r = pbrl_sim::collect::evaluate(&loc, &a.env, a.eval_episodes, a.seed ^ 0xE7A1, &mut |_, o: &[f32]| {
@@ -310,27 +308,19 @@ pub fn run(a: CollectArgs, quiet: bool) -> Result<()> {
             Vec::<f32>::try_from(sac.sample(&x, &Tensor::from_slice(&eps).view([1, ad as i64])).action.view([-1]))?
         };
         let r = env.step(&action)?;
+        // a budget ending mid-episode is a time-limit cut, recorded as a truncation
         let truncated = r.truncated || (step + 1 == a.steps && !r.terminated);
         replay.push(&obs, &action, r.reward, &r.obs, r.terminated, truncated, r.success);
-        ep.push_step(&obs, &action, r.reward, &r.obs, r.terminated, r.truncated, metaworld.then_some(r.success));
         obs = r.obs;
-        if r.terminated || r.truncated || step + 1 == a.steps {
-            if !(r.terminated || r.truncated) {
-                // the budget ended mid-episode: a time-limit cut, as a truncation
-                if let Some(t) = ep.truncated.last_mut() {
-                    *t = true;
-                }
-            }
-            writer.write_episode(&ep).with_context(|| format!("failed to write '{}'", a.output.display()))?;
-            finished.push((ep.source.clone(), (step + 1) as usize - ep.len(), ep.len()));
+        if r.terminated || truncated {
+            let (source, len) = (phase(ep_start as u64, a.phase_steps), step as usize + 1 - ep_start);
+            writer.write_episode(&replay.episode(episode_id, &source, ep_start, len, metaworld)).with_context(|| format!("failed to write '{}'", a.output.display()))?;
+            finished.push((source, ep_start, len));
+            ep_start = step as usize + 1;
             episode_id += 1;
             episode_ended = true;
             reset_seed = rng.next_u64() >> 1;
             obs = env.reset(reset_seed, true)?;
-            ep = Episode::new(episode_id, phase(step + 1, a.phase_steps), od, ad);
-            if metaworld {
-                ep.success = Some(Vec::new());
-            }
         }
         if step + 1 >= a.warmup {
             let batch = replay.sample(&mut rng, a.batch);

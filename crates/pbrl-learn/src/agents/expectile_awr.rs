@@ -110,9 +110,6 @@ struct Grads {
     log_std: Tensor,
 }
 
-fn bind(opt: &Adam, vars: Vec<(&Tensor, &Tensor)>) -> Vec<LayerGrads> {
-    vars.into_iter().map(|(w, b)| LayerGrads { weight: opt.grad_view(w), bias: opt.grad_view(b) }).collect()
-}
 
 /// Twin Q with its target, V and π, and their Adam optimisers.
 pub struct ExpectileAwr {
@@ -151,12 +148,7 @@ impl ExpectileAwr {
     pub fn new(obs_dim: usize, action_dim: usize, hidden: &[i64], lr: f64, adam_eps: f64, device: Device) -> tch::Result<Self> {
         let (od, ad) = (obs_dim as i64, action_dim as i64);
         let dims = |input: i64| [&[input][..], hidden, &[1]].concat();
-        let q_vs = nn::VarStore::new(device);
-        let q = TwinMlp::new(&q_vs.root(), &dims(od + ad));
-        let mut q_target_vs = nn::VarStore::new(device);
-        let q_target = TwinMlp::new(&q_target_vs.root(), &dims(od + ad));
-        q_target_vs.copy(&q_vs)?;
-        q_target_vs.freeze();
+        let (q_vs, q, q_target_vs, q_target) = crate::nets::twin_with_target(device, &dims(od + ad))?;
         let v_vs = nn::VarStore::new(device);
         let v = Mlp::new(&v_vs.root(), &dims(od));
         let pi_vs = nn::VarStore::new(device);
@@ -166,7 +158,7 @@ impl ExpectileAwr {
         assert_eq!(q_target_flat.layout(), q_opt.params().layout(), "target and online Q have the same variables");
         let v_opt = Adam::with_eps(&v_vs, lr, adam_eps);
         let pi_opt = Adam::with_eps(&pi_vs, lr, adam_eps);
-        let grads = Grads { q: bind(&q_opt, q.variables()), v: bind(&v_opt, v.variables()), pi: bind(&pi_opt, pi.net.variables()), log_std: pi_opt.grad_view(&pi.log_std) };
+        let grads = Grads { q: LayerGrads::bind(&q_opt, q.variables()), v: LayerGrads::bind(&v_opt, v.variables()), pi: LayerGrads::bind(&pi_opt, pi.net.variables()), log_std: pi_opt.grad_view(&pi.log_std) };
         Ok(ExpectileAwr { q_vs, q_target_vs, q_target_flat, v_vs, pi_vs, q, q_target, v, pi, q_opt, v_opt, pi_opt, pi_lr_cosine: None, grads })
     }
 

@@ -90,10 +90,6 @@ pub struct Td3BcMetrics {
     pub va_residual_mean: Option<f64>,
 }
 
-/// `{prefix}` networks' layer gradients bound to an optimiser's buffer.
-fn bind(opt: &Adam, vars: Vec<(&Tensor, &Tensor)>) -> Vec<LayerGrads> {
-    vars.into_iter().map(|(w, b)| LayerGrads { weight: opt.grad_view(w), bias: opt.grad_view(b) }).collect()
-}
 
 /// A TD3+BC or TD3+BC+VA agent.
 pub struct Td3Bc {
@@ -124,12 +120,7 @@ impl Td3Bc {
     pub fn new(obs_dim: usize, action_dim: usize, cfg: Td3BcConfig, device: Device) -> tch::Result<Self> {
         let (od, ad) = (obs_dim as i64, action_dim as i64);
         let q_dims = [&[od + ad][..], &cfg.hidden, &[1]].concat();
-        let q_vs = nn::VarStore::new(device);
-        let q = TwinMlp::new(&q_vs.root(), &q_dims);
-        let mut q_target_vs = nn::VarStore::new(device);
-        let q_target = TwinMlp::new(&q_target_vs.root(), &q_dims);
-        q_target_vs.copy(&q_vs)?;
-        q_target_vs.freeze();
+        let (q_vs, q, q_target_vs, q_target) = crate::nets::twin_with_target(device, &q_dims)?;
         let pi_vs = nn::VarStore::new(device);
         let pi = GaussianPolicy::new(&pi_vs.root(), od, ad, &cfg.hidden);
         let mut pi_target_vs = nn::VarStore::new(device);
@@ -143,7 +134,7 @@ impl Td3Bc {
         assert_eq!(q_target_flat.layout(), q_opt.params().layout(), "target and online Q have the same variables");
         assert_eq!(pi_target_flat.layout(), pi_opt.params().layout(), "target and online actor have the same variables");
         // log_std's gradient view is never written: it stays 0, and so does log_std.
-        let (q_grads, pi_grads) = (bind(&q_opt, q.variables()), bind(&pi_opt, pi.net.variables()));
+        let (q_grads, pi_grads) = (LayerGrads::bind(&q_opt, q.variables()), LayerGrads::bind(&pi_opt, pi.net.variables()));
         Ok(Td3Bc { cfg, q_vs, q_target_vs, pi_vs, pi_target_vs, q, q_target, q_target_flat, pi, pi_target, pi_target_flat, q_opt, pi_opt, q_grads, pi_grads })
     }
 
