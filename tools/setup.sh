@@ -6,6 +6,7 @@
 #     BENCH=1 the full PyTorch of the benchmark baseline into tools/.venv-torch);
 #   * libtorch from the PyPI torch wheel in tools/.venv-libtorch (for pbrl-learn / pbrl;
 #     CUDA=1 adds the CUDA libraries its GPU backend needs, for `--device cuda`);
+#   * Ray in tools/.venv-ray (pbrl experiment --ray and its test);
 #   * the release build of the workspace.
 # Re-running it does only what is missing.
 set -euo pipefail
@@ -38,6 +39,8 @@ install_reqs "$venv" tools/requirements.txt
 # libtorch (≈1.25 GB): the shared libraries of the PyPI torch wheel, found by the build
 # through LIBTORCH in .cargo/config.toml; binaries get an rpath to it (crates/*/build.rs).
 install_reqs tools/.venv-libtorch tools/requirements-libtorch.txt --no-deps
+# Ray (≈ 80 MB) for `pbrl experiment --ray` and its test (a local head on 127.0.0.1)
+install_reqs tools/.venv-ray tools/requirements-ray.txt --no-deps
 if [ "${CUDA:-0}" = 1 ]; then
   # libtorch_cuda.so's libraries (≈ 3 GB); the binaries load that backend on `--device cuda`
   install_reqs tools/.venv-libtorch tools/requirements-libtorch-cuda.txt --no-deps

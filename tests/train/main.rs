@@ -292,10 +292,10 @@ fn killed_run_resumes_to_the_same_metrics_and_policy() {
     let e = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(1), "{e}");
     assert!(e.contains("corrupt checkpoint"), "{e}");
-    // --resume with other hyperparameters is refused.
+    // --resume with other hyperparameters is refused (PVO's default beta is 3).
     let mut other = resume.clone();
     other.push("--beta".into());
-    other.push("3".into());
+    other.push("5".into());
     let o = run("pbrl", &other.iter().map(|x| x as &dyn AsRef<std::ffi::OsStr>).collect::<Vec<_>>());
     assert!(String::from_utf8_lossy(&o.stderr).contains("different configuration"));
 }
@@ -497,9 +497,9 @@ fn experiment_runs_a_tiny_plan_resumes_after_a_kill_and_reports_mean_and_std() {
     let plan = dir.path().join("tiny.toml");
     std::fs::write(&plan, TINY_PLAN).unwrap();
 
-    // Uninterrupted.
-    let clean = dir.path().join("clean");
-    ok("pbrl", &[&"experiment", &plan, &"-o", &clean, &"-q"]);
+    // Uninterrupted, archiving its runs.
+    let (clean, archive) = (dir.path().join("clean"), dir.path().join("archive"));
+    ok("pbrl", &[&"experiment", &plan, &"-o", &clean, &"--archive", &archive, &"-q"]);
 
     // Interrupted: SIGKILL to the whole process group once the first run has finished.
     let out = dir.path().join("out");
@@ -583,6 +583,35 @@ fn experiment_runs_a_tiny_plan_resumes_after_a_kill_and_reports_mean_and_std() {
     let evals: Vec<serde_json::Value> = std::fs::read_to_string(runs.join("drawer-open-L40-pvo-s1/metrics.jsonl")).unwrap().lines().map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()).filter(|v| v.get("eval_return").is_some()).collect();
     assert_eq!(evals.iter().map(|v| v["step"].as_u64().unwrap()).collect::<Vec<_>>(), vec![100, 200]);
     assert_eq!(r["final_return"], evals[1]["eval_return"]);
+
+    // A fresh output with the archive (another machine): every run restored, nothing rebuilt.
+    assert_eq!(stable_csv(&archive), stable_csv(&clean), "the archive's report");
+    assert_eq!(std::fs::read_to_string(archive.join("curves.csv")).unwrap().lines().count(), 1 + 4 * 2, "header + 4 runs x 2 evaluations");
+    let fresh = dir.path().join("fresh");
+    let o = ok("pbrl", &[&"experiment", &plan, &"-o", &fresh, &"--archive", &archive]);
+    let log = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(log.lines().filter(|l| l.starts_with("restore")).count(), 4, "{log}");
+    assert!(!log.lines().any(|l| l.starts_with("collect") || l.starts_with("done") || l.starts_with("run ")), "{log}");
+    assert!(!fresh.join("datasets/drawer-open").exists() && !fresh.join("reward").read_dir().unwrap().any(|_| true), "{log}");
+    assert_eq!(stable_csv(&fresh), stable_csv(&clean));
+    // One run missing from the archive: only its dataset, reward model and run are made, the
+    // run comes out as it did the first time (runs are deterministic), and is archived again.
+    let lost = archive.join("runs/drawer-open-L40-pvo-s1");
+    let before = std::fs::read_to_string(lost.join("result.json")).unwrap();
+    std::fs::remove_dir_all(&lost).unwrap();
+    let partial = dir.path().join("partial");
+    let o = ok("pbrl", &[&"experiment", &plan, &"-o", &partial, &"--archive", &archive]);
+    let log = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(log.lines().filter(|l| l.starts_with("restore")).count(), 3, "{log}");
+    assert!(log.contains("collect dataset drawer-open"), "{log}");
+    assert_eq!(log.lines().filter(|l| l.starts_with("done") && l.contains("reward")).count(), 1, "{log}");
+    assert_eq!(log.lines().filter(|l| l.starts_with("done") && l.contains("train")).count(), 1, "{log}");
+    assert!(log.contains("skip    reward drawer-open L40 s0 (every run on it is finished)"), "{log}");
+    assert_eq!(stable_csv(&partial), stable_csv(&clean));
+    let after: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(lost.join("result.json")).unwrap()).unwrap();
+    let before: serde_json::Value = serde_json::from_str(&before).unwrap();
+    assert_eq!(after["curve"], before["curve"]);
+    assert!(lost.join("metrics.jsonl").is_file() && lost.join("config.json").is_file());
 }
 
 #[test]
@@ -1086,4 +1115,134 @@ fn experiment_refuses_a_second_runner_on_the_same_output() {
     assert_eq!(o.status.code(), Some(1), "{msg}");
     assert!(msg.contains("in use by another experiment runner (PID 1)") && msg.trim().lines().count() == 1, "{msg}");
     assert!(!out.join("datasets").exists(), "nothing done");
+}
+
+/// `/proc/PID/cmdline` as arguments, and the parent PID, of every process.
+fn processes() -> Vec<(i32, i32, Vec<String>)> {
+    let mut v = Vec::new();
+    for e in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<i32>() else { continue };
+        let (Ok(cmd), Ok(stat)) = (std::fs::read(e.path().join("cmdline")), std::fs::read_to_string(e.path().join("stat"))) else { continue };
+        let Some(ppid) = stat.rsplit_once(')').and_then(|(_, rest)| rest.split_whitespace().nth(1)).and_then(|p| p.parse().ok()) else { continue };
+        v.push((pid, ppid, cmd.split(|b| *b == 0).filter(|a| !a.is_empty()).map(|a| String::from_utf8_lossy(a).into_owned()).collect()));
+    }
+    v
+}
+
+fn alive(pid: i32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| s.rsplit_once(')').is_some_and(|(_, r)| r.split_whitespace().next() != Some("Z")))
+}
+
+/// A Ray head on 127.0.0.1 for one test: token authentication with a fresh token, its own
+/// temporary directory, stopped (its whole process group) on drop.
+struct RayHead {
+    child: std::process::Child,
+    port: u16,
+    token: PathBuf,
+}
+
+impl RayHead {
+    fn start(dir: &Path) -> RayHead {
+        use std::os::unix::process::CommandExt;
+        let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+        let token = dir.join("ray-token");
+        std::fs::write(&token, format!("{:064x}", std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos() * 2654435761)).unwrap();
+        let temp = dir.join("ray");
+        let child = Command::new(root().join("tools/.venv-ray/bin/ray"))
+            .args(["start", "--head", "--block", "--node-ip-address", "127.0.0.1", "--port", &port.to_string(), "--num-cpus", "2", "--include-dashboard", "false", "--object-store-memory", "100000000", "--disable-usage-stats", "--temp-dir"])
+            .arg(&temp)
+            .env("RAY_AUTH_TOKEN_PATH", &token)
+            .env("RAY_USAGE_STATS_ENABLED", "0")
+            .stdout(std::fs::File::create(dir.join("ray-head.log")).unwrap())
+            .stderr(std::process::Stdio::null())
+            .process_group(0)
+            .spawn()
+            .expect("tools/.venv-ray/bin/ray (run tools/setup.sh)");
+        let head = RayHead { child, port, token };
+        let t0 = std::time::Instant::now();
+        while !std::fs::read_to_string(dir.join("ray-head.log")).unwrap_or_default().contains("block forever") {
+            assert!(t0.elapsed().as_secs() < 120, "the Ray head did not start: {}", std::fs::read_to_string(dir.join("ray-head.log")).unwrap_or_default());
+            std::thread::sleep(std::time::Duration::from_millis(200));
+        }
+        head
+    }
+}
+
+impl Drop for RayHead {
+    fn drop(&mut self) {
+        let pg = self.child.id() as i32;
+        unsafe { libc_kill(-pg, 15) };
+        for _ in 0..50 {
+            if !alive(pg) {
+                break;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(100));
+        }
+        unsafe { libc_kill(-pg, 9) };
+        let _ = self.child.wait();
+    }
+}
+
+/// Issue 14: `pbrl experiment --ray` on a local Ray head runs the tiny plan to the local
+/// runner's results; a Ray worker killed in the middle of a training run takes that
+/// training with it, Ray retries the task, the run resumes, and the grid still completes.
+#[test]
+fn experiment_on_a_local_ray_cluster_matches_the_local_runner_and_survives_a_killed_worker() {
+    let dir = tempfile::tempdir().unwrap();
+    let plan = dir.path().join("tiny.toml");
+    std::fs::write(&plan, TINY_PLAN).unwrap();
+    let local = dir.path().join("local");
+    ok("pbrl", &[&"experiment", &plan, &"-o", &local, &"-q"]);
+
+    let head = RayHead::start(dir.path());
+    let out = dir.path().join("ray-out");
+    let mut driver = Command::new(env!("CARGO_BIN_EXE_pbrl"))
+        .current_dir(root())
+        .arg("experiment").arg(&plan).arg("-o").arg(&out).args(["--ray", &format!("127.0.0.1:{}", head.port)])
+        .env("RAY_AUTH_TOKEN_PATH", &head.token)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The first training seen: its `pbrl experiment --job` parent runs in a Ray worker.
+    let out_s = out.to_string_lossy().into_owned();
+    let t0 = std::time::Instant::now();
+    let (train, job, worker) = loop {
+        assert!(t0.elapsed().as_secs() < 300, "no training started on the cluster");
+        if let Some(s) = driver.try_wait().unwrap() {
+            let o = driver.wait_with_output().unwrap();
+            panic!("the driver ended ({s}) before a worker could be killed: {}", String::from_utf8_lossy(&o.stderr));
+        }
+        let ps = processes();
+        let found = ps.iter().find(|(_, _, c)| c.len() > 2 && c[0].ends_with("pbrl") && c[1] == "train" && c[2] != "reward" && c.iter().any(|a| a.starts_with(&out_s))).and_then(|(pid, ppid, _)| {
+            let (_, jpp, jc) = ps.iter().find(|(p, _, _)| p == ppid)?;
+            jc.iter().any(|a| a == "--job").then_some((*pid, *ppid, *jpp))
+        });
+        if let Some(f) = found {
+            break f;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    };
+    assert!(processes().iter().any(|(p, _, c)| *p == worker && c.iter().any(|a| a.contains("ray") || a.contains("python"))), "the job's parent is a Ray worker");
+    unsafe { libc_kill(worker, 9) };
+    // The job and its training die with the worker (PR_SET_PDEATHSIG down the chain).
+    let t1 = std::time::Instant::now();
+    while alive(job) || alive(train) {
+        assert!(t1.elapsed().as_secs() < 10, "the killed worker's job ({job}) or training ({train}) is still running");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let o = driver.wait_with_output().unwrap();
+    let log = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{log}");
+    assert_eq!(log.lines().filter(|l| l.starts_with("done    run:")).count(), 4, "{log}");
+    assert!(String::from_utf8_lossy(&o.stdout).contains("4 of 4 runs finished"), "{}", String::from_utf8_lossy(&o.stdout));
+    assert_eq!(stable_csv(&out), stable_csv(&local), "the cluster's grid gives the local runner's results");
+    // Nothing is left to do: the job list is empty, a second --ray call submits nothing.
+    let listed = ok("pbrl", &[&"experiment", &plan, &"-o", &out, &"--list-jobs", &"--json"]);
+    assert_eq!(serde_json::from_slice::<serde_json::Value>(&listed.stdout).unwrap(), serde_json::json!([]));
+    // An unknown job is a one-line error.
+    let o = run("pbrl", &[&"experiment", &plan, &"-o", &out, &"--job", &"run:nope"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("job 'run:nope' is not in the plan"), "{}", String::from_utf8_lossy(&o.stderr));
+    drop(head);
 }

@@ -2,7 +2,9 @@
 //! seeds, taken from collection (or existing stores) through preference pairs, reward models,
 //! training and evaluation, by driving the `pbrl-data` and `pbrl` binaries (each stage
 //! atomic, so the grid resumes where it was stopped), then reported as `results.csv`,
-//! `results.md` and `plots/DATASET.png`.
+//! `curves.csv`, `results.md` and `plots/DATASET.png`. With an archive (`--archive DIR`)
+//! every finished run is also copied there, small enough to commit, and runs found there
+//! are not run again.
 //!
 //! ```toml
 //! name = "Meta-World medium-expert"
@@ -73,15 +75,25 @@ pub(crate) fn write_atomic(path: &Path, bytes: impl AsRef<[u8]>) -> Result<()> {
     std::fs::rename(&tmp, path).map_err(|e| Error::Io(path.to_path_buf(), e))
 }
 
-/// Writes the three outputs from the finished runs under `layout`.
+/// Writes the report of the finished runs under `layout`: `results.csv`, `curves.csv` (every
+/// evaluation of every run), `results.md` and `plots/`, into the output and, when there is
+/// one, into the archive as well.
 pub fn write_report(plan: &plan::Plan, layout: &plan::Layout) -> Result<Report> {
     let runs = runner::finished_runs(plan, layout)?;
-    std::fs::create_dir_all(&layout.root).map_err(|e| Error::Io(layout.root.clone(), e))?;
-    let csv = layout.root.join("results.csv");
-    let markdown = layout.root.join("results.md");
-    write_atomic(&csv, &report::csv(&runs))?;
-    write_atomic(&markdown, &report::markdown(plan, &runs))?;
-    let mut plots = plot::draw_all(plan, &runs, &layout.root.join("plots"))?;
-    plots.extend(plot::draw_iqm(plan, &runs, &layout.root.join("plots"))?);
+    if let Some(archive) = &layout.archive {
+        write_report_into(plan, &runs, archive)?;
+    }
+    write_report_into(plan, &runs, &layout.root)
+}
+
+fn write_report_into(plan: &plan::Plan, runs: &[runner::RunResult], dir: &Path) -> Result<Report> {
+    std::fs::create_dir_all(dir).map_err(|e| Error::Io(dir.to_path_buf(), e))?;
+    let csv = dir.join("results.csv");
+    let markdown = dir.join("results.md");
+    write_atomic(&csv, report::csv(runs))?;
+    write_atomic(&dir.join("curves.csv"), report::curves_csv(runs))?;
+    write_atomic(&markdown, report::markdown(plan, runs))?;
+    let mut plots = plot::draw_all(plan, runs, &dir.join("plots"))?;
+    plots.extend(plot::draw_iqm(plan, runs, &dir.join("plots"))?);
     Ok(Report { runs: runs.len(), planned: plan.run_jobs().len(), csv, markdown, plots })
 }

@@ -377,6 +377,10 @@ impl Plan {
 pub struct Layout {
     /// `OUT_DIR`.
     pub root: PathBuf,
+    /// A durable copy of the finished runs (`ARCHIVE/runs/RUN/{result,config}.json,
+    /// metrics.jsonl`) and of the report, e.g. a directory under version control: runs found
+    /// there are not run again, on this machine or another.
+    pub archive: Option<PathBuf>,
 }
 
 impl Layout {
@@ -386,7 +390,7 @@ impl Layout {
         d.store.clone().unwrap_or_else(|| self.root.join("datasets").join(&d.name))
     }
 
-    fn reward_stem(plan: &Plan, j: &RewardJob) -> String {
+    pub(crate) fn reward_stem(plan: &Plan, j: &RewardJob) -> String {
         format!("{}-L{}-s{}", plan.datasets[j.dataset].name, j.labels, j.seed)
     }
 
@@ -408,6 +412,11 @@ impl Layout {
     /// The run directory.
     pub fn run_dir(&self, plan: &Plan, j: &RunJob) -> PathBuf {
         self.root.join("runs").join(Self::run_name(plan, j))
+    }
+
+    /// The run's copy in the archive, if there is one.
+    pub fn archived_run_dir(&self, plan: &Plan, j: &RunJob) -> Option<PathBuf> {
+        self.archive.as_ref().map(|a| a.join("runs").join(Self::run_name(plan, j)))
     }
 }
 
@@ -440,7 +449,7 @@ collect = { recipe = "random" }
         assert_eq!(plan.reward_jobs().len(), 2 * 2 * 3);
         let runs = plan.run_jobs();
         assert_eq!(runs.len(), 2 * 2 * 2 * 3);
-        let layout = Layout { root: dir.path().join("out") };
+        let layout = Layout { root: dir.path().join("out"), archive: None };
         let names: Vec<String> = runs.iter().take(4).map(|j| Layout::run_name(&plan, j)).collect();
         assert_eq!(names, ["a-L500-iql-s0", "a-L500-iql-s1", "a-L500-iql-s2", "a-L500-pvo-s0"]);
         assert_eq!(layout.store(&plan, 0), dir.path().join("stores/a"));

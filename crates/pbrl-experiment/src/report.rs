@@ -18,6 +18,21 @@ pub fn csv(runs: &[RunResult]) -> String {
     s
 }
 
+/// The columns of `curves.csv`.
+pub const CURVES_HEADER: &str = "dataset,labels,algorithm,seed,step,eval_success,eval_return";
+
+/// `curves.csv`: every evaluation of every finished run, in plan and step order.
+pub fn curves_csv(runs: &[RunResult]) -> String {
+    let mut s = String::from(CURVES_HEADER);
+    s.push('\n');
+    for r in runs {
+        for p in &r.curve {
+            let _ = writeln!(s, "{},{},{},{},{},{},{}", r.dataset, r.labels, r.algorithm, r.seed, p.step, p.success, p.episode_return);
+        }
+    }
+    s
+}
+
 /// Whether a dataset's environment scores by success rate (Meta-World) or return (DMControl).
 pub fn scores_success(env: &str) -> bool {
     !env.starts_with("dmc:")

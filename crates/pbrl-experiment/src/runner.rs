@@ -3,6 +3,8 @@
 //! Every stage writes its output atomically (the binaries do), so "done" is "the output
 //! exists": a dataset store, a preference set, a reward model, a run's `result.json`. A run
 //! killed mid-way has checkpoints and no `result.json`; it is continued with `--resume`.
+//! Only the stages that an unfinished run needs are run: a grid whose runs are all in its
+//! archive ([`Layout::archive`]) collects no dataset and trains no reward model.
 use crate::plan::{Layout, Plan, RewardJob, RunJob};
 use crate::{write_atomic, Error, Result};
 use serde::{Deserialize, Serialize};
@@ -20,6 +22,9 @@ pub struct Tools {
     pub pbrl_data: PathBuf,
     /// `pbrl` (train reward, train iql|pvo).
     pub pbrl: PathBuf,
+    /// Kill the children when this process dies (a cluster task whose worker is killed must
+    /// not leave a training running that its retry would then find in the way).
+    pub die_with_runner: bool,
 }
 
 /// One evaluation point of a run.
@@ -87,8 +92,23 @@ fn last_steps_per_second(run_dir: &Path) -> Option<f64> {
     text.lines().rev().find_map(|l| serde_json::from_str::<serde_json::Value>(l).ok()?["steps_per_second"].as_f64())
 }
 
-/// Runs a child to completion; its stderr's last line is the error when it fails.
-fn run_child(what: &str, cmd: &mut Command) -> Result<String> {
+/// Runs a child to completion; its stderr's last line is the error when it fails. With
+/// [`Tools::die_with_runner`] the child is killed when this process dies (Linux).
+fn run_child(tools: &Tools, what: &str, cmd: &mut Command) -> Result<String> {
+    #[cfg(target_os = "linux")]
+    if tools.die_with_runner {
+        use std::os::unix::process::CommandExt;
+        let parent = std::process::id() as libc::pid_t;
+        // SAFETY: prctl and getppid are async-signal-safe; nothing else runs between fork and exec.
+        unsafe {
+            cmd.pre_exec(move || {
+                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL) != 0 || libc::getppid() != parent {
+                    return Err(std::io::Error::other("the runner died before its child started"));
+                }
+                Ok(())
+            });
+        }
+    }
     let o = cmd.output().map_err(|e| Error::Run(format!("{what}: cannot start {:?}: {e}", cmd.get_program())))?;
     if !o.status.success() {
         let err = String::from_utf8_lossy(&o.stderr);
@@ -96,6 +116,68 @@ fn run_child(what: &str, cmd: &mut Command) -> Result<String> {
         return Err(Error::Run(format!("{what}: {last}")));
     }
     Ok(String::from_utf8_lossy(&o.stdout).into_owned())
+}
+
+/// The files of a finished run that an archive keeps: its result, its logged metrics and
+/// its configuration (no checkpoints and no policy: tens of kilobytes per run).
+pub const ARCHIVED_FILES: [&str; 3] = ["result.json", "metrics.jsonl", "config.json"];
+
+/// Copies those of [`ARCHIVED_FILES`] that `from` has into `to` (created), each atomically,
+/// `result.json` last, so that a copy interrupted half-way is not a finished run.
+fn copy_run(from: &Path, to: &Path) -> Result<()> {
+    std::fs::create_dir_all(to).map_err(|e| Error::Io(to.to_path_buf(), e))?;
+    for name in ARCHIVED_FILES.iter().rev() {
+        let src = from.join(name);
+        if src.is_file() {
+            let bytes = std::fs::read(&src).map_err(|e| Error::Io(src.clone(), e))?;
+            write_atomic(&to.join(name), bytes)?;
+        }
+    }
+    Ok(())
+}
+
+/// Whether the archive has a finished run of `j` that the output lacks.
+fn restorable(plan: &Plan, layout: &Layout, j: &RunJob) -> bool {
+    layout.archived_run_dir(plan, j).is_some_and(|a| a.join("result.json").is_file()) && !layout.run_dir(plan, j).join("result.json").exists()
+}
+
+/// Restores into `layout` the runs of `plan` that its archive has finished and the output has
+/// not; returns how many. Takes the output's lock when there is something to restore (so a
+/// report can be written while a runner is at work).
+pub fn restore_archived(plan: &Plan, layout: &Layout, log: &(dyn Fn(&str) + Sync)) -> Result<usize> {
+    if !plan.run_jobs().iter().any(|j| restorable(plan, layout, j)) {
+        return Ok(0);
+    }
+    std::fs::create_dir_all(&layout.root).map_err(|e| Error::Io(layout.root.clone(), e))?;
+    let _lock = pbrl_store::DirLock::acquire(&layout.root, "another experiment runner").map_err(|e| Error::Run(e.to_string()))?;
+    restore_locked(plan, layout, log)
+}
+
+fn restore_locked(plan: &Plan, layout: &Layout, log: &(dyn Fn(&str) + Sync)) -> Result<usize> {
+    let mut n = 0;
+    for j in plan.run_jobs() {
+        let (dir, Some(archived)) = (layout.run_dir(plan, &j), layout.archived_run_dir(plan, &j)) else { continue };
+        if restorable(plan, layout, &j) {
+            // A half-done run of this output is superseded by the finished one.
+            for name in ARCHIVED_FILES {
+                let _ = std::fs::remove_file(dir.join(name));
+            }
+            copy_run(&archived, &dir)?;
+            log(&format!("restore {} from {}", Layout::run_name(plan, &j), archived.display()));
+            n += 1;
+        }
+    }
+    Ok(n)
+}
+
+/// Copies a finished run into the archive unless it is there already.
+fn archive_run(plan: &Plan, layout: &Layout, j: &RunJob) -> Result<()> {
+    if let Some(archived) = layout.archived_run_dir(plan, j) {
+        if !archived.join("result.json").is_file() {
+            copy_run(&layout.run_dir(plan, j), &archived)?;
+        }
+    }
+    Ok(())
 }
 
 /// What a call of [`execute`] did.
@@ -107,145 +189,285 @@ pub struct Executed {
     pub skipped: usize,
 }
 
-/// Runs `plan` into `layout`: datasets one after the other, then reward models and
-/// training runs, each `plan.parallel` at a time. `log` gets one line per job.
-pub fn execute(plan: &Plan, layout: &Layout, tools: &Tools, log: &(dyn Fn(&str) + Sync)) -> Result<Executed> {
+/// One stage of a plan: a dataset collection, a preference set with its reward model, or a
+/// training run. Each is one command of the local runner, or one task of a cluster's.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Job {
+    /// Index into [`Plan::datasets`].
+    Dataset(usize),
+    /// Pairs and reward model.
+    Reward(RewardJob),
+    /// Training and evaluation.
+    Run(RunJob),
+}
+
+impl Job {
+    /// `dataset:NAME`, `reward:NAME-L{labels}-s{seed}` or `run:RUN_NAME`.
+    pub fn id(&self, plan: &Plan) -> String {
+        match self {
+            Job::Dataset(i) => format!("dataset:{}", plan.datasets[*i].name),
+            Job::Reward(r) => format!("reward:{}", Layout::reward_stem(plan, r)),
+            Job::Run(j) => format!("run:{}", Layout::run_name(plan, j)),
+        }
+    }
+
+    /// The jobs whose outputs this one reads.
+    pub fn deps(&self) -> Vec<Job> {
+        match self {
+            Job::Dataset(_) => vec![],
+            Job::Reward(r) => vec![Job::Dataset(r.dataset)],
+            Job::Run(j) => vec![Job::Dataset(j.reward.dataset), Job::Reward(j.reward.clone())],
+        }
+    }
+
+    /// CPU cores the job keeps busy (a collection runs its own workers).
+    pub fn cpus(&self, plan: &Plan) -> usize {
+        match self {
+            Job::Dataset(i) if plan.datasets[*i].collect.as_ref().is_some_and(|c| c.recipe == crate::plan::SAC_REPLAY) => (plan.parallel * plan.threads()).max(1),
+            Job::Dataset(_) => plan.parallel.max(plan.threads()),
+            Job::Reward(_) | Job::Run(_) => plan.threads(),
+        }
+    }
+
+    /// Whether its output is there.
+    pub fn done(&self, plan: &Plan, layout: &Layout) -> bool {
+        match self {
+            Job::Dataset(i) => layout.store(plan, *i).exists(),
+            Job::Reward(r) => layout.reward(plan, r).exists(),
+            Job::Run(j) => layout.run_dir(plan, j).join("result.json").exists(),
+        }
+    }
+}
+
+/// A job as `pbrl experiment --list-jobs` prints it.
+#[derive(Debug, Clone, Serialize)]
+pub struct JobInfo {
+    /// [`Job::id`].
+    pub id: String,
+    /// The ids it waits for.
+    pub deps: Vec<String>,
+    /// [`Job::cpus`].
+    pub cpus: usize,
+    /// Whether its output is there already.
+    pub done: bool,
+}
+
+/// The jobs the unfinished runs of `plan` need, datasets first, then reward models, then runs
+/// (each after what it depends on); finished runs, and the stages only they need, are left
+/// out even when their outputs are gone.
+pub fn needed_jobs(plan: &Plan, layout: &Layout) -> Vec<Job> {
+    let pending: Vec<RunJob> = plan.run_jobs().into_iter().filter(|j| !Job::Run(j.clone()).done(plan, layout)).collect();
+    let mut jobs: Vec<Job> = (0..plan.datasets.len()).filter(|&i| pending.iter().any(|j| j.reward.dataset == i)).map(Job::Dataset).collect();
+    jobs.extend(plan.reward_jobs().into_iter().filter(|r| pending.iter().any(|j| &j.reward == r)).map(Job::Reward));
+    jobs.extend(pending.into_iter().map(Job::Run));
+    jobs
+}
+
+/// [`needed_jobs`] with their dependencies, for an external scheduler (`tools/ray_experiment.py`).
+pub fn job_graph(plan: &Plan, layout: &Layout) -> Vec<JobInfo> {
+    needed_jobs(plan, layout).iter().map(|j| JobInfo { id: j.id(plan), deps: j.deps().iter().map(|d| d.id(plan)).collect(), cpus: j.cpus(plan), done: j.done(plan, layout) }).collect()
+}
+
+/// Checks what every job needs before any runs: stores that are not collected must exist.
+fn check_stores(plan: &Plan, layout: &Layout) -> Result<()> {
     for (i, d) in plan.datasets.iter().enumerate() {
         let store = layout.store(plan, i);
         if d.collect.is_none() && !store.exists() {
             return Err(Error::Plan(format!("dataset '{}': store {} does not exist", d.name, store.display())));
         }
     }
-    // One runner per output: two would run the same jobs into the same run directories.
-    let _lock = pbrl_store::DirLock::acquire(&layout.root, "another experiment runner").map_err(|e| Error::Run(e.to_string()))?;
+    Ok(())
+}
+
+fn make_dirs(layout: &Layout) -> Result<()> {
     for sub in ["datasets", "prefs", "reward", "runs"] {
         let p = layout.root.join(sub);
         std::fs::create_dir_all(&p).map_err(|e| Error::Io(p, e))?;
     }
-    let threads = plan.threads().to_string();
+    Ok(())
+}
+
+/// Runs one job of `plan` by its [`Job::id`], as [`execute`] would (skipped when its output
+/// is there; a killed run resumed), without the output's runner lock: what the tasks of a
+/// cluster scheduler call, one job each, the scheduler running each job once. The run
+/// directories' own locks still keep two trainings out of one directory.
+pub fn execute_job(plan: &Plan, layout: &Layout, tools: &Tools, id: &str, log: &(dyn Fn(&str) + Sync)) -> Result<bool> {
+    check_stores(plan, layout)?;
+    make_dirs(layout)?;
+    let all = (0..plan.datasets.len()).map(Job::Dataset).chain(plan.reward_jobs().into_iter().map(Job::Reward)).chain(plan.run_jobs().into_iter().map(Job::Run));
+    let job = all.into_iter().find(|j| j.id(plan) == id).ok_or_else(|| Error::Plan(format!("job '{id}' is not in the plan (pbrl experiment --list-jobs lists them)")))?;
+    match &job {
+        Job::Dataset(i) => collect_dataset(plan, layout, tools, *i, log),
+        Job::Reward(r) => train_reward(plan, layout, tools, r, &id["reward:".len()..], log),
+        Job::Run(j) => train_run(plan, layout, tools, j, &id["run:".len()..], log),
+    }
+}
+
+/// Runs `plan` into `layout`: datasets one after the other, then reward models and
+/// training runs, each `plan.parallel` at a time. `log` gets one line per job.
+pub fn execute(plan: &Plan, layout: &Layout, tools: &Tools, log: &(dyn Fn(&str) + Sync)) -> Result<Executed> {
+    check_stores(plan, layout)?;
+    // One runner per output: two would run the same jobs into the same run directories.
+    let _lock = pbrl_store::DirLock::acquire(&layout.root, "another experiment runner").map_err(|e| Error::Run(e.to_string()))?;
+    make_dirs(layout)?;
+    restore_locked(plan, layout, log)?;
     let ran = AtomicUsize::new(0);
     let skipped = AtomicUsize::new(0);
+    let count = |r: Result<bool>| -> Result<()> {
+        (if r? { &ran } else { &skipped }).fetch_add(1, Ordering::Relaxed);
+        Ok(())
+    };
+    // The stages the unfinished runs need; the rest are skipped even when their output is gone.
+    let needed = needed_jobs(plan, layout);
 
     // Datasets: a collection uses the cores itself (--workers).
     for (i, d) in plan.datasets.iter().enumerate() {
-        let store = layout.store(plan, i);
-        if store.exists() {
+        if !needed.contains(&Job::Dataset(i)) && !layout.store(plan, i).exists() {
             skipped.fetch_add(1, Ordering::Relaxed);
-            log(&format!("skip    dataset {} ({} exists)", d.name, store.display()));
-        } else if let Some(c) = &d.collect {
-            log(&format!("collect dataset {} ({} on {})", d.name, c.recipe, d.env));
-            let t = Instant::now();
-            let mut cmd;
-            if c.recipe == crate::plan::SAC_REPLAY {
-                // online SAC: one process, all the threads the plan's jobs would use; resumes
-                // from its own checkpoint when a runner was killed during it
-                cmd = Command::new(&tools.pbrl);
-                let threads = (plan.parallel * plan.threads()).max(1);
-                cmd.args(["collect", "--env", &d.env, "--recipe", &c.recipe, "--steps", &c.steps.unwrap_or(0).to_string(), "--seed", &c.seed.to_string(), "--threads", &threads.to_string(), "-q", "-o"]).arg(&store);
-                let name = store.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-                if store.with_file_name(format!("{name}.sac-checkpoint")).join("state.json").is_file() {
-                    cmd.arg("--resume");
-                }
-            } else {
-                cmd = Command::new(&tools.pbrl_data);
-                cmd.args(["collect", "--env", &d.env, "--recipe", &c.recipe, "--seed", &c.seed.to_string(), "--workers", &plan.parallel.max(plan.threads()).to_string(), "-q", "-o"]).arg(&store);
-                if let Some(n) = c.episodes {
-                    cmd.args(["--episodes", &n.to_string()]);
-                }
-            }
-            cmd.args(&c.args);
-            run_child(&format!("collect {}", d.name), &mut cmd)?;
-            ran.fetch_add(1, Ordering::Relaxed);
-            log(&format!("done    dataset {} in {:.0} s", d.name, t.elapsed().as_secs_f64()));
+            log(&format!("skip    dataset {} (every run on it is finished)", d.name));
+        } else {
+            count(collect_dataset(plan, layout, tools, i, log))?;
         }
     }
 
-    let reward_jobs = plan.reward_jobs();
+    let mut reward_jobs = Vec::new();
+    for r in plan.reward_jobs() {
+        if needed.contains(&Job::Reward(r.clone())) {
+            reward_jobs.push(r);
+        } else {
+            skipped.fetch_add(1, Ordering::Relaxed);
+            log(&format!("skip    reward {} L{} s{} (every run on it is finished)", plan.datasets[r.dataset].name, r.labels, r.seed));
+        }
+    }
     let total = reward_jobs.len();
     pool(plan.parallel, reward_jobs, &|k, j: RewardJob| {
-        let name = &plan.datasets[j.dataset].name;
-        let (store, prefs, reward) = (layout.store(plan, j.dataset), layout.prefs(plan, &j), layout.reward(plan, &j));
-        let what = format!("[{}/{total}] reward {name} L{} s{}", k + 1, j.labels, j.seed);
-        if reward.exists() {
-            skipped.fetch_add(1, Ordering::Relaxed);
-            log(&format!("skip    {what}"));
-            return Ok(());
-        }
-        let t = Instant::now();
-        if !prefs.exists() {
-            let mut cmd = Command::new(&tools.pbrl_data);
-            cmd.arg("pairs").arg(&store).args(["-n", &j.labels.to_string(), "--segment-len", &plan.segment_len.to_string(), "--teacher", &plan.teacher, "--seed", &j.seed.to_string(), "-q"]).args(&plan.pairs_args).arg("-o").arg(&prefs);
-            run_child(&what, &mut cmd)?;
-        }
-        let mut cmd = Command::new(&tools.pbrl);
-        cmd.args(["train", "reward", "--store"]).arg(&store).arg("--prefs").arg(&prefs).args(["--epochs", &plan.reward_epochs.to_string(), "--seed", &j.seed.to_string(), "--threads", &threads, "-q"]).args(&plan.reward_args).arg("-o").arg(&reward);
-        run_child(&what, &mut cmd)?;
-        ran.fetch_add(1, Ordering::Relaxed);
-        log(&format!("done    {what} in {:.0} s", t.elapsed().as_secs_f64()));
-        Ok(())
+        let what = format!("[{}/{total}] reward {} L{} s{}", k + 1, plan.datasets[j.dataset].name, j.labels, j.seed);
+        count(train_reward(plan, layout, tools, &j, &what, log))
     })?;
 
     let run_jobs = plan.run_jobs();
     let total = run_jobs.len();
     pool(plan.parallel, run_jobs, &|k, j: RunJob| {
-        let d = &plan.datasets[j.reward.dataset];
-        let dir = layout.run_dir(plan, &j);
         let what = format!("[{}/{total}] train {}", k + 1, Layout::run_name(plan, &j));
-        if dir.join("result.json").exists() {
-            skipped.fetch_add(1, Ordering::Relaxed);
-            log(&format!("skip    {what}"));
-            return Ok(());
-        }
-        // A run whose training finished while its runner was stopped: report it as it is.
-        let finished = dir.join("policy.json").exists() && read_curve(&dir).ok().and_then(|c| c.last().map(|p| p.step)) == Some(plan.steps as u64);
-        let resumed = dir.join("checkpoint.json").exists();
-        let (store, reward) = (layout.store(plan, j.reward.dataset), layout.reward(plan, &j.reward));
-        let mut cmd = Command::new(&tools.pbrl);
-        cmd.args(["train", j.algorithm.algorithm.name(), "--store"]).arg(&store).arg("--reward").arg(&reward);
-        cmd.args(["--steps", &plan.steps.to_string(), "--seed", &j.reward.seed.to_string(), "--threads", &threads]);
-        cmd.args(["--eval", &d.env, "--eval-every", &plan.eval_every.to_string(), "--eval-episodes", &plan.eval_episodes.to_string()]);
-        cmd.args(["--checkpoint-every", &plan.eval_every.to_string(), "--log-every", &plan.eval_every.min(1000).to_string(), "-q"]);
-        cmd.args(&plan.train_args).args(&j.algorithm.args).arg("-o").arg(&dir);
-        if resumed {
-            cmd.arg("--resume");
-        } else if dir.exists() {
-            cmd.arg("--force");
-        }
-        let wall = if finished {
-            log(&format!("collect {what} (finished while no runner was there)"));
-            last_steps_per_second(&dir).map(|sps| plan.steps as f64 / sps).unwrap_or(0.0)
-        } else {
-            log(&format!("{:<7} {what}", if resumed { "resume" } else { "run" }));
-            let t = Instant::now();
-            run_child(&what, &mut cmd)?;
-            t.elapsed().as_secs_f64()
-        };
-        let curve = read_curve(&dir)?;
-        let last = curve.last().cloned().ok_or_else(|| Error::Run(format!("{what}: no evaluation in {}", dir.join("metrics.jsonl").display())))?;
-        let reward_json = layout.reward(plan, &j.reward).with_extension("json");
-        let accuracy = std::fs::read_to_string(&reward_json).ok().and_then(|s| serde_json::from_str::<serde_json::Value>(&s).ok()).and_then(|v| v["report"]["heldout_accuracy"].as_f64());
-        let result = RunResult {
-            dataset: d.name.clone(),
-            env: d.env.clone(),
-            labels: j.reward.labels,
-            algorithm: j.algorithm.name().into(),
-            seed: j.reward.seed,
-            steps: last.step,
-            final_success: last.success,
-            best_success: curve.iter().map(|p| p.success).fold(f64::NEG_INFINITY, f64::max),
-            final_return: last.episode_return,
-            best_return: curve.iter().map(|p| p.episode_return).fold(f64::NEG_INFINITY, f64::max),
-            reward_heldout_accuracy: accuracy,
-            wall_seconds: wall,
-            resumed,
-            curve,
-        };
-        write_atomic(&dir.join("result.json"), serde_json::to_string_pretty(&result).expect("serialisable"))?;
-        ran.fetch_add(1, Ordering::Relaxed);
-        log(&format!("done    {what}: final success {:.2}, best {:.2}, return {:.1} ({wall:.0} s)", result.final_success, result.best_success, result.final_return));
-        Ok(())
+        count(train_run(plan, layout, tools, &j, &what, log))
     })?;
     Ok(Executed { ran: ran.into_inner(), skipped: skipped.into_inner() })
+}
+
+/// Collects dataset `i` unless its store is there; whether it ran.
+fn collect_dataset(plan: &Plan, layout: &Layout, tools: &Tools, i: usize, log: &(dyn Fn(&str) + Sync)) -> Result<bool> {
+    let d = &plan.datasets[i];
+    let store = layout.store(plan, i);
+    if store.exists() {
+        log(&format!("skip    dataset {} ({} exists)", d.name, store.display()));
+        return Ok(false);
+    }
+    let Some(c) = &d.collect else {
+        return Err(Error::Plan(format!("dataset '{}': store {} does not exist", d.name, store.display())));
+    };
+    log(&format!("collect dataset {} ({} on {})", d.name, c.recipe, d.env));
+    let t = Instant::now();
+    let mut cmd;
+    if c.recipe == crate::plan::SAC_REPLAY {
+        // online SAC: one process, all the threads the plan's jobs would use; resumes
+        // from its own checkpoint when a runner was killed during it
+        cmd = Command::new(&tools.pbrl);
+        cmd.args(["collect", "--env", &d.env, "--recipe", &c.recipe, "--steps", &c.steps.unwrap_or(0).to_string(), "--seed", &c.seed.to_string(), "--threads", &Job::Dataset(i).cpus(plan).to_string(), "-q", "-o"]).arg(&store);
+        let name = store.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        if store.with_file_name(format!("{name}.sac-checkpoint")).join("state.json").is_file() {
+            cmd.arg("--resume");
+        }
+    } else {
+        cmd = Command::new(&tools.pbrl_data);
+        cmd.args(["collect", "--env", &d.env, "--recipe", &c.recipe, "--seed", &c.seed.to_string(), "--workers", &Job::Dataset(i).cpus(plan).to_string(), "-q", "-o"]).arg(&store);
+        if let Some(n) = c.episodes {
+            cmd.args(["--episodes", &n.to_string()]);
+        }
+    }
+    cmd.args(&c.args);
+    run_child(tools, &format!("collect {}", d.name), &mut cmd)?;
+    log(&format!("done    dataset {} in {:.0} s", d.name, t.elapsed().as_secs_f64()));
+    Ok(true)
+}
+
+/// Samples the preference set and trains the reward model of `j` unless it is there.
+fn train_reward(plan: &Plan, layout: &Layout, tools: &Tools, j: &RewardJob, what: &str, log: &(dyn Fn(&str) + Sync)) -> Result<bool> {
+    let (store, prefs, reward) = (layout.store(plan, j.dataset), layout.prefs(plan, j), layout.reward(plan, j));
+    if reward.exists() {
+        log(&format!("skip    {what}"));
+        return Ok(false);
+    }
+    let t = Instant::now();
+    if !prefs.exists() {
+        let mut cmd = Command::new(&tools.pbrl_data);
+        cmd.arg("pairs").arg(&store).args(["-n", &j.labels.to_string(), "--segment-len", &plan.segment_len.to_string(), "--teacher", &plan.teacher, "--seed", &j.seed.to_string(), "-q"]).args(&plan.pairs_args).arg("-o").arg(&prefs);
+        run_child(tools, what, &mut cmd)?;
+    }
+    let mut cmd = Command::new(&tools.pbrl);
+    cmd.args(["train", "reward", "--store"]).arg(&store).arg("--prefs").arg(&prefs).args(["--epochs", &plan.reward_epochs.to_string(), "--seed", &j.seed.to_string(), "--threads", &plan.threads().to_string(), "-q"]).args(&plan.reward_args).arg("-o").arg(&reward);
+    run_child(tools, what, &mut cmd)?;
+    log(&format!("done    {what} in {:.0} s", t.elapsed().as_secs_f64()));
+    Ok(true)
+}
+
+/// Trains and evaluates run `j` (resumed from its checkpoint if it has one) unless it has its
+/// `result.json`, then writes that and archives the run.
+fn train_run(plan: &Plan, layout: &Layout, tools: &Tools, j: &RunJob, what: &str, log: &(dyn Fn(&str) + Sync)) -> Result<bool> {
+    let d = &plan.datasets[j.reward.dataset];
+    let dir = layout.run_dir(plan, j);
+    if dir.join("result.json").exists() {
+        log(&format!("skip    {what}"));
+        archive_run(plan, layout, j)?;
+        return Ok(false);
+    }
+    // A run whose training finished while its runner was stopped: report it as it is.
+    let finished = dir.join("policy.json").exists() && read_curve(&dir).ok().and_then(|c| c.last().map(|p| p.step)) == Some(plan.steps as u64);
+    let resumed = dir.join("checkpoint.json").exists();
+    let (store, reward) = (layout.store(plan, j.reward.dataset), layout.reward(plan, &j.reward));
+    let mut cmd = Command::new(&tools.pbrl);
+    cmd.args(["train", j.algorithm.algorithm.name(), "--store"]).arg(&store).arg("--reward").arg(&reward);
+    cmd.args(["--steps", &plan.steps.to_string(), "--seed", &j.reward.seed.to_string(), "--threads", &plan.threads().to_string()]);
+    cmd.args(["--eval", &d.env, "--eval-every", &plan.eval_every.to_string(), "--eval-episodes", &plan.eval_episodes.to_string()]);
+    cmd.args(["--checkpoint-every", &plan.eval_every.to_string(), "--log-every", &plan.eval_every.min(1000).to_string(), "-q"]);
+    cmd.args(&plan.train_args).args(&j.algorithm.args).arg("-o").arg(&dir);
+    if resumed {
+        cmd.arg("--resume");
+    } else if dir.exists() {
+        cmd.arg("--force");
+    }
+    let wall = if finished {
+        log(&format!("collect {what} (finished while no runner was there)"));
+        last_steps_per_second(&dir).map(|sps| plan.steps as f64 / sps).unwrap_or(0.0)
+    } else {
+        log(&format!("{:<7} {what}", if resumed { "resume" } else { "run" }));
+        let t = Instant::now();
+        run_child(tools, what, &mut cmd)?;
+        t.elapsed().as_secs_f64()
+    };
+    let curve = read_curve(&dir)?;
+    let last = curve.last().cloned().ok_or_else(|| Error::Run(format!("{what}: no evaluation in {}", dir.join("metrics.jsonl").display())))?;
+    let reward_json = layout.reward(plan, &j.reward).with_extension("json");
+    let accuracy = std::fs::read_to_string(&reward_json).ok().and_then(|s| serde_json::from_str::<serde_json::Value>(&s).ok()).and_then(|v| v["report"]["heldout_accuracy"].as_f64());
+    let result = RunResult {
+        dataset: d.name.clone(),
+        env: d.env.clone(),
+        labels: j.reward.labels,
+        algorithm: j.algorithm.name().into(),
+        seed: j.reward.seed,
+        steps: last.step,
+        final_success: last.success,
+        best_success: curve.iter().map(|p| p.success).fold(f64::NEG_INFINITY, f64::max),
+        final_return: last.episode_return,
+        best_return: curve.iter().map(|p| p.episode_return).fold(f64::NEG_INFINITY, f64::max),
+        reward_heldout_accuracy: accuracy,
+        wall_seconds: wall,
+        resumed,
+        curve,
+    };
+    write_atomic(&dir.join("result.json"), serde_json::to_string_pretty(&result).expect("serialisable"))?;
+    archive_run(plan, layout, j)?;
+    log(&format!("done    {what}: final success {:.2}, best {:.2}, return {:.1} ({wall:.0} s)", result.final_success, result.best_success, result.final_return));
+    Ok(true)
 }
 
 /// Runs `jobs` on `workers` threads; the first failure stops new jobs from starting and is

@@ -103,10 +103,17 @@ fn report(a: ReportArgs) -> Result<()> {
 struct ExperimentArgs {
     /// The plan (TOML; see experiments/ for examples). Relative store paths are relative to it.
     plan: PathBuf,
-    /// Output directory: datasets/, prefs/, reward/, runs/, results.csv, results.md, plots/.
-    /// Running again continues: finished stages are skipped, interrupted runs resumed.
+    /// Output directory: datasets/, prefs/, reward/, runs/, results.csv, curves.csv,
+    /// results.md, plots/. Running again continues: finished stages are skipped, interrupted
+    /// runs resumed.
     #[arg(short, long)]
     output: PathBuf,
+    /// Keep a durable copy of the results in DIR (e.g. under docs/, committed): each finished
+    /// run's result.json, metrics.jsonl and config.json in DIR/runs/RUN/, and the report.
+    /// Runs found there are restored instead of run, so a grid can be continued on a fresh
+    /// machine; the datasets and reward models only finished runs used are not rebuilt.
+    #[arg(long, value_name = "DIR")]
+    archive: Option<PathBuf>,
     /// Only write the report from the runs finished so far.
     #[arg(long)]
     report_only: bool,
@@ -123,6 +130,20 @@ struct ExperimentArgs {
     /// Print the report's summary as JSON on stdout.
     #[arg(long)]
     json: bool,
+    /// Run the grid on a Ray cluster (`HOST:PORT` of its head, or `auto`): every stage a Ray
+    /// task running the same command as here (`--job`), with the stage's cores as its
+    /// resource request; outputs on storage the workers share. Driven by
+    /// tools/ray_experiment.py in tools/.venv-ray (`PBRL_RAY_PYTHON` to use another Python).
+    #[arg(long, value_name = "ADDRESS", conflicts_with_all = ["report_only", "list_jobs", "job"])]
+    ray: Option<String>,
+    /// Print the jobs the unfinished runs need (after restoring the archive), with their
+    /// dependencies and cores, and exit: what a cluster scheduler reads.
+    #[arg(long, conflicts_with_all = ["report_only", "job"])]
+    list_jobs: bool,
+    /// Run only the job with this id (from --list-jobs) and exit, without the output's runner
+    /// lock: what each task of a cluster scheduler runs. Its children die with it.
+    #[arg(long, value_name = "ID", conflicts_with = "report_only")]
+    job: Option<String>,
 }
 
 const PLAN_HELP: &str = r#"A plan (every key but the [[dataset]] tables, labels, algorithms and seeds has a default):
@@ -157,13 +178,13 @@ Reward models are shared by the algorithms of the same dataset, label count and 
 fn experiment(a: ExperimentArgs, quiet: bool) -> Result<()> {
     use pbrl_experiment::{plan::{Layout, Plan}, runner};
     let plan = Plan::load(&a.plan)?;
-    let layout = Layout { root: a.output.clone() };
+    let layout = Layout { root: a.output.clone(), archive: a.archive.clone() };
     let exe = std::env::current_exe().context("cannot locate the pbrl executable")?;
     let pbrl_data = exe.with_file_name(format!("pbrl-data{}", std::env::consts::EXE_SUFFIX));
     if !pbrl_data.is_file() {
         bail!("{}: pbrl-data not found beside pbrl (build the workspace: cargo build --release)", pbrl_data.display());
     }
-    let tools = runner::Tools { pbrl_data, pbrl: exe };
+    let tools = runner::Tools { pbrl_data, pbrl: exe, die_with_runner: a.job.is_some() };
     let t = std::time::Instant::now();
     let log = |line: &str| {
         if !quiet {
@@ -171,6 +192,29 @@ fn experiment(a: ExperimentArgs, quiet: bool) -> Result<()> {
         }
     };
     let slice = plan.slice(&a.datasets, &a.algorithms, &a.seeds)?;
+    if let Some(id) = &a.job {
+        let ran = runner::execute_job(&slice, &layout, &tools, id, &log)?;
+        if a.json {
+            outln!("{}", serde_json::json!({ "job": id, "ran": ran, "seconds": t.elapsed().as_secs_f64() }));
+        }
+        return Ok(());
+    }
+    // the whole plan's archived runs, for the report; the slice's again under execute's lock
+    runner::restore_archived(&plan, &layout, &log)?;
+    if a.list_jobs {
+        let jobs = runner::job_graph(&slice, &layout);
+        if a.json {
+            outln!("{}", serde_json::to_string_pretty(&jobs)?);
+        } else {
+            for j in &jobs {
+                outln!("{}{} ({} cores{}{})", j.id, if j.done { " done" } else { "" }, j.cpus, if j.deps.is_empty() { "" } else { "; after " }, j.deps.join(", "));
+            }
+        }
+        return Ok(());
+    }
+    if let Some(address) = &a.ray {
+        return experiment_on_ray(&a, address, &tools);
+    }
     let executed = if a.report_only { runner::Executed::default() } else { runner::execute(&slice, &layout, &tools, &log)? };
     let report = pbrl_experiment::write_report(&plan, &layout)?;
     if a.json {
@@ -188,6 +232,36 @@ fn experiment(a: ExperimentArgs, quiet: bool) -> Result<()> {
             report.markdown.display(),
             report.plots.len()
         );
+    }
+    Ok(())
+}
+
+/// `pbrl experiment --ray`: hands the grid to tools/ray_experiment.py, which schedules the
+/// `--job` commands on the cluster and writes the report with `--report-only`.
+fn experiment_on_ray(a: &ExperimentArgs, address: &str, tools: &pbrl_experiment::runner::Tools) -> Result<()> {
+    let bridge = pbrl_sim::bridge::BridgeLocation::find().context("cannot find the tools/ folder of the pbrl checkout")?;
+    let tools_dir = bridge.script.parent().map(|p| p.to_path_buf()).unwrap_or_default();
+    let script = tools_dir.join("ray_experiment.py");
+    let python = std::env::var_os("PBRL_RAY_PYTHON").map(PathBuf::from).unwrap_or_else(|| tools_dir.join(".venv-ray/bin/python"));
+    if !python.exists() {
+        bail!("{}: no Python with Ray (run tools/setup.sh, or set PBRL_RAY_PYTHON)", python.display());
+    }
+    let mut cmd = std::process::Command::new(&python);
+    cmd.arg(&script).arg(&a.plan).arg("-o").arg(&a.output).args(["--address", address]).arg("--pbrl").arg(&tools.pbrl);
+    if let Some(archive) = &a.archive {
+        cmd.arg("--archive").arg(archive);
+    }
+    for (flag, v) in [("--datasets", a.datasets.join(",")), ("--algorithms", a.algorithms.join(",")), ("--seeds", a.seeds.iter().map(|s| s.to_string()).collect::<Vec<_>>().join(","))] {
+        if !v.is_empty() {
+            cmd.args([flag, &v]);
+        }
+    }
+    if a.json {
+        cmd.arg("--json");
+    }
+    let status = cmd.status().with_context(|| format!("cannot start {}", python.display()))?;
+    if !status.success() {
+        bail!("the Ray driver {} failed ({status})", script.display());
     }
     Ok(())
 }
@@ -507,9 +581,11 @@ struct TrainArgs {
 /// The AWR policy's and the expectile V's flags (IQL, PVO).
 #[derive(Args)]
 struct ExpectileAwrArgs {
-    /// AWR inverse temperature beta (Eq. 7).
-    #[arg(long, default_value_t = 10.0)]
-    beta: f64,
+    /// AWR inverse temperature beta (Eq. 7). Default: 10 for IQL (Table 7), 3 for PVO: at 10
+    /// PVO's wider advantages put ~9 % of the AWR weights at the cap and its policy swings and
+    /// collapses while Q and V are the same (docs/results/pvo-stability.md, stage 3).
+    #[arg(long)]
+    beta: Option<f64>,
     /// Expectile tau of the V regression (Eq. 5).
     #[arg(long, default_value_t = 0.7)]
     expectile: f64,
@@ -526,6 +602,11 @@ enum ActorLrSchedule {
 }
 
 impl ExpectileAwrArgs {
+    /// The AWR temperature: --beta, else the agent's default.
+    fn beta_or(&self, default: f64) -> f64 {
+        self.beta.unwrap_or(default)
+    }
+
     /// The agents' `actor_lr_cosine_steps` for a run of `steps`.
     fn actor_lr_cosine_steps(&self, steps: usize) -> Option<u64> {
         (self.actor_lr_schedule == ActorLrSchedule::Cosine).then_some(steps as u64)
@@ -601,7 +682,7 @@ struct XqlArgs {
     /// Clip of (Q − V)/temperature before the exponential (their code's max_clip).
     #[arg(long, default_value_t = 7.0)]
     max_clip: f64,
-    /// AWR inverse temperature beta of the policy (Eq. 7; PVO's value).
+    /// AWR inverse temperature beta of the policy (Eq. 7; Table 7's value).
     #[arg(long, default_value_t = 10.0)]
     beta: f64,
     /// Train Q by the value alignment loss (Eq. 6) on unlabelled segment pairs instead of TD
@@ -664,7 +745,7 @@ fn train_pvo(a: PvoArgs, quiet: bool) -> Result<()> {
     let cfg = pbrl_learn::agents::pvo::PvoConfig {
         gamma: c.gamma,
         expectile: a.awr.expectile,
-        beta: a.awr.beta,
+        beta: a.awr.beta_or(pbrl_learn::agents::pvo::PvoConfig::default().beta),
         lr: c.lr,
         target_tau: 0.005,
         hidden: c.hidden.clone(),
@@ -710,7 +791,7 @@ fn train_pvo(a: PvoArgs, quiet: bool) -> Result<()> {
 
 fn train_iql(a: IqlArgs, quiet: bool) -> Result<()> {
     let c = &a.common;
-    let cfg = pbrl_learn::agents::iql::IqlConfig { gamma: c.gamma, expectile: a.awr.expectile, beta: a.awr.beta, lr: c.lr, target_tau: 0.005, hidden: c.hidden.clone(), batch: c.batch, adam_eps: 1e-8, actor_lr_cosine_steps: a.awr.actor_lr_cosine_steps(c.steps) };
+    let cfg = pbrl_learn::agents::iql::IqlConfig { gamma: c.gamma, expectile: a.awr.expectile, beta: a.awr.beta_or(pbrl_learn::agents::iql::IqlConfig::default().beta), lr: c.lr, target_tau: 0.005, hidden: c.hidden.clone(), batch: c.batch, adam_eps: 1e-8, actor_lr_cosine_steps: a.awr.actor_lr_cosine_steps(c.steps) };
     train_agent(a.common, quiet, "IQL", |od, ad, device| pbrl_learn::agents::iql::Iql::new(od, ad, cfg, device))
 }
 

@@ -111,7 +111,8 @@ mod tests {
         tch::manual_seed(3);
         let (b, p, l, od, ad) = (8, 2, 4, 3, 2);
         let (t, pairs) = crate::test_util::batches(b, p, l, od, ad);
-        let mut pvo = Pvo::new(od as usize, ad as usize, PvoConfig { hidden: vec![16, 16], batch: b as usize, pairs: p as usize, segment_len: l as u32, ..Default::default() }, Device::Cpu).unwrap();
+        // (PVO's default AWR temperature is 3, IQL's 10: the same one here)
+        let mut pvo = Pvo::new(od as usize, ad as usize, PvoConfig { hidden: vec![16, 16], batch: b as usize, pairs: p as usize, segment_len: l as u32, beta: IqlConfig::default().beta, ..Default::default() }, Device::Cpu).unwrap();
         let mut iql = Iql::new(od as usize, ad as usize, IqlConfig { hidden: vec![16, 16], batch: b as usize, ..Default::default() }, Device::Cpu).unwrap();
         // libtorch's generator is global and the other tests of this binary draw from it on
         // their own threads: copy the weights rather than trusting a seed.

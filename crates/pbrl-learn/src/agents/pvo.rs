@@ -48,14 +48,18 @@ pub enum Pairing {
     All,
 }
 
-/// Hyperparameters (paper Table 7 defaults).
+/// Hyperparameters (paper Table 7 defaults, but β: see [`PvoConfig::beta`]).
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct PvoConfig {
     /// Discount γ.
     pub gamma: f64,
     /// Expectile τ of the V regression.
     pub expectile: f64,
-    /// AWR inverse temperature β.
+    /// AWR inverse temperature β. Default 3, not Table 7's 10: β enters only π's loss, and
+    /// from the same Q and V, β = 10 saturates ~9 % of the AWR weights (PVO's advantages are
+    /// wider than IQL's) and the policy swings and collapses (sweep-into: best 100 %, final
+    /// 24 %); β = 3 (the paper's other searched value, LiRE's IQL default) holds
+    /// (docs/results/pvo-stability.md, stage 3).
     pub beta: f64,
     /// Adam learning rate of Q, V and π.
     pub lr: f64,
@@ -98,7 +102,7 @@ pub struct TransitionModelUse {
 
 impl Default for PvoConfig {
     fn default() -> Self {
-        PvoConfig { gamma: 0.99, expectile: 0.7, beta: 10.0, lr: 3e-4, target_tau: 0.005, hidden: vec![256, 256, 256], batch: 256, pairs: 16, segment_len: 25, adam_eps: 1e-8, next_v: NextV::Updated, pairing: Pairing::Independent, actor_lr_cosine_steps: None, transition_model: None }
+        PvoConfig { gamma: 0.99, expectile: 0.7, beta: 3.0, lr: 3e-4, target_tau: 0.005, hidden: vec![256, 256, 256], batch: 256, pairs: 16, segment_len: 25, adam_eps: 1e-8, next_v: NextV::Updated, pairing: Pairing::Independent, actor_lr_cosine_steps: None, transition_model: None }
     }
 }
 
