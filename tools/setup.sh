@@ -6,7 +6,8 @@
 #     BENCH=1 the full PyTorch of the benchmark baseline into tools/.venv-torch);
 #   * libtorch from the PyPI torch wheel in tools/.venv-libtorch (for pbrl-learn / pbrl;
 #     CUDA=1 adds the CUDA libraries its GPU backend needs, for `--device cuda`);
-#   * Ray in tools/.venv-ray (pbrl experiment --ray and its test);
+#   * Ray in tools/.venv-ray (pbrl experiment --ray and its test), moto's S3 server in
+#     tools/.venv-s3 (the object-storage tests);
 #   * the release build of the workspace.
 # Re-running it does only what is missing.
 set -euo pipefail
@@ -41,6 +42,8 @@ install_reqs "$venv" tools/requirements.txt
 install_reqs tools/.venv-libtorch tools/requirements-libtorch.txt --no-deps
 # Ray (≈ 80 MB) for `pbrl experiment --ray` and its test (a local head on 127.0.0.1)
 install_reqs tools/.venv-ray tools/requirements-ray.txt --no-deps
+# moto's S3 server (≈ 40 MB) for the object-storage tests
+install_reqs tools/.venv-s3 tools/requirements-s3.txt --no-deps
 if [ "${CUDA:-0}" = 1 ]; then
   # libtorch_cuda.so's libraries (≈ 3 GB); the binaries load that backend on `--device cuda`
   install_reqs tools/.venv-libtorch tools/requirements-libtorch-cuda.txt --no-deps

@@ -1246,3 +1246,151 @@ fn experiment_on_a_local_ray_cluster_matches_the_local_runner_and_survives_a_kil
     assert!(String::from_utf8_lossy(&o.stderr).contains("job 'run:nope' is not in the plan"), "{}", String::from_utf8_lossy(&o.stderr));
     drop(head);
 }
+
+/// moto's S3 server on 127.0.0.1 with bucket `pbrl-test` (tools/s3_server.py), stopped on drop.
+struct S3Server {
+    child: std::process::Child,
+    endpoint: String,
+}
+
+impl S3Server {
+    fn start() -> S3Server {
+        use std::io::BufRead;
+        let mut child = Command::new(root().join("tools/.venv-s3/bin/python"))
+            .arg(root().join("tools/s3_server.py"))
+            .stdin(std::process::Stdio::piped())
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .expect("tools/.venv-s3/bin/python (run tools/setup.sh)");
+        let mut line = String::new();
+        std::io::BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
+        let port: u16 = line.trim().parse().unwrap_or_else(|_| panic!("the S3 server did not start: {line:?}"));
+        S3Server { child, endpoint: format!("http://127.0.0.1:{port}") }
+    }
+
+    /// A command with the environment that points object_store (and boto3) at this server.
+    fn command(&self, exe: impl AsRef<std::ffi::OsStr>) -> Command {
+        let mut c = Command::new(exe);
+        c.current_dir(root()).env("AWS_ENDPOINT_URL", &self.endpoint).env("AWS_ACCESS_KEY_ID", "test").env("AWS_SECRET_ACCESS_KEY", "test").env("AWS_REGION", "us-east-1").env("PBRL_OBJECT_RETRY_SECONDS", "3");
+        c
+    }
+
+    fn run(&self, bin: &str, args: &[&dyn AsRef<std::ffi::OsStr>]) -> Output {
+        let exe = if bin == "pbrl" { PathBuf::from(env!("CARGO_BIN_EXE_pbrl")) } else { root().join("target/release/pbrl-data") };
+        let mut c = self.command(exe);
+        for a in args {
+            c.arg(a.as_ref());
+        }
+        c.output().unwrap()
+    }
+
+    fn ok(&self, bin: &str, args: &[&dyn AsRef<std::ffi::OsStr>]) -> Output {
+        let o = self.run(bin, args);
+        assert!(o.status.success(), "{bin} failed: {}", String::from_utf8_lossy(&o.stderr));
+        o
+    }
+
+    /// Every object under `prefix`, downloaded into `dir` by boto3; how many.
+    fn download(&self, prefix: &str, dir: &Path) -> usize {
+        let o = self.command(root().join("tools/.venv-s3/bin/python")).arg(root().join("tools/s3_server.py")).args(["get", prefix]).arg(dir).output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        String::from_utf8_lossy(&o.stdout).trim().parse().unwrap()
+    }
+}
+
+impl Drop for S3Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Every file under `dir`, relative, with its bytes.
+fn tree(dir: &Path) -> std::collections::BTreeMap<String, Vec<u8>> {
+    fn walk(root: &Path, d: &Path, out: &mut std::collections::BTreeMap<String, Vec<u8>>) {
+        for e in std::fs::read_dir(d).unwrap().flatten() {
+            if e.path().is_dir() {
+                walk(root, &e.path(), out);
+            } else {
+                out.insert(e.path().strip_prefix(root).unwrap().to_string_lossy().into_owned(), std::fs::read(e.path()).unwrap());
+            }
+        }
+    }
+    let mut m = std::collections::BTreeMap::new();
+    walk(dir, dir, &mut m);
+    m
+}
+
+/// Issue 14: a store and a preference set in an S3 bucket (moto on 127.0.0.1): converted
+/// there bit for bit, inspected, sampled, and trained on (reward model, streaming PVO) to
+/// the same results as from the local copies; bad locations and a server gone mid-run are
+/// one-line errors.
+#[test]
+fn stores_and_preferences_in_an_s3_bucket_train_as_the_local_copies_do() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (s, _) = data(d);
+    let s3 = S3Server::start();
+    let (url, prefs_url) = ("s3://pbrl-test/stores/drawer", "s3://pbrl-test/prefs/drawer.parquet");
+    // The same store, written locally and into the bucket by the same convert.
+    let local = d.join("local");
+    ok("pbrl-data", &[&"convert", &s, &"-o", &local]);
+    s3.ok("pbrl-data", &[&"convert", &s, &"-o", &url]);
+    let got = d.join("got");
+    assert!(s3.download("stores/drawer", &got) >= 3);
+    assert_eq!(tree(&got), tree(&local), "the objects are the local store's files, byte for byte");
+    // Written again without --force: refused; the bucket keeps the store.
+    let o = s3.run("pbrl-data", &[&"convert", &s, &"-o", &url]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("exists"), "{}", String::from_utf8_lossy(&o.stderr));
+    // inspect: the same report.
+    let strip = |o: Output| {
+        let mut v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        v.as_object_mut().unwrap().retain(|k, _| !["path", "peak_rss_bytes", "seconds"].contains(&k.as_str()));
+        v
+    };
+    assert_eq!(strip(s3.ok("pbrl-data", &[&"inspect", &url, &"--json"])), strip(ok("pbrl-data", &[&"inspect", &local, &"--json"])));
+    // pairs from the bucket into the bucket, reward model and streaming PVO from the bucket.
+    let local_prefs = d.join("p.parquet");
+    ok("pbrl-data", &[&"pairs", &local, &"-n", &"200", &"--seed", &"3", &"-q", &"-o", &local_prefs]);
+    s3.ok("pbrl-data", &[&"pairs", &url, &"-n", &"200", &"--seed", &"3", &"-q", &"-o", &prefs_url]);
+    let got_prefs = d.join("got-prefs");
+    assert_eq!(s3.download("prefs", &got_prefs), 1);
+    let (a, b) = (std::fs::read(&local_prefs).unwrap(), std::fs::read(got_prefs.join("drawer.parquet")).unwrap());
+    // (the preference set names its store: the path differs, the pairs do not)
+    let rows = |p: &Path| ok("pbrl-data", &[&"query", &p, &"SELECT * FROM pairs ORDER BY pair_id", &"--json"]).stdout;
+    assert_eq!(rows(&local_prefs), rows(&got_prefs.join("drawer.parquet")), "{} vs {} bytes", a.len(), b.len());
+    let (rl, rs) = (d.join("rl.safetensors"), d.join("rs.safetensors"));
+    ok("pbrl", &[&"train", &"reward", &"--store", &local, &"--prefs", &local_prefs, &"-o", &rl, &"--epochs", &"3", &"--threads", &"1", &"-q"]);
+    s3.ok("pbrl", &[&"train", &"reward", &"--store", &url, &"--prefs", &prefs_url, &"-o", &rs, &"--epochs", &"3", &"--threads", &"1", &"-q"]);
+    assert_eq!(std::fs::read(&rl).unwrap(), std::fs::read(&rs).unwrap(), "the same reward model");
+    let train = |store: &dyn AsRef<std::ffi::OsStr>, out: &Path| -> Vec<serde_json::Value> {
+        s3.ok("pbrl", &[&"train", &"pvo", &"--store", store, &"--reward", &rl, &"-o", &out, &"--steps", &"300", &"--log-every", &"50", &"--hidden", &"32,32", &"--memory", &"2MiB", &"--threads", &"1", &"-q"]);
+        std::fs::read_to_string(out.join("metrics.jsonl")).unwrap().lines().map(|l| {
+            let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
+            v.as_object_mut().unwrap().retain(|k, _| !k.contains("per_second") && !k.contains("seconds") && !k.contains("rss"));
+            v
+        }).collect()
+    };
+    assert_eq!(train(&url, &d.join("run-s3")), train(&local, &d.join("run-local")), "streaming PVO from the bucket logs the local run's metrics");
+    // Bad locations: one line naming the location, exit 1.
+    for (args, want) in [
+        (vec!["inspect", "s3://pbrl-test/stores/nothing-here"], "s3://pbrl-test/stores/nothing-here: not a pbrl Parquet store"),
+        (vec!["inspect", "s3://no-such-bucket/x"], "s3://no-such-bucket/x: no such bucket"),
+        (vec!["inspect", "s3://pbrl-test/x.mcap"], "MCAP stores in a bucket are not supported"),
+    ] {
+        let o = s3.run("pbrl-data", &args.iter().map(|a| a as &dyn AsRef<std::ffi::OsStr>).collect::<Vec<_>>());
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{args:?}: {e}");
+        assert!(e.contains(want) && e.trim().lines().count() == 1, "{args:?}: {e}");
+    }
+    // The server gone in the middle of a streaming run: a one-line error, not a panic.
+    let child = s3.command(env!("CARGO_BIN_EXE_pbrl")).args(["train", "pvo", "--store", url, "--reward"]).arg(&rl).arg("-o").arg(d.join("run-cut")).args(["--steps", "100000", "--hidden", "32,32", "--memory", "1MiB", "--threads", "1", "-q"]).stderr(std::process::Stdio::piped()).spawn().unwrap();
+    std::thread::sleep(std::time::Duration::from_secs(3));
+    drop(s3);
+    let o = child.wait_with_output().unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{e}");
+    assert!(e.contains("s3://pbrl-test/stores/drawer") && !e.contains("panicked"), "{e}");
+}

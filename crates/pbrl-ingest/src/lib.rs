@@ -103,6 +103,13 @@ impl Format {
 
     /// Detects the format from what is on disk (magic bytes, directory layout).
     pub fn detect(path: &Path) -> Result<Format> {
+        if pbrl_store::object::is_url(path) {
+            // in a bucket: pbrl Parquet stores only
+            return match pbrl_store::StoreKind::detect(path)? {
+                pbrl_store::StoreKind::Parquet => Ok(Format::Parquet),
+                pbrl_store::StoreKind::Mcap => Ok(Format::Mcap),
+            };
+        }
         let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
         if meta.is_dir() {
             if path.join("manifest.json").is_file() {
@@ -215,7 +222,11 @@ pub fn open_source(path: &Path, format: Option<Format>, opts: &IngestOptions) ->
         Some(f) => f,
         None => Format::detect(path)?,
     };
-    if !path.exists() {
+    if pbrl_store::object::is_url(path) {
+        if format != Format::Parquet {
+            return Err(Error::format(path, format!("only pbrl Parquet stores are read from a bucket, not {} (download it first)", format.name())));
+        }
+    } else if !path.exists() {
         return Err(Error::io(path, std::io::Error::new(std::io::ErrorKind::NotFound, "no such file or directory")));
     }
     Ok(match format {

@@ -15,7 +15,7 @@ use arrow_schema::{DataType, Field, Schema, SchemaRef};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use parquet::arrow::ArrowWriter;
 use parquet::file::properties::WriterProperties;
-use pbrl_store::{Episode, Manifest, StoreReader, TempOutput};
+use pbrl_store::{Episode, Manifest, StoreReader};
 use sha2::Digest;
 use std::collections::{BTreeMap, HashSet};
 use std::path::Path;
@@ -379,9 +379,10 @@ fn segment_list(values: Vec<f32>, width: usize, len: usize, rows: usize) -> Arra
     Arc::new(a)
 }
 
-/// Writes a preference set atomically (temporary name, renamed when complete).
+/// Writes a preference set atomically (temporary name, renamed when complete; a URL is
+/// uploaded when complete).
 pub fn write_prefs(path: &Path, set: &PrefSet, force: bool) -> Result<()> {
-    let out = TempOutput::new(path, force)?;
+    let out = pbrl_store::object::FileOutput::new(path, force)?;
     let rows = &set.rows;
     let mut fields = vec![
         Field::new("pair_id", DataType::UInt64, false),
@@ -437,7 +438,7 @@ pub fn is_prefs_file(path: &Path) -> bool {
 
 /// Reads the provenance of a preference set.
 pub fn read_prefs_meta(path: &Path) -> Result<PrefsMeta> {
-    let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let file = pbrl_store::object::open_file(path)?;
     let b = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| Error::parquet(path, e))?;
     let kv = b.metadata().file_metadata().key_value_metadata().cloned().unwrap_or_default();
     let text = kv
@@ -451,7 +452,7 @@ pub fn read_prefs_meta(path: &Path) -> Result<PrefsMeta> {
 /// Reads a preference set's rows (not the embedded segments).
 pub fn read_prefs(path: &Path) -> Result<(PrefsMeta, Vec<PrefRow>)> {
     let meta = read_prefs_meta(path)?;
-    let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let file = pbrl_store::object::open_file(path)?;
     let reader = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| Error::parquet(path, e))?.build().map_err(|e| Error::parquet(path, e))?;
     let mut rows = Vec::new();
     for b in reader {

@@ -32,6 +32,7 @@ mod episode;
 mod error;
 mod manifest;
 pub mod mcap_store;
+pub mod object;
 pub mod parquet_store;
 mod stats;
 
@@ -71,8 +72,19 @@ impl StoreKind {
         }
     }
 
-    /// The flavour of an existing store, from what is on disk.
+    /// The flavour of an existing store, from what is on disk (or in the bucket).
     pub fn detect(path: &Path) -> Result<StoreKind> {
+        if object::is_url(path) {
+            if StoreKind::for_output(path) == StoreKind::Mcap {
+                return Err(Error::format(path, MCAP_IN_A_BUCKET));
+            }
+            let location = object::ObjectLocation::parse(path)?;
+            if !location.exists(parquet_store::MANIFEST_FILE)? {
+                location.check_bucket()?;
+                return Err(Error::format(path, "not a pbrl Parquet store (no manifest.json under this prefix)"));
+            }
+            return Ok(StoreKind::Parquet);
+        }
         let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
         if meta.is_dir() {
             if path.join(parquet_store::MANIFEST_FILE).is_file() {
@@ -90,6 +102,8 @@ impl StoreKind {
         Err(Error::format(path, "not a pbrl store (neither a Parquet store directory nor an MCAP file)"))
     }
 }
+
+const MCAP_IN_A_BUCKET: &str = "MCAP stores in a bucket are not supported: keep a Parquet store there (pbrl-data convert STORE.mcap -o s3://BUCKET/STORE)";
 
 /// Default number of transitions buffered before a Parquet row group is closed (always at an
 /// episode end, so groups hold whole episodes).
@@ -270,6 +284,8 @@ enum Encoder {
 /// every write after a failed one) before the flavour's encoding.
 pub struct StoreWriter {
     encoder: Encoder,
+    /// Writing to a bucket: the local staging directory, uploaded on `finish`.
+    staged: Option<object::Staged>,
     opts: StoreWriterOptions,
     last_episode: Option<u64>,
     written: u64,
@@ -282,13 +298,23 @@ impl StoreWriter {
         Self::create_kind(path, StoreKind::for_output(path), opts)
     }
 
-    /// Creates a writer of the given flavour.
+    /// Creates a writer of the given flavour. A URL (`s3://BUCKET/PATH`, see [`object`]) is
+    /// written to a local staging directory and uploaded by [`StoreWriter::finish`].
     pub fn create_kind(path: &Path, kind: StoreKind, opts: StoreWriterOptions) -> Result<StoreWriter> {
-        let encoder = match kind {
-            StoreKind::Parquet => Encoder::Parquet(Box::new(parquet_store::ParquetStoreWriter::try_new(path, opts.clone())?)),
-            StoreKind::Mcap => Encoder::Mcap(Box::new(mcap_store::McapStoreWriter::try_new(path, opts.clone())?)),
+        let staged = if object::is_url(path) {
+            if kind == StoreKind::Mcap {
+                return Err(Error::format(path, MCAP_IN_A_BUCKET));
+            }
+            Some(object::Staged::new(path, parquet_store::MANIFEST_FILE, opts.force)?)
+        } else {
+            None
         };
-        Ok(StoreWriter { encoder, opts, last_episode: None, written: 0, poisoned: false })
+        let local = staged.as_ref().map(|s| s.local.as_path()).unwrap_or(path);
+        let encoder = match kind {
+            StoreKind::Parquet => Encoder::Parquet(Box::new(parquet_store::ParquetStoreWriter::try_new(local, opts.clone())?)),
+            StoreKind::Mcap => Encoder::Mcap(Box::new(mcap_store::McapStoreWriter::try_new(local, opts.clone())?)),
+        };
+        Ok(StoreWriter { encoder, staged, opts, last_episode: None, written: 0, poisoned: false })
     }
 
     /// Appends one episode. Episode ids must increase; after a failed write every further
@@ -345,10 +371,15 @@ impl StoreWriter {
         if self.poisoned {
             return Err(Error::Poisoned);
         }
-        match self.encoder {
-            Encoder::Parquet(w) => w.finish(),
-            Encoder::Mcap(w) => w.finish(),
+        let mut summary = match self.encoder {
+            Encoder::Parquet(w) => w.finish()?,
+            Encoder::Mcap(w) => w.finish()?,
+        };
+        if let Some(staged) = self.staged {
+            summary.path = PathBuf::from(staged.dest.url());
+            staged.upload(parquet_store::MANIFEST_FILE)?;
         }
+        Ok(summary)
     }
 }
 

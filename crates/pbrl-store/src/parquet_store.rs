@@ -27,6 +27,7 @@ use parquet::file::writer::SerializedFileWriter;
 use parquet::basic::{Compression, ZstdLevel};
 use parquet::file::properties::{EnabledStatistics, WriterProperties};
 use parquet::schema::types::ColumnPath;
+use crate::object::{Blob, StoreRoot};
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
@@ -423,11 +424,23 @@ struct Location {
 
 struct PartFile {
     path: PathBuf,
+    /// In a bucket: the object, whose size is known (no request to open it again).
+    object: Option<crate::object::ObjectFile>,
     meta: ArrowReaderMetadata,
 }
 
-/// Reader of a Parquet store directory. Opening reads the manifest, the episode index and
-/// each part file's footer; episodes are decoded on demand.
+impl PartFile {
+    fn open(&self) -> Result<Blob> {
+        match &self.object {
+            Some(o) => Ok(Blob::Object(o.clone())),
+            None => File::open(&self.path).map(Blob::Local).map_err(|e| Error::io(&self.path, e)),
+        }
+    }
+}
+
+/// Reader of a Parquet store directory, local or in a bucket (`s3://…`, see
+/// [`crate::object`]). Opening reads the manifest, the episode index and each part file's
+/// footer; episodes are decoded on demand.
 pub struct ParquetStoreReader {
     root: PathBuf,
     manifest: Manifest,
@@ -460,10 +473,11 @@ fn list_values<'a>(batch: &'a RecordBatch, name: &str, width: usize, path: &Path
 impl ParquetStoreReader {
     /// Opens the store at `root`.
     pub fn try_new(root: &Path) -> Result<Self> {
-        let mpath = root.join(MANIFEST_FILE);
-        let manifest = Manifest::read(&mpath)?;
-        let ipath = root.join(EPISODES_FILE);
-        let file = File::open(&ipath).map_err(|e| Error::io(&ipath, e))?;
+        let src = StoreRoot::new(root)?;
+        let mpath = src.display(MANIFEST_FILE);
+        let manifest = Manifest::from_json(&mpath, &src.read_to_string(MANIFEST_FILE)?)?;
+        let ipath = src.display(EPISODES_FILE);
+        let file = src.open(EPISODES_FILE)?;
         let reader = ParquetRecordBatchReaderBuilder::try_new(file)
             .map_err(|e| Error::parquet(&ipath, e))?
             .build()
@@ -512,8 +526,8 @@ impl ParquetStoreReader {
                 if names.contains(&name) || name.contains("..") {
                     return Err(Error::format(&ipath, format!("episode index names part file '{name}' out of order")));
                 }
-                let path = root.join(&name);
-                let f = File::open(&path).map_err(|e| Error::io(&path, e))?;
+                let path = src.display(&name);
+                let f = src.open(&name)?;
                 // With the offset index, reading one episode skips the pages before it in
                 // its row group instead of decoding them (stores written before pages were
                 // small have the index too, with big pages).
@@ -523,7 +537,11 @@ impl ParquetStoreReader {
                 if meta.schema().fields() != expected.fields() {
                     return Err(Error::format(&path, format!("schema does not match the manifest (obs_dim {}, action_dim {})", manifest.obs_dim, manifest.action_dim)));
                 }
-                files.push(PartFile { path, meta });
+                let object = match &f {
+                    Blob::Object(o) => Some(o.clone()),
+                    Blob::Local(_) => None,
+                };
+                files.push(PartFile { path, object, meta });
                 names.push(name);
             }
             let part = files.last().expect("pushed above");
@@ -563,7 +581,7 @@ impl ParquetStoreReader {
         let meta = self.index.get(position).ok_or(Error::NoSuchEpisode { episode_id: position as u64 })?;
         let loc = &self.locations[position];
         let part = &self.files[loc.file];
-        let f = File::open(&part.path).map_err(|e| Error::io(&part.path, e))?;
+        let f = part.open()?;
         let len = meta.length as usize;
         let selection = RowSelection::from(vec![RowSelector::skip(loc.group_row), RowSelector::select(len)]);
         let reader = ParquetRecordBatchReaderBuilder::new_with_metadata(f, part.meta.clone())
@@ -647,7 +665,7 @@ pub struct ParquetEpisodes<'a> {
 impl ParquetEpisodes<'_> {
     fn load_group(&mut self, file: usize, row_group: usize) -> Result<()> {
         let part = &self.reader.files[file];
-        let f = File::open(&part.path).map_err(|e| Error::io(&part.path, e))?;
+        let f = part.open()?;
         let rows = part.meta.metadata().row_group(row_group).num_rows() as usize;
         let reader = ParquetRecordBatchReaderBuilder::new_with_metadata(f, part.meta.clone())
             .with_row_groups(vec![row_group])

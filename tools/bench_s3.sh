@@ -1,0 +1,44 @@
+#!/usr/bin/env bash
+# Streaming PVO from an S3 bucket against the same store on local disk (issue 14): moto's S3
+# server on 127.0.0.1 (tools/s3_server.py), the 1M-transition store of bench_pvo_memory.sh
+# uploaded there by `pbrl-data convert`, then `pbrl train pvo --memory BUDGET` from the bucket
+# and from disk, alternating, ROUNDS runs of STEPS steps each; prints steps/s and peak RSS of
+# each, the median ratio bucket / disk of steps/s (goal >= 0.9) and of peak RSS.
+#   bash tools/bench_s3.sh [ROUNDS] [STEPS] [BUDGET]      (default: 3 400 256MiB)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+rounds="${1:-3}"; steps="${2:-400}"; budget="${3:-256MiB}"
+dir="${BENCH_DIR:-out/bench-memory}"
+store="$dir/s1000000"
+[ -e "$store" ] || bash tools/bench_pvo_memory.sh 256MiB 1000000
+[ -e "$dir/r-paper.safetensors" ] || {
+  [ -e "$dir/p.parquet" ] || target/release/pbrl-data pairs "$store" -n 200 --seed 0 -o "$dir/p.parquet" -q --force
+  target/release/pbrl train reward --store "$store" --prefs "$dir/p.parquet" -o "$dir/r-paper.safetensors" --epochs 1 -q
+}
+coproc S3 { tools/.venv-s3/bin/python tools/s3_server.py 2>/dev/null; }
+trap 'kill $S3_PID 2>/dev/null' EXIT
+read -r -u "${S3[0]}" port
+export AWS_ENDPOINT_URL="http://127.0.0.1:$port" AWS_ACCESS_KEY_ID=bench AWS_SECRET_ACCESS_KEY=bench AWS_REGION=us-east-1
+t0=$(date +%s.%N)
+target/release/pbrl-data convert "$store" -o s3://pbrl-test/s1000000 -q
+echo "uploaded $store to s3://pbrl-test/s1000000 in $(python3 -c "print(f'{$(date +%s.%N) - $t0:.1f}')") s"
+run() { # STORE -> "steps/s peak_rss_MiB"
+  /usr/bin/time -v target/release/pbrl train pvo --store "$1" --reward "$dir/r-paper.safetensors" -o "$dir/s3-run" --force \
+    --steps "$steps" --log-every "$steps" --memory "$budget" --threads 1 -q --json 2>"$dir/time.txt" \
+    | python3 -c "import json,sys; print(json.load(sys.stdin)['steps_per_second'], end=' ')"
+  awk '/Maximum resident set size/ {printf "%.0f\n", $6/1024}' "$dir/time.txt"
+}
+speed=(); rss=()
+for r in $(seq "$rounds"); do
+  read -r ss sr <<<"$(run s3://pbrl-test/s1000000)"
+  read -r ls lr <<<"$(run "$store")"
+  speed+=("$(python3 -c "print($ss / $ls)")"); rss+=("$(python3 -c "print($sr / $lr)")")
+  echo "round $r: bucket $ss steps/s, peak RSS $sr MiB; disk $ls steps/s, peak RSS $lr MiB"
+done
+python3 -c "
+import statistics, sys
+n = len(sys.argv) // 2
+s, r = [float(x) for x in sys.argv[1:n + 1]], [float(x) for x in sys.argv[n + 1:]]
+ms = statistics.median(s)
+print(f'median bucket / disk: steps/s {ms:.3f} (goal >= 0.9: {\"met\" if ms >= 0.9 else \"not met\"}), peak RSS {statistics.median(r):.3f}')
+" "${speed[@]}" "${rss[@]}"
