@@ -1374,11 +1374,17 @@ fn stores_and_preferences_in_an_s3_bucket_train_as_the_local_copies_do() {
         }).collect()
     };
     assert_eq!(train(&url, &d.join("run-s3")), train(&local, &d.join("run-local")), "streaming PVO from the bucket logs the local run's metrics");
+    // Out of the bucket into the other flavour: the same episodes.
+    let mcap = d.join("back.mcap");
+    s3.ok("pbrl-data", &[&"convert", &url, &"-o", &mcap, &"-q"]);
+    let episodes = |o: Output| serde_json::from_slice::<serde_json::Value>(&o.stdout).unwrap()["episodes"].clone();
+    assert_eq!(episodes(ok("pbrl-data", &[&"inspect", &mcap, &"--json"])), episodes(ok("pbrl-data", &[&"inspect", &local, &"--json"])));
     // Bad locations: one line naming the location, exit 1.
     for (args, want) in [
         (vec!["inspect", "s3://pbrl-test/stores/nothing-here"], "s3://pbrl-test/stores/nothing-here: not a pbrl Parquet store"),
         (vec!["inspect", "s3://no-such-bucket/x"], "s3://no-such-bucket/x: no such bucket"),
         (vec!["inspect", "s3://pbrl-test/x.mcap"], "MCAP stores in a bucket are not supported"),
+        (vec!["query", "s3://pbrl-test/stores/drawer", "SELECT 1"], "query scans local stores"),
     ] {
         let o = s3.run("pbrl-data", &args.iter().map(|a| a as &dyn AsRef<std::ffi::OsStr>).collect::<Vec<_>>());
         let e = String::from_utf8_lossy(&o.stderr);

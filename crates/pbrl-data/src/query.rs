@@ -48,6 +48,9 @@ pub struct QueryArgs {
 
 pub fn run(args: QueryArgs, _quiet: bool) -> Result<()> {
     let shown = args.path.display().to_string();
+    if pbrl_store::object::is_url(&args.path) {
+        bail!("{shown}: query scans local stores and preference sets only (pbrl-data filter and every other command read a bucket; for SQL, convert the store to a local path first)");
+    }
     if !args.path.exists() {
         bail!("{shown}: no such file or directory");
     }

@@ -261,6 +261,11 @@ pub const NAME_LIST_MAX_CHARS: usize = 200;
 
 /// SHA-256 of a file (for a directory: of the file that holds its data), hex.
 pub fn sha256_file(path: &Path) -> Result<String> {
+    if pbrl_store::object::is_url(path) {
+        // a store in a bucket: its manifest object, as for a local store directory
+        let bytes = pbrl_store::object::ObjectLocation::parse(path)?.read(pbrl_store::parquet_store::MANIFEST_FILE)?;
+        return Ok(sha2::Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect());
+    }
     let target = if path.is_dir() {
         let minari = path.join("data").join("main_data.hdf5");
         if minari.is_file() { minari } else { path.join("manifest.json") }
