@@ -8,13 +8,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 rounds="${1:-3}"; steps="${2:-400}"; budget="${3:-256MiB}"
-dir="${BENCH_DIR:-out/bench-memory}"
-store="$dir/s1000000"
-[ -e "$store" ] || bash tools/bench_pvo_memory.sh 256MiB 1000000
-[ -e "$dir/r-paper.safetensors" ] || {
-  [ -e "$dir/p.parquet" ] || target/release/pbrl-data pairs "$store" -n 200 --seed 0 -o "$dir/p.parquet" -q --force
-  target/release/pbrl train reward --store "$store" --prefs "$dir/p.parquet" -o "$dir/r-paper.safetensors" --epochs 1 -q
-}
+source tools/bench_store.sh   # $dir, $store, $dir/r-paper.safetensors
 coproc S3 { tools/.venv-s3/bin/python tools/s3_server.py 2>/dev/null; }
 trap 'kill $S3_PID 2>/dev/null' EXIT
 read -r -u "${S3[0]}" port

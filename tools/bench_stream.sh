@@ -12,13 +12,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bin="${PBRL:-target/release/pbrl}"   # PBRL=another build to compare
 rounds="${1:-5}"; steps="${2:-400}"; threads="${3:-1}"
-dir="${BENCH_DIR:-out/bench-memory}"
-store="$dir/s1000000"
-[ -e "$store" ] || bash tools/bench_pvo_memory.sh 256MiB 1000000
-[ -e "$dir/r-paper.safetensors" ] || {
-  [ -e "$dir/p.parquet" ] || target/release/pbrl-data pairs "$store" -n 200 --seed 0 -o "$dir/p.parquet" -q --force
-  target/release/pbrl train reward --store "$store" --prefs "$dir/p.parquet" -o "$dir/r-paper.safetensors" --epochs 1 -q
-}
+source tools/bench_store.sh   # $dir, $store, $dir/r-paper.safetensors
 quarter=$(python3 -c "import json,sys; m=json.load(open(sys.argv[1])); print(m['transitions'] * ((2 * m['obs_dim'] + m['action_dim'] + 1) * 4 + 2) // 4)" "$store/manifest.json")
 run() {
   "$bin" train pvo --store "$store" --reward "$dir/r-paper.safetensors" -o "$dir/stream-run" --force \
