@@ -6,6 +6,7 @@
 Builds a LiRE-shaped replay buffer (obs 39, action 4, float32, 500-step episodes, dones at
 episode ends) as a protocol-4 pickle, then converts it, in the same run and alternating:
   * pbrl:     target/release/pbrl-data convert BUF.pkl -o OUT --force
+  * pbrl MCAP: the same into OUT.mcap (goal: within 1.5x of the Parquet time)
   * baseline: pickle.load + numpy episode ids/steps + pyarrow writing the same columns
               (FixedSizeList obs/action/next_obs, zstd level 1, one row group per 8192 rows)
 Each run is a fresh process; wall time and peak RSS (from wait4's rusage) are the median
@@ -105,18 +106,22 @@ def main():
         size = buf.stat().st_size
         base_script = tmp / "baseline.py"
         base_script.write_text(BASELINE)
-        ours, base = [], []
+        ours, mcap, base = [], [], []
         for _ in range(args.repeat):
-            # Drop the page cache's advantage for neither: both read the same warm file.
+            # Drop the page cache's advantage for neither: all read the same warm file.
             ours.append(timed([str(binary), "-q", "convert", str(buf), "-o", str(tmp / "out"), "--force"]))
             base.append(timed([sys.executable, str(base_script), str(buf), str(tmp / "baseline.parquet")]))
+            mcap.append(timed([str(binary), "-q", "convert", str(buf), "-o", str(tmp / "out.mcap"), "--force"]))
         ow, orss = statistics.median(w for w, _ in ours), statistics.median(r for _, r in ours)
+        mw, mrss = statistics.median(w for w, _ in mcap), statistics.median(r for _, r in mcap)
         bw, brss = statistics.median(w for w, _ in base), statistics.median(r for _, r in base)
     mib = 1 << 20
     print(f"input: {args.transitions} transitions, pickle {size / mib:.0f} MiB, {args.repeat} runs each (median)")
     print(f"pbrl-data convert : {ow:7.3f} s  peak RSS {orss / mib:7.1f} MiB")
+    print(f"pbrl-data to MCAP : {mw:7.3f} s  peak RSS {mrss / mib:7.1f} MiB")
     print(f"python baseline   : {bw:7.3f} s  peak RSS {brss / mib:7.1f} MiB")
     print(f"speed-up {bw / ow:.2f}x (goal >= 3x), memory ratio pbrl/baseline {orss / brss:.2f} (goal <= 1)")
+    print(f"MCAP time / Parquet time {mw / ow:.2f} (goal <= 1.5)")
 
 
 if __name__ == "__main__":

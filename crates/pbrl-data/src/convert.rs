@@ -191,9 +191,17 @@ pub fn run(args: ConvertArgs, quiet: bool) -> Result<()> {
     let mut writer = StoreWriter::create_kind(&args.output, kind, wopts)
         .with_context(|| format!("failed to create '{}'", args.output.display()))?;
 
-    // Hash the inputs on the other core while converting.
-    let hash_paths: Vec<PathBuf> = sources.iter().map(|(p, _)| p.clone()).collect();
-    let hasher = std::thread::spawn(move || hash_paths.iter().map(|p| pbrl_ingest::sha256_file(p)).collect::<Vec<_>>());
+    // Hash the inputs on another core while converting (a mapped input in place).
+    let to_hash: Vec<(PathBuf, Option<std::sync::Arc<memmap2::Mmap>>)> = sources.iter().map(|(p, s)| (p.clone(), s.mapped_file())).collect();
+    let hasher = std::thread::spawn(move || {
+        to_hash
+            .iter()
+            .map(|(path, map)| match map {
+                Some(map) => Ok(pbrl_ingest::sha256_hex(map)),
+                None => pbrl_ingest::sha256_file(path),
+            })
+            .collect::<Vec<_>>()
+    });
 
     let bar = transitions_bar(quiet || args.json, None);
     let mut infos: Vec<SourceInfo> = Vec::new();

@@ -214,6 +214,12 @@ pub trait Source {
     /// Streams every episode to `sink`, numbering them from `first_episode_id` (stores
     /// read as the first input keep their ids). Returns what was taken, for the manifest.
     fn stream(&mut self, first_episode_id: u64, sink: &mut Sink<'_>) -> Result<SourceInfo>;
+    /// The whole input file, when the reader holds it memory-mapped: hashing the mapping
+    /// in place saves reading the file a second time (on a 320 MiB pickle, half of the
+    /// hash's cost) without mapping it twice.
+    fn mapped_file(&self) -> Option<std::sync::Arc<memmap2::Mmap>> {
+        None
+    }
 }
 
 /// Opens `path` as `format` (detected when `None`).
@@ -259,12 +265,17 @@ pub fn name_list<S: AsRef<str>>(names: &[S]) -> String {
 /// See [`name_list`].
 pub const NAME_LIST_MAX_CHARS: usize = 200;
 
+/// SHA-256 of bytes, hex.
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    sha2::Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
+}
+
 /// SHA-256 of a file (for a directory: of the file that holds its data), hex.
 pub fn sha256_file(path: &Path) -> Result<String> {
     if pbrl_store::object::is_url(path) {
         // a store in a bucket: its manifest object, as for a local store directory
         let bytes = pbrl_store::object::ObjectLocation::parse(path)?.read(pbrl_store::parquet_store::MANIFEST_FILE)?;
-        return Ok(sha2::Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect());
+        return Ok(sha256_hex(&bytes));
     }
     let target = if path.is_dir() {
         let minari = path.join("data").join("main_data.hdf5");

@@ -30,7 +30,7 @@ use std::rc::Rc;
 /// An opened LiRE pickle.
 pub struct LireSource {
     path: PathBuf,
-    map: memmap2::Mmap,
+    map: std::sync::Arc<memmap2::Mmap>,
     obs: Rc<NdArray>,
     next_obs: Rc<NdArray>,
     actions: Rc<NdArray>,
@@ -62,7 +62,7 @@ impl LireSource {
         // writer truncating the file is outside what a converter can defend against.
         // populate: fault the whole mapping in at once (with read-ahead) instead of page by
         // page while converting; every byte is read anyway.
-        let map = unsafe { memmap2::MmapOptions::new().populate().map(&file) }.map_err(|e| Error::io(path, e))?;
+        let map = std::sync::Arc::new(unsafe { memmap2::MmapOptions::new().populate().map(&file) }.map_err(|e| Error::io(path, e))?);
         let root = pickle::load(&map).map_err(|e| Error::format(path, format!("not a readable pickle: {e}")))?;
         let Value::Dict(items) = root else {
             return Err(Error::format(path, "the pickle does not hold a dict of arrays"));
@@ -263,6 +263,10 @@ impl Source for LireSource {
 
     fn format(&self) -> Format {
         Format::LirePickle
+    }
+
+    fn mapped_file(&self) -> Option<std::sync::Arc<memmap2::Mmap>> {
+        Some(self.map.clone())
     }
 
     fn stream(&mut self, first_episode_id: u64, sink: &mut Sink<'_>) -> Result<SourceInfo> {

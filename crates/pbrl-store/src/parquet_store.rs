@@ -3,9 +3,10 @@
 //!
 //! Transitions are sorted by `(episode_id, step)`; an episode never straddles two part
 //! files and row groups hold whole episodes, so reading one episode reads one row group's
-//! column chunks. The writer buffers at most one row group (about
-//! [`StoreWriterOptions::group_target_rows`] transitions plus one episode); the reader
-//! decodes one row group at a time.
+//! column chunks. The writer fills one row group (about
+//! [`StoreWriterOptions::group_target_rows`] transitions plus one episode) while worker
+//! threads encode the previous ones (at most two per worker in flight); the reader decodes
+//! one row group at a time.
 use crate::atomic::TempOutput;
 use crate::stats::ObsStats;
 use crate::{
@@ -21,7 +22,7 @@ use parquet::file::metadata::PageIndexPolicy;
 use parquet::arrow::arrow_reader::{
     ArrowReaderMetadata, ArrowReaderOptions, ParquetRecordBatchReaderBuilder, RowSelection, RowSelector,
 };
-use parquet::arrow::arrow_writer::{compute_leaves, ArrowColumnChunk, ArrowColumnWriter, ArrowRowGroupWriterFactory};
+use parquet::arrow::arrow_writer::{compute_leaves, ArrowColumnChunk, ArrowRowGroupWriterFactory};
 use parquet::arrow::ArrowWriter;
 use parquet::file::writer::SerializedFileWriter;
 use parquet::basic::{Compression, ZstdLevel};
@@ -158,98 +159,141 @@ impl GroupBuffer {
     }
 }
 
-struct PartWriter {
-    writer: SerializedFileWriter<BufWriter<File>>,
-    factory: ArrowRowGroupWriterFactory,
-    path: PathBuf,
-    rows: u64,
-    row_groups: u32,
+/// A row group's encoded column chunks, in schema order.
+type EncodedChunks = parquet::errors::Result<Vec<ArrowColumnChunk>>;
+
+/// One row group to encode: its submission number, its index in its part file and its rows.
+struct GroupJob {
+    seq: u64,
+    row_group: usize,
+    batch: RecordBatch,
 }
 
-type LeafJob = (usize, ArrowColumnWriter, parquet::arrow::arrow_writer::ArrowLeafColumn);
-type EncodedChunks = parquet::errors::Result<Vec<(usize, ArrowColumnChunk)>>;
-
-fn encode_leaves(jobs: Vec<LeafJob>) -> EncodedChunks {
-    jobs.into_iter()
-        .map(|(i, mut w, leaf)| {
+fn encode_group(factory: &ArrowRowGroupWriterFactory, job: &GroupJob) -> EncodedChunks {
+    let mut writers = factory.create_column_writers(job.row_group)?.into_iter();
+    let schema = job.batch.schema();
+    let mut chunks = Vec::with_capacity(schema.fields().len());
+    for (field, column) in schema.fields().iter().zip(job.batch.columns()) {
+        for leaf in compute_leaves(field, column)? {
+            let mut w = writers.next().ok_or_else(|| parquet::errors::ParquetError::General("fewer column writers than leaves".into()))?;
             w.write(&leaf)?;
-            Ok((i, w.close()?))
-        })
-        .collect()
+            chunks.push(w.close()?);
+        }
+    }
+    Ok(chunks)
 }
 
-/// A long-lived second thread that encodes part of each row group's columns (one thread
-/// for the whole write, not one per row group, so its allocations are reused).
-struct ColumnEncoder {
-    jobs: Option<std::sync::mpsc::SyncSender<Vec<LeafJob>>>,
-    done: std::sync::mpsc::Receiver<EncodedChunks>,
-    thread: Option<std::thread::JoinHandle<()>>,
+/// Encodes whole row groups on worker threads (one per core, at most 4) while the caller
+/// reads the input and fills the next group; the chunks are handed back in submission order
+/// for the caller to append. At most two groups per worker are in flight, so memory stays
+/// bounded by the group size, not by the input.
+struct GroupEncoder {
+    jobs: Option<std::sync::mpsc::SyncSender<GroupJob>>,
+    results: std::sync::mpsc::Receiver<(u64, EncodedChunks)>,
+    threads: Vec<std::thread::JoinHandle<()>>,
+    /// Results that came back before an earlier group's.
+    early: std::collections::BTreeMap<u64, EncodedChunks>,
+    submitted: u64,
+    returned: u64,
 }
 
-impl ColumnEncoder {
-    fn new() -> Self {
-        let (jobs, rx) = std::sync::mpsc::sync_channel::<Vec<LeafJob>>(1);
-        let (tx, done) = std::sync::mpsc::sync_channel(1);
-        let thread = std::thread::Builder::new()
-            .name("pbrl-parquet-encoder".into())
-            .spawn(move || {
-                for set in rx {
-                    if tx.send(encode_leaves(set)).is_err() {
+fn encoder_lost() -> parquet::errors::ParquetError {
+    parquet::errors::ParquetError::General("a column encoder thread stopped".into())
+}
+
+impl GroupEncoder {
+    fn new(schema: &SchemaRef, props: &WriterProperties) -> parquet::errors::Result<Self> {
+        // The factory only carries the schema plan and the properties (no per-file state
+        // without encryption), so one made against a discarded sink serves every part file.
+        let (_, factory) = ArrowWriter::try_new(std::io::sink(), schema.clone(), Some(props.clone()))?.into_serialized_writer()?;
+        let factory = Arc::new(factory);
+        let workers = std::thread::available_parallelism().map_or(2, |n| n.get()).clamp(1, 4);
+        let (jobs, rx) = std::sync::mpsc::sync_channel::<GroupJob>(workers);
+        let rx = Arc::new(std::sync::Mutex::new(rx));
+        let (tx, results) = std::sync::mpsc::channel();
+        let mut threads = Vec::with_capacity(workers);
+        for k in 0..workers {
+            let (rx, tx, factory) = (rx.clone(), tx.clone(), factory.clone());
+            let thread = std::thread::Builder::new()
+                .name(format!("pbrl-parquet-encoder-{k}"))
+                .spawn(move || loop {
+                    let job = match rx.lock() {
+                        Ok(r) => r.recv(),
+                        Err(_) => break,
+                    };
+                    let Ok(job) = job else { break };
+                    if tx.send((job.seq, encode_group(&factory, &job))).is_err() {
                         break;
                     }
-                }
-            })
-            .expect("spawn the column encoder thread");
-        ColumnEncoder { jobs: Some(jobs), done, thread: Some(thread) }
+                })
+                .map_err(|e| parquet::errors::ParquetError::General(format!("cannot start a column encoder thread: {e}")))?;
+            threads.push(thread);
+        }
+        Ok(GroupEncoder { jobs: Some(jobs), results, threads, early: Default::default(), submitted: 0, returned: 0 })
     }
 
-    /// Encodes `theirs` on the encoder thread and `mine` on this one.
-    fn encode(&self, mine: Vec<LeafJob>, theirs: Vec<LeafJob>) -> EncodedChunks {
-        let lost = || parquet::errors::ParquetError::General("column encoder thread stopped".into());
-        self.jobs.as_ref().ok_or_else(lost)?.send(theirs).map_err(|_| lost())?;
-        let a = encode_leaves(mine);
-        let b = self.done.recv().map_err(|_| lost())?;
-        let mut all = a?;
-        all.extend(b?);
-        all.sort_by_key(|(i, _)| *i);
-        Ok(all)
+    /// Queues a row group (blocks while every worker is busy and the queue is full).
+    fn submit(&mut self, row_group: usize, batch: RecordBatch) -> parquet::errors::Result<()> {
+        let job = GroupJob { seq: self.submitted, row_group, batch };
+        self.jobs.as_ref().ok_or_else(encoder_lost)?.send(job).map_err(|_| encoder_lost())?;
+        self.submitted += 1;
+        Ok(())
+    }
+
+    /// The next group's chunks in submission order: waits for them when `wait`, else only
+    /// if they are already back. None when nothing is outstanding (or, without `wait`, ready).
+    fn next(&mut self, wait: bool) -> Option<EncodedChunks> {
+        if self.returned == self.submitted {
+            return None;
+        }
+        loop {
+            if let Some(r) = self.early.remove(&self.returned) {
+                self.returned += 1;
+                return Some(r);
+            }
+            let got = if wait {
+                self.results.recv().map_err(|_| ())
+            } else {
+                match self.results.try_recv() {
+                    Ok(r) => Ok(r),
+                    Err(std::sync::mpsc::TryRecvError::Empty) => return None,
+                    Err(std::sync::mpsc::TryRecvError::Disconnected) => Err(()),
+                }
+            };
+            match got {
+                Ok((seq, r)) => {
+                    self.early.insert(seq, r);
+                }
+                Err(()) => {
+                    self.returned += 1;
+                    return Some(Err(encoder_lost()));
+                }
+            }
+        }
     }
 }
 
-impl Drop for ColumnEncoder {
+impl Drop for GroupEncoder {
     fn drop(&mut self) {
         self.jobs.take();
-        if let Some(t) = self.thread.take() {
+        for t in self.threads.drain(..) {
             let _ = t.join();
         }
     }
 }
 
-impl PartWriter {
-    /// Encodes one row group with its columns split over two threads: `obs` with the
-    /// scalar columns here, `next_obs` and `action` on the encoder thread (about half the
-    /// values each), then appends the chunks in schema order.
-    fn write_group(&mut self, batch: &RecordBatch, encoder: &ColumnEncoder) -> parquet::errors::Result<()> {
-        let schema = batch.schema();
-        let mut writers = self.factory.create_column_writers(self.row_groups as usize)?.into_iter();
-        let (mut mine, mut theirs) = (Vec::new(), Vec::new());
-        for (i, (field, column)) in schema.fields().iter().zip(batch.columns()).enumerate() {
-            for leaf in compute_leaves(field, column)? {
-                let w = writers.next().expect("one writer per leaf column");
-                match field.name().as_str() {
-                    "next_obs" | "action" => theirs.push((i, w, leaf)),
-                    _ => mine.push((i, w, leaf)),
-                }
-            }
-        }
-        let chunks = encoder.encode(mine, theirs)?;
-        let mut rg = self.writer.next_row_group()?;
-        for (_, chunk) in chunks {
-            chunk.append_to_row_group(&mut rg)?;
-        }
-        rg.close()?;
-        Ok(())
-    }
+struct PartWriter {
+    writer: SerializedFileWriter<BufWriter<File>>,
+    path: PathBuf,
+    rows: u64,
+}
+
+/// Where the next row group goes: its part file, and the rows and groups before it there.
+#[derive(Default)]
+struct GroupPlace {
+    part: usize,
+    rows: u64,
+    row_groups: u32,
 }
 
 struct IndexRow {
@@ -265,9 +309,14 @@ pub struct ParquetStoreWriter {
     out: TempOutput,
     schema: SchemaRef,
     props: WriterProperties,
+    /// The part file being appended to.
     part: Option<PartWriter>,
-    encoder: ColumnEncoder,
     parts_closed: usize,
+    encoder: GroupEncoder,
+    /// Rows of the groups submitted to the encoder and not yet appended, oldest first.
+    in_flight: std::collections::VecDeque<u64>,
+    /// Where the group being filled will go.
+    place: GroupPlace,
     buf: GroupBuffer,
     index: Vec<IndexRow>,
     stats: ObsStats,
@@ -279,15 +328,20 @@ impl ParquetStoreWriter {
     pub fn try_new(path: &Path, opts: StoreWriterOptions) -> Result<Self> {
         let out = TempOutput::new(path, opts.force)?;
         std::fs::create_dir_all(out.path().join(TRANSITIONS_DIR)).map_err(|e| Error::io(out.path(), e))?;
+        let schema = transition_schema(opts.obs_dim, opts.action_dim);
+        let props = writer_properties(opts.compression);
+        let encoder = GroupEncoder::new(&schema, &props).map_err(|e| Error::parquet(out.path(), e))?;
         Ok(ParquetStoreWriter {
-            schema: transition_schema(opts.obs_dim, opts.action_dim),
-            props: writer_properties(opts.compression),
+            schema,
+            props,
             stats: ObsStats::new(opts.obs_dim),
             opts,
             out,
             part: None,
-            encoder: ColumnEncoder::new(),
             parts_closed: 0,
+            encoder,
+            in_flight: Default::default(),
+            place: GroupPlace::default(),
             buf: GroupBuffer::default(),
             index: Vec::new(),
             transitions: 0,
@@ -301,15 +355,11 @@ impl ParquetStoreWriter {
 
     /// Encodes one episode, validated and in order ([`crate::StoreWriter`] checks both).
     pub(crate) fn encode_episode(&mut self, ep: &Episode) -> Result<()> {
-        let (file_row, row_group) = match &self.part {
-            Some(p) => (p.rows + self.buf.rows() as u64, p.row_groups),
-            None => (self.buf.rows() as u64, 0),
-        };
         self.index.push(IndexRow {
             meta: ep.meta(self.transitions),
-            file: part_name(self.parts_closed),
-            row_group,
-            file_row,
+            file: part_name(self.place.part),
+            row_group: self.place.row_groups,
+            file_row: self.place.rows + self.buf.rows() as u64,
         });
         self.stats.add_rows(&ep.obs);
         self.transitions += ep.len() as u64;
@@ -320,27 +370,52 @@ impl ParquetStoreWriter {
         Ok(())
     }
 
+    /// Hands the filled group to the encoder and appends whatever groups are already back.
     fn flush_group(&mut self) -> Result<()> {
         if self.buf.rows() == 0 {
             return Ok(());
         }
-        if self.part.is_none() {
-            let path = self.out.path().join(part_name(self.parts_closed));
-            let file = File::create(&path).map_err(|e| Error::io(&path, e))?;
-            // ArrowWriter embeds the Arrow schema in the footer; its serialized writer and
-            // factory then let each row group's columns be encoded in parallel.
-            let (writer, factory) = ArrowWriter::try_new(BufWriter::with_capacity(1 << 20, file), self.schema.clone(), Some(self.props.clone()))
-                .and_then(|w| w.into_serialized_writer())
-                .map_err(|e| Error::parquet(&path, e))?;
-            self.part = Some(PartWriter { writer, factory, path, rows: 0, row_groups: 0 });
-        }
         let batch = self.buf.take_batch(&self.schema, self.opts.obs_dim, self.opts.action_dim);
-        let part = self.part.as_mut().expect("part opened above");
-        part.write_group(&batch, &self.encoder).map_err(|e| Error::parquet(&part.path, e))?;
-        part.rows += batch.num_rows() as u64;
-        part.row_groups += 1;
-        if part.rows >= self.opts.file_target_rows {
-            self.close_part()?;
+        let rows = batch.num_rows() as u64;
+        self.encoder.submit(self.place.row_groups as usize, batch).map_err(|e| Error::parquet(self.out.path(), e))?;
+        self.in_flight.push_back(rows);
+        self.place.rows += rows;
+        self.place.row_groups += 1;
+        // The same rule as `append_encoded`'s, decided here so the index knows each
+        // episode's file before its group is written.
+        if self.place.rows >= self.opts.file_target_rows {
+            self.place = GroupPlace { part: self.place.part + 1, ..Default::default() };
+        }
+        self.append_encoded(false)
+    }
+
+    /// Appends the encoded groups in order: those already back, or (`wait`) all of them.
+    fn append_encoded(&mut self, wait: bool) -> Result<()> {
+        while let Some(chunks) = self.encoder.next(wait) {
+            let rows = self.in_flight.pop_front().expect("one row count per submitted group");
+            if self.part.is_none() {
+                let path = self.out.path().join(part_name(self.parts_closed));
+                let file = File::create(&path).map_err(|e| Error::io(&path, e))?;
+                // ArrowWriter embeds the Arrow schema in the footer; its serialized writer
+                // then takes the row groups encoded elsewhere.
+                let (writer, _) = ArrowWriter::try_new(BufWriter::with_capacity(1 << 20, file), self.schema.clone(), Some(self.props.clone()))
+                    .and_then(|w| w.into_serialized_writer())
+                    .map_err(|e| Error::parquet(&path, e))?;
+                self.part = Some(PartWriter { writer, path, rows: 0 });
+            }
+            let part = self.part.as_mut().expect("part opened above");
+            let appended = chunks.and_then(|chunks| {
+                let mut rg = part.writer.next_row_group()?;
+                for chunk in chunks {
+                    chunk.append_to_row_group(&mut rg)?;
+                }
+                rg.close().map(|_| ())
+            });
+            appended.map_err(|e| Error::parquet(&part.path, e))?;
+            part.rows += rows;
+            if part.rows >= self.opts.file_target_rows {
+                self.close_part()?;
+            }
         }
         Ok(())
     }
@@ -360,6 +435,7 @@ impl ParquetStoreWriter {
     /// directory to its final name.
     pub(crate) fn finish(mut self) -> Result<WriteSummary> {
         self.flush_group()?;
+        self.append_encoded(true)?;
         self.close_part()?;
         let root = self.out.path().to_path_buf();
         write_episode_index(&root.join(EPISODES_FILE), &self.index)?;

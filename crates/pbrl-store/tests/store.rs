@@ -70,6 +70,14 @@ fn write_read_equal_both_flavours() {
     // The Parquet store really spans several part files.
     let parts = std::fs::read_dir(dir.path().join("p/transitions")).unwrap().count();
     assert!(parts >= 3, "{parts} part files");
+    // Row groups are encoded on worker threads and may finish out of order: the files are
+    // the same bytes on every write.
+    write(&dir.path().join("p2"), StoreKind::Parquet, &eps);
+    for i in 0..parts {
+        let name = format!("transitions/part-{i:05}.parquet");
+        let (a, b) = (std::fs::read(dir.path().join("p").join(&name)).unwrap(), std::fs::read(dir.path().join("p2").join(&name)).unwrap());
+        assert!(a == b, "{name} differs between two writes of the same episodes");
+    }
 }
 
 #[test]
