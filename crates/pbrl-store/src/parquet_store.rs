@@ -312,6 +312,8 @@ pub struct ParquetStoreWriter {
     /// The part file being appended to.
     part: Option<PartWriter>,
     parts_closed: usize,
+    /// The closed parts' `fsync`s, running.
+    syncs: Vec<std::thread::JoinHandle<Result<()>>>,
     encoder: GroupEncoder,
     /// Rows of the groups submitted to the encoder and not yet appended, oldest first.
     in_flight: std::collections::VecDeque<u64>,
@@ -339,6 +341,7 @@ impl ParquetStoreWriter {
             out,
             part: None,
             parts_closed: 0,
+            syncs: Vec::new(),
             encoder,
             in_flight: Default::default(),
             place: GroupPlace::default(),
@@ -425,8 +428,23 @@ impl ParquetStoreWriter {
             let path = part.path.clone();
             let inner = part.writer.into_inner().map_err(|e| Error::parquet(&path, e))?;
             let file = inner.into_inner().map_err(|e| Error::io(&path, e.into_error()))?;
-            file.sync_all().map_err(|e| Error::io(&path, e))?;
+            // A full part (about 300 MiB of float data) takes its own while to reach the
+            // disk (0.3 s here): it is synced on a thread while the next part is encoded,
+            // and `finish` waits for every sync before the store is renamed into place.
+            let sync = std::thread::Builder::new()
+                .name("pbrl-parquet-sync".into())
+                .spawn(move || file.sync_all().map_err(|e| Error::io(&path, e)))
+                .map_err(|e| Error::io(&part.path, e))?;
+            self.syncs.push(sync);
             self.parts_closed += 1;
+        }
+        Ok(())
+    }
+
+    /// Waits until every closed part is on disk.
+    fn wait_for_syncs(&mut self) -> Result<()> {
+        for sync in self.syncs.drain(..) {
+            sync.join().map_err(|_| Error::io(self.out.path(), std::io::Error::other("a part file's sync thread panicked")))??;
         }
         Ok(())
     }
@@ -437,6 +455,7 @@ impl ParquetStoreWriter {
         self.flush_group()?;
         self.append_encoded(true)?;
         self.close_part()?;
+        self.wait_for_syncs()?;
         let root = self.out.path().to_path_buf();
         write_episode_index(&root.join(EPISODES_FILE), &self.index)?;
         let (obs_mean, obs_std) = self.stats.mean_std();
