@@ -11,8 +11,8 @@ rounds="${1:-3}"; steps="${2:-400}"; budget="${3:-256MiB}"
 source tools/bench_store.sh   # $dir, $store, $dir/r-paper.safetensors
 coproc S3 { tools/.venv-s3/bin/python tools/s3_server.py 2>/dev/null; }
 trap 'kill $S3_PID 2>/dev/null' EXIT
-read -r -u "${S3[0]}" port
-export AWS_ENDPOINT_URL="http://127.0.0.1:$port" AWS_ACCESS_KEY_ID=bench AWS_SECRET_ACCESS_KEY=bench AWS_REGION=us-east-1
+read -r -u "${S3[0]}" port key secret
+export AWS_ENDPOINT_URL="http://127.0.0.1:$port" AWS_ACCESS_KEY_ID="$key" AWS_SECRET_ACCESS_KEY="$secret" AWS_REGION=us-east-1
 t0=$(date +%s.%N)
 target/release/pbrl-data convert "$store" -o s3://pbrl-test/s1000000 -q
 echo "uploaded $store to s3://pbrl-test/s1000000 in $(python3 -c "print(f'{$(date +%s.%N) - $t0:.1f}')") s"

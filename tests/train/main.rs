@@ -1251,6 +1251,8 @@ fn experiment_on_a_local_ray_cluster_matches_the_local_runner_and_survives_a_kil
 struct S3Server {
     child: std::process::Child,
     endpoint: String,
+    key_id: String,
+    secret: String,
 }
 
 impl S3Server {
@@ -1265,15 +1267,26 @@ impl S3Server {
             .expect("tools/.venv-s3/bin/python (run tools/setup.sh)");
         let mut line = String::new();
         std::io::BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
-        let port: u16 = line.trim().parse().unwrap_or_else(|_| panic!("the S3 server did not start: {line:?}"));
-        S3Server { child, endpoint: format!("http://127.0.0.1:{port}") }
+        let words: Vec<&str> = line.split_whitespace().collect();
+        let [port, key_id, secret] = words[..] else { panic!("the S3 server did not start: {line:?}") };
+        S3Server { child, endpoint: format!("http://127.0.0.1:{port}"), key_id: key_id.into(), secret: secret.into() }
     }
 
     /// A command with the environment that points object_store (and boto3) at this server.
     fn command(&self, exe: impl AsRef<std::ffi::OsStr>) -> Command {
         let mut c = Command::new(exe);
-        c.current_dir(root()).env("AWS_ENDPOINT_URL", &self.endpoint).env("AWS_ACCESS_KEY_ID", "test").env("AWS_SECRET_ACCESS_KEY", "test").env("AWS_REGION", "us-east-1").env("PBRL_OBJECT_RETRY_SECONDS", "3");
+        c.current_dir(root()).env("AWS_ENDPOINT_URL", &self.endpoint).env("AWS_ACCESS_KEY_ID", &self.key_id).env("AWS_SECRET_ACCESS_KEY", &self.secret).env("AWS_REGION", "us-east-1").env("PBRL_OBJECT_RETRY_SECONDS", "3");
         c
+    }
+
+    /// `pbrl-data ARGS` with this server's environment and `env` on top.
+    fn data_with(&self, env: &[(&str, &str)], args: &[&dyn AsRef<std::ffi::OsStr>]) -> Output {
+        let mut c = self.command(root().join("target/release/pbrl-data"));
+        c.envs(env.iter().copied());
+        for a in args {
+            c.arg(a.as_ref());
+        }
+        c.output().unwrap()
     }
 
     fn run(&self, bin: &str, args: &[&dyn AsRef<std::ffi::OsStr>]) -> Output {
@@ -1304,6 +1317,97 @@ impl Drop for S3Server {
         let _ = self.child.kill();
         let _ = self.child.wait();
     }
+}
+
+/// A TCP proxy to `upstream` that forwards `budget` bytes of requests and then cuts every
+/// connection and refuses new ones: a server that dies in the middle of an upload, at a
+/// point fixed by bytes rather than by time.
+fn cutting_proxy(upstream: &str, budget: i64) -> String {
+    use std::io::{Read, Write};
+    use std::net::{Shutdown, TcpListener, TcpStream};
+    use std::sync::atomic::{AtomicBool, AtomicI64, Ordering};
+    use std::sync::Arc;
+    let upstream = upstream.trim_start_matches("http://").to_string();
+    let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+    let endpoint = format!("http://{}", listener.local_addr().unwrap());
+    let (left, cut) = (Arc::new(AtomicI64::new(budget)), Arc::new(AtomicBool::new(false)));
+    std::thread::spawn(move || {
+        for client in listener.incoming().flatten() {
+            if cut.load(Ordering::SeqCst) {
+                continue; // dropped: the connection is refused
+            }
+            let Ok(server) = TcpStream::connect(&upstream) else { continue };
+            let (mut c_in, mut s_out, mut s_in, mut c_out) = (client.try_clone().unwrap(), server.try_clone().unwrap(), server, client);
+            let (left, cut2) = (left.clone(), cut.clone());
+            std::thread::spawn(move || {
+                let mut buf = [0u8; 4096];
+                while let Ok(n) = c_in.read(&mut buf) {
+                    if n == 0 || cut2.load(Ordering::SeqCst) {
+                        break;
+                    }
+                    if left.fetch_sub(n as i64, Ordering::SeqCst) < n as i64 {
+                        cut2.store(true, Ordering::SeqCst);
+                        break;
+                    }
+                    if s_out.write_all(&buf[..n]).is_err() {
+                        break;
+                    }
+                }
+                let _ = c_in.shutdown(Shutdown::Both);
+                let _ = s_out.shutdown(Shutdown::Both);
+            });
+            std::thread::spawn(move || {
+                let _ = std::io::copy(&mut s_in, &mut c_out);
+                let _ = c_out.shutdown(Shutdown::Both);
+            });
+        }
+    });
+    endpoint
+}
+
+#[test]
+fn object_storage_refuses_wrong_credentials_and_an_upload_cut_midway_leaves_no_store() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let s3 = S3Server::start();
+    let input = root().join("fixtures/lire/np2_p4_ends_seed0.pkl");
+    let local = d.join("local");
+    ok("pbrl-data", &[&"convert", &input, &"-o", &local, &"--compression", &"none", &"-q"]);
+    let url = "s3://pbrl-test/stores/cut";
+    let one_line = |o: &Output, want: &str| {
+        let e = String::from_utf8_lossy(&o.stderr).into_owned();
+        assert_eq!(o.status.code(), Some(1), "{e}");
+        assert!(e.contains(want) && e.trim().lines().count() == 1 && !e.contains("panicked"), "wanted one line with {want:?}: {e}");
+        e
+    };
+    // Wrong credentials, reading and writing: one line, no secret in it, nothing written.
+    s3.ok("pbrl-data", &[&"convert", &local, &"-o", &"s3://pbrl-test/stores/good", &"-q"]);
+    let wrong_secret = [("AWS_SECRET_ACCESS_KEY", "not-the-secret")];
+    let wrong_key = [("AWS_ACCESS_KEY_ID", "AKIANOSUCHKEY0000000")];
+    for env in [&wrong_secret[..], &wrong_key[..]] {
+        let e = one_line(&s3.data_with(env, &[&"inspect", &"s3://pbrl-test/stores/good"]), "s3://pbrl-test/stores/good/manifest.json: access denied (check AWS_ACCESS_KEY_ID");
+        assert!(!e.contains("not-the-secret") && !e.contains(&s3.secret), "{e}");
+        one_line(&s3.data_with(env, &[&"convert", &input, &"-o", &url, &"-q"]), "access denied");
+    }
+    one_line(&s3.run("pbrl-data", &[&"inspect", &url]), "not a pbrl Parquet store");
+    // The server gone in the middle of the upload (after half of the store's bytes): one line
+    // naming the store, no staging directory left, and no store visible in the bucket.
+    let bytes: u64 = tree(&local).iter().filter(|(k, _)| k.as_str() != "manifest.json").map(|(_, v)| v.len() as u64).sum();
+    let proxy = cutting_proxy(&s3.endpoint, bytes as i64 / 2);
+    let staging = d.join("tmp");
+    std::fs::create_dir(&staging).unwrap();
+    let cut = s3.data_with(&[("AWS_ENDPOINT_URL", proxy.as_str()), ("TMPDIR", staging.to_str().unwrap())], &[&"convert", &input, &"-o", &url, &"--compression", &"none", &"-q"]);
+    one_line(&cut, url);
+    assert_eq!(std::fs::read_dir(&staging).unwrap().count(), 0, "the staged copy is removed");
+    one_line(&s3.run("pbrl-data", &[&"inspect", &url]), "not a pbrl Parquet store");
+    let partial = d.join("partial");
+    assert!(s3.download("stores/cut", &partial) >= 1, "the cut came in the middle of the upload, after some objects");
+    assert!(!partial.join("manifest.json").exists(), "the manifest goes last");
+    // Written again with the server back: the store, and nothing left from the cut upload.
+    s3.ok("pbrl-data", &[&"convert", &input, &"-o", &url, &"--compression", &"none", &"-q"]);
+    let got = d.join("got");
+    s3.download("stores/cut", &got);
+    assert_eq!(tree(&got), tree(&local));
 }
 
 /// Every file under `dir`, relative, with its bytes.

@@ -44,7 +44,9 @@ fn object_error(url: &str, e: object_store::Error) -> Error {
     let msg = match &e {
         _ if text.contains("NoSuchBucket") => "no such bucket".to_string(),
         object_store::Error::NotFound { .. } => "no such object".to_string(),
-        object_store::Error::PermissionDenied { .. } | object_store::Error::Unauthenticated { .. } => format!("access denied ({text})"),
+        object_store::Error::PermissionDenied { .. } | object_store::Error::Unauthenticated { .. } => {
+            "access denied (check AWS_ACCESS_KEY_ID and AWS_SECRET_ACCESS_KEY, or the bucket's policy)".to_string()
+        }
         _ => text,
     };
     Error::format(Path::new(url), msg)
