@@ -4,14 +4,29 @@
 # uploaded there by `pbrl-data convert`, then `pbrl train pvo --memory BUDGET` from the bucket
 # and from disk, alternating, ROUNDS runs of STEPS steps each; prints steps/s and peak RSS of
 # each, the median ratio bucket / disk of steps/s (goal >= 0.9) and of peak RSS.
-#   bash tools/bench_s3.sh [ROUNDS] [STEPS] [BUDGET]      (default: 3 400 256MiB)
+#   [S3S_FS=PATH] bash tools/bench_s3.sh [ROUNDS] [STEPS] [BUDGET]   (default: 3 400 256MiB)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 rounds="${1:-3}"; steps="${2:-400}"; budget="${3:-256MiB}"
 source tools/bench_store.sh   # $dir, $store, $dir/r-paper.safetensors
-coproc S3 { tools/.venv-s3/bin/python tools/s3_server.py 2>/dev/null; }
-trap 'kill $S3_PID 2>/dev/null' EXIT
-read -r -u "${S3[0]}" port key secret
+if [ -n "${S3S_FS:-}" ]; then
+  # A compiled S3 server (s3s-fs, `cargo install s3s-fs --features binary`) serving a
+  # directory: moto answers a ranged GET of a 300 MiB object in about 0.3 s, so with moto
+  # this measures moto.
+  root="$dir/s3s-root"; rm -rf "$root"; mkdir -p "$root/pbrl-test"
+  port=$(python3 -c "import socket; s = socket.socket(); s.bind(('127.0.0.1', 0)); print(s.getsockname()[1])")
+  key=bench; secret=bench-secret
+  "$S3S_FS" --host 127.0.0.1 --port "$port" --access-key "$key" --secret-key "$secret" "$root" >/dev/null 2>&1 &
+  S3_PID=$!
+  trap 'kill $S3_PID 2>/dev/null; rm -rf "$root"' EXIT
+  for _ in $(seq 50); do python3 -c "import socket; socket.create_connection(('127.0.0.1', $port))" 2>/dev/null && break; sleep 0.1; done
+  echo "server: s3s-fs on 127.0.0.1:$port"
+else
+  coproc S3 { tools/.venv-s3/bin/python tools/s3_server.py 2>/dev/null; }
+  trap 'kill $S3_PID 2>/dev/null' EXIT
+  read -r -u "${S3[0]}" port key secret
+  echo "server: moto on 127.0.0.1:$port (S3S_FS=PATH-TO-s3s-fs for a compiled server)"
+fi
 export AWS_ENDPOINT_URL="http://127.0.0.1:$port" AWS_ACCESS_KEY_ID="$key" AWS_SECRET_ACCESS_KEY="$secret" AWS_REGION=us-east-1
 t0=$(date +%s.%N)
 target/release/pbrl-data convert "$store" -o s3://pbrl-test/s1000000 -q

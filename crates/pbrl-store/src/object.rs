@@ -136,7 +136,7 @@ impl ObjectLocation {
     pub fn open(&self, name: &str) -> Result<ObjectFile> {
         let key = self.key(name);
         let meta = block_on(self.store.head(&key)).map_err(|e| object_error(&self.url_of(name), e))?;
-        Ok(ObjectFile { store: self.store.clone(), key, url: self.url_of(name), len: meta.size, block: Arc::new(Mutex::new(None)) })
+        Ok(ObjectFile { store: self.store.clone(), key, url: self.url_of(name), len: meta.size, block: Arc::new(Mutex::new(None)), fetched: Arc::new(Vec::new()) })
     }
 
     /// The object keys under the prefix, relative to it.
@@ -240,6 +240,8 @@ pub struct ObjectFile {
     url: String,
     len: u64,
     block: Arc<Mutex<Option<(u64, Bytes)>>>,
+    /// Ranges fetched ahead by [`ObjectFile::prefetched`], by start.
+    fetched: Arc<Vec<(u64, Bytes)>>,
 }
 
 const BLOCK: u64 = 1 << 20;
@@ -250,13 +252,36 @@ impl ObjectFile {
         &self.url
     }
 
-    fn fetch(&self, start: u64, end: u64) -> Result<Bytes> {
+    /// A copy of this file whose reads within `ranges` are served from memory, the ranges
+    /// fetched now in one go: object_store merges those less than 1 MiB apart and fetches
+    /// the rest concurrently. Reading one episode thus costs one round trip instead of one
+    /// per column and page (on a loopback server adding 40 ms per request, 0.4 s per
+    /// episode).
+    pub fn prefetched(&self, ranges: &[std::ops::Range<u64>]) -> Result<ObjectFile> {
+        let got = block_on(self.store.get_ranges(&self.key, ranges)).map_err(|e| object_error(&self.url, e))?;
+        let mut fetched: Vec<(u64, Bytes)> = ranges.iter().map(|r| r.start).zip(got).collect();
+        fetched.sort_by_key(|(s, _)| *s);
+        Ok(ObjectFile { block: Arc::new(Mutex::new(None)), fetched: Arc::new(fetched), ..self.clone() })
+    }
+
+    /// Bytes from `start`: all of `start..end` when `whole`, else as many as one fetch gives
+    /// (at least one).
+    fn fetch_from(&self, start: u64, end: u64, whole: bool) -> Result<Bytes> {
+        let covered = |s: u64, b: &Bytes| start >= s && start < s + b.len() as u64 && (!whole || end <= s + b.len() as u64);
+        let i = self.fetched.partition_point(|(s, _)| *s <= start);
+        if let Some((s, b)) = i.checked_sub(1).map(|i| &self.fetched[i]).filter(|(s, b)| covered(*s, b)) {
+            return Ok(b.slice((start - s) as usize..((end - s) as usize).min(b.len())));
+        }
         if let Some((s, b)) = &*self.block.lock().unwrap_or_else(|e| e.into_inner()) {
-            if start >= *s && end <= s + b.len() as u64 {
-                return Ok(b.slice((start - s) as usize..(end - s) as usize));
+            if covered(*s, b) {
+                return Ok(b.slice((start - s) as usize..((end - s) as usize).min(b.len())));
             }
         }
         block_on(self.store.get_range(&self.key, start..end)).map_err(|e| object_error(&self.url, e))
+    }
+
+    fn fetch(&self, start: u64, end: u64) -> Result<Bytes> {
+        self.fetch_from(start, end, true)
     }
 }
 
@@ -280,9 +305,11 @@ impl Read for ObjectRead {
                 return Ok(0);
             }
             let end = (self.pos + BLOCK).min(self.file.len);
-            let b = self.file.fetch(self.pos, end).map_err(|e| std::io::Error::other(e.to_string()))?;
-            *self.file.block.lock().unwrap_or_else(|e| e.into_inner()) = Some((self.pos, b.clone()));
-            self.pos = end;
+            let b = self.file.fetch_from(self.pos, end, false).map_err(|e| std::io::Error::other(e.to_string()))?;
+            if b.len() as u64 == end - self.pos {
+                *self.file.block.lock().unwrap_or_else(|e| e.into_inner()) = Some((self.pos, b.clone()));
+            }
+            self.pos += b.len() as u64;
             self.buf = b;
         }
         let n = out.len().min(self.buf.len());

@@ -533,6 +533,35 @@ impl PartFile {
     }
 }
 
+/// The byte ranges that reading rows `first..first + rows` of row group `group` touches (to
+/// fetch them from a bucket at once, not page by page as parquet asks for them): the
+/// pages holding them in each column (from the offset index; a column without one: all of
+/// its chunk), with any dictionary page before them.
+fn episode_ranges(meta: &ArrowReaderMetadata, group: usize, first: usize, rows: usize) -> Vec<std::ops::Range<u64>> {
+    let md = meta.metadata();
+    let rg = md.row_group(group);
+    let group_rows = rg.num_rows().max(0) as usize;
+    let mut ranges = Vec::new();
+    for (c, col) in rg.columns().iter().enumerate() {
+        let (start, len) = col.byte_range();
+        let Some(pages) = md.page_index().and_then(|p| p.offset_index(group, c)).map(|o| o.page_locations()) else {
+            ranges.push(start..start + len);
+            continue;
+        };
+        if let Some(p) = pages.first().filter(|p| p.offset as u64 > start) {
+            ranges.push(start..p.offset as u64);
+        }
+        for (i, p) in pages.iter().enumerate() {
+            let next = pages.get(i + 1).map_or(group_rows, |q| q.first_row_index.max(0) as usize);
+            if (p.first_row_index.max(0) as usize) < first + rows && next > first {
+                let o = p.offset.max(0) as u64;
+                ranges.push(o..o + p.compressed_page_size.max(0) as u64);
+            }
+        }
+    }
+    ranges
+}
+
 /// Reader of a Parquet store directory, local or in a bucket (`s3://…`, see
 /// [`crate::object`]). Opening reads the manifest, the episode index and each part file's
 /// footer; episodes are decoded on demand.
@@ -676,8 +705,11 @@ impl ParquetStoreReader {
         let meta = self.index.get(position).ok_or(Error::NoSuchEpisode { episode_id: position as u64 })?;
         let loc = &self.locations[position];
         let part = &self.files[loc.file];
-        let f = part.open()?;
         let len = meta.length as usize;
+        let f = match part.open()? {
+            Blob::Object(o) => Blob::Object(o.prefetched(&episode_ranges(&part.meta, loc.row_group, loc.group_row, len))?),
+            local => local,
+        };
         let selection = RowSelection::from(vec![RowSelector::skip(loc.group_row), RowSelector::select(len)]);
         let reader = ParquetRecordBatchReaderBuilder::new_with_metadata(f, part.meta.clone())
             .with_row_groups(vec![loc.row_group])
@@ -760,8 +792,12 @@ pub struct ParquetEpisodes<'a> {
 impl ParquetEpisodes<'_> {
     fn load_group(&mut self, file: usize, row_group: usize) -> Result<()> {
         let part = &self.reader.files[file];
-        let f = part.open()?;
-        let rows = part.meta.metadata().row_group(row_group).num_rows() as usize;
+        let rows = part.meta.metadata().row_group(row_group).num_rows().max(0) as usize;
+        let f = match part.open()? {
+            // With the offset index loaded, parquet reads page by page: one request per page.
+            Blob::Object(o) => Blob::Object(o.prefetched(&episode_ranges(&part.meta, row_group, 0, rows))?),
+            local => local,
+        };
         let reader = ParquetRecordBatchReaderBuilder::new_with_metadata(f, part.meta.clone())
             .with_row_groups(vec![row_group])
             .with_batch_size(rows.max(1))
