@@ -188,6 +188,9 @@ pub struct ReplayState {
     pub all_resident: bool,
 }
 
+/// Episodes the replay loader fetches at once from a store in a bucket.
+const REMOTE_LOADS_IN_FLIGHT: usize = 8;
+
 /// Streaming replay with bounded memory.
 ///
 /// A loader thread reads whole episodes from the store (one seek each) in a seeded,
@@ -312,6 +315,9 @@ impl StreamingReplay {
         let loader_cache = cache.clone();
         // A resumed loader replays its seeded order and skips what the trainer took before.
         let mut skip = resume.map(|r| r.received).unwrap_or(0);
+        // From a bucket each episode costs a round trip (tens of ms): several are fetched at
+        // once. From disk one at a time is fast enough and leaves the cores to training.
+        let concurrency = if pbrl_store::object::is_url(store_path) { REMOTE_LOADS_IN_FLIGHT } else { 1 };
         let loader = std::thread::Builder::new()
             .name("pbrl-replay-loader".into())
             .spawn(move || {
@@ -328,14 +334,25 @@ impl StreamingReplay {
                     for i in (1..n).rev() {
                         order.swap(i, rng.below(i as u64 + 1) as usize);
                     }
-                    for pos in order {
-                        if skip > 0 {
-                            skip -= 1;
-                            continue;
-                        }
-                        let ep = reader.read_episode_at(pos).and_then(|mut ep| loader_cache.fill(pos, &mut ep).map(|()| ep));
-                        if tx.send((pos, ep)).is_err() {
-                            return;
+                    let skipped = skip.min(order.len() as u64);
+                    skip -= skipped;
+                    let skipped = skipped as usize;
+                    let load = |pos: usize| reader.read_episode_at(pos).and_then(|mut ep| loader_cache.fill(pos, &mut ep).map(|()| ep));
+                    for window in order[skipped..].chunks(concurrency) {
+                        // Read together, handed over in order: the trainer sees the same
+                        // sequence however many are in flight.
+                        let eps: Vec<pbrl_store::Result<Episode>> = if window.len() == 1 {
+                            vec![load(window[0])]
+                        } else {
+                            std::thread::scope(|sc| {
+                                let handles: Vec<_> = window.iter().map(|&pos| sc.spawn(move || load(pos))).collect();
+                                handles.into_iter().map(|h| h.join().unwrap_or_else(|_| Err(pbrl_store::Error::Poisoned))).collect()
+                            })
+                        };
+                        for (&pos, ep) in window.iter().zip(eps) {
+                            if tx.send((pos, ep)).is_err() {
+                                return;
+                            }
                         }
                     }
                 }
