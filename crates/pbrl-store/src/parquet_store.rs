@@ -222,7 +222,10 @@ impl GroupEncoder {
                         Err(_) => break,
                     };
                     let Ok(job) = job else { break };
-                    if tx.send((job.seq, encode_group(&factory, &job))).is_err() {
+                    // A panic must still answer its group, or the writer would wait forever.
+                    let encoded = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| encode_group(&factory, &job)))
+                        .unwrap_or_else(|_| Err(parquet::errors::ParquetError::General("the column encoder panicked".into())));
+                    if tx.send((job.seq, encoded)).is_err() {
                         break;
                     }
                 })
