@@ -642,10 +642,22 @@ pub fn train<A: Agent>(
     } else {
         Vec::new()
     };
-    let mut metrics = std::io::BufWriter::new(std::fs::File::create(&mpath).map_err(|e| io(&mpath, e))?);
-    for l in &kept {
-        writeln!(metrics, "{l}").map_err(|e| io(&mpath, e))?;
-    }
+    let mut metrics = if first > 1 {
+        // Replaced whole, under a temporary name: a resume killed before its first flush
+        // once left metrics.jsonl empty, and the next resume then kept nothing before the
+        // checkpoint.
+        let tmp = mpath.with_extension("jsonl.tmp");
+        let mut w = std::io::BufWriter::new(std::fs::File::create(&tmp).map_err(|e| io(&tmp, e))?);
+        for l in &kept {
+            writeln!(w, "{l}").map_err(|e| io(&tmp, e))?;
+        }
+        let f = w.into_inner().map_err(|e| io(&tmp, e.into_error()))?;
+        f.sync_all().map_err(|e| io(&tmp, e))?;
+        std::fs::rename(&tmp, &mpath).map_err(|e| io(&mpath, e))?;
+        std::io::BufWriter::new(std::fs::OpenOptions::new().append(true).open(&mpath).map_err(|e| io(&mpath, e))?)
+    } else {
+        std::io::BufWriter::new(std::fs::File::create(&mpath).map_err(|e| io(&mpath, e))?)
+    };
     let mut pairs = PairBatch::default();
     let start = std::time::Instant::now();
     for step in first..=opts.steps {
