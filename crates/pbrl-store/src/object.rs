@@ -267,15 +267,17 @@ impl ObjectFile {
     /// Bytes from `start`: all of `start..end` when `whole`, else as many as one fetch gives
     /// (at least one).
     fn fetch_from(&self, start: u64, end: u64, whole: bool) -> Result<Bytes> {
-        let covered = |s: u64, b: &Bytes| start >= s && start < s + b.len() as u64 && (!whole || end <= s + b.len() as u64);
+        // The part of a kept range `(s, b)` from `start`, if it covers what is asked.
+        let serve = |s: u64, b: &Bytes| {
+            let covered = start >= s && start < s + b.len() as u64 && (!whole || end <= s + b.len() as u64);
+            covered.then(|| b.slice((start - s) as usize..((end - s) as usize).min(b.len())))
+        };
         let i = self.fetched.partition_point(|(s, _)| *s <= start);
-        if let Some((s, b)) = i.checked_sub(1).map(|i| &self.fetched[i]).filter(|(s, b)| covered(*s, b)) {
-            return Ok(b.slice((start - s) as usize..((end - s) as usize).min(b.len())));
+        if let Some(b) = i.checked_sub(1).and_then(|i| serve(self.fetched[i].0, &self.fetched[i].1)) {
+            return Ok(b);
         }
-        if let Some((s, b)) = &*self.block.lock().unwrap_or_else(|e| e.into_inner()) {
-            if covered(*s, b) {
-                return Ok(b.slice((start - s) as usize..((end - s) as usize).min(b.len())));
-            }
+        if let Some(b) = self.block.lock().unwrap_or_else(|e| e.into_inner()).as_ref().and_then(|(s, b)| serve(*s, b)) {
+            return Ok(b);
         }
         block_on(self.store.get_range(&self.key, start..end)).map_err(|e| object_error(&self.url, e))
     }
