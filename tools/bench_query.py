@@ -4,6 +4,11 @@
 
 Our time is the whole command (process start, plan, scan, print JSON); duckdb's is an
 in-process connect + query + fetch, with as many threads as polars uses (all cores).
+
+A third column times py-polars (the tools venv's, in process) on the same SQL over the same
+tables as `pbrl-data query` registers them (vectors cast to lists, reward to float64), to
+tell our code from the polars version: py-polars' wheels are built from newer polars sources
+than the newest `polars` crate on crates.io.
 """
 import argparse
 import json
@@ -14,6 +19,7 @@ import time
 
 import duckdb
 import numpy as np
+import polars as pl
 
 QUERIES = [
     ("mean reward by source (join over transitions)",
@@ -43,6 +49,16 @@ def theirs(store, sql):
     return time.perf_counter() - t, rows
 
 
+def pypolars(store, sql):
+    t = time.perf_counter()
+    ctx = pl.SQLContext()
+    ctx.register("episodes", pl.scan_parquet(f"{store}/episodes.parquet"))
+    vectors = [pl.col(c).cast(pl.List(pl.Float32)) for c in ("obs", "action", "next_obs")]
+    ctx.register("transitions", pl.scan_parquet(f"{store}/transitions/*.parquet").with_columns(*vectors, pl.col("reward").cast(pl.Float64)))
+    rows = [list(r) for r in ctx.execute(sql).collect(engine="streaming").rows()]
+    return time.perf_counter() - t, rows
+
+
 def same(a, b):
     if len(a) != len(b):
         return False
@@ -67,16 +83,19 @@ def main():
     print(f"store {a.store}: {meta['transitions']} transitions, {meta['episodes']} episodes")
     results = []
     for name, sql in QUERIES:
-        t_ours, t_duck = [], []
+        t_ours, t_duck, t_py = [], [], []
         for _ in range(a.reps):
             t, r1 = ours(a.bin, a.store, sql)
             t_ours.append(t)
             t, r2 = theirs(a.store, sql)
             t_duck.append(t)
-        mo, md = statistics.median(t_ours), statistics.median(t_duck)
-        ok = same(r1, r2)
-        results.append(dict(query=name, ours_s=mo, duckdb_s=md, ratio=mo / md, same_rows=ok))
-        print(f"{name:<55} ours {mo:7.3f} s  duckdb {md:7.3f} s  ratio {mo / md:5.2f}  {'same rows' if ok else 'ROWS DIFFER'}")
+            t, r3 = pypolars(a.store, sql)
+            t_py.append(t)
+        mo, md, mp = statistics.median(t_ours), statistics.median(t_duck), statistics.median(t_py)
+        ok = same(r1, r2) and same(r3, r2)
+        results.append(dict(query=name, ours_s=mo, duckdb_s=md, py_polars_s=mp, ratio=mo / md, same_rows=ok))
+        print(f"{name:<50} ours {mo:6.3f} s  duckdb {md:6.3f} s  ratio {mo / md:5.2f}  "
+              f"(py-polars {pl.__version__} {mp:6.3f} s)  {'same rows' if ok else 'ROWS DIFFER'}")
     print(json.dumps(results))
     sys.exit(0 if all(r["same_rows"] for r in results) else 1)
 
