@@ -1465,6 +1465,16 @@ fn stores_and_preferences_in_an_s3_bucket_train_as_the_local_copies_do() {
     // (the preference set names its store: the path differs, the pairs do not)
     let rows = |p: &Path| ok("pbrl-data", &[&"query", &p, &"SELECT * FROM pairs ORDER BY pair_id", &"--json"]).stdout;
     assert_eq!(rows(&local_prefs), rows(&got_prefs.join("drawer.parquet")), "{} vs {} bytes", a.len(), b.len());
+    // SQL over the store and the preference set in the bucket: the local copies' answers.
+    for (remote, local, sql) in [
+        (&url as &dyn AsRef<std::ffi::OsStr>, &local as &dyn AsRef<std::ffi::OsStr>, "SELECT e.source, COUNT(*) AS n, AVG(t.reward) AS r FROM transitions t JOIN episodes e ON t.episode_id = e.episode_id GROUP BY e.source ORDER BY e.source"),
+        (&url, &local, "SELECT MIN(obs[1]) AS lo, MAX(next_obs[2]) AS hi, SUM(reward) AS r FROM transitions WHERE step % 3 = 0"),
+        (&url, &local, "SELECT episode_id, \"return\", success FROM episodes WHERE length > 10 ORDER BY episode_id"),
+        (&prefs_url, &local_prefs, "SELECT pair_id, episode_0, episode_1, label FROM pairs ORDER BY pair_id"),
+    ] {
+        let (r, l) = (s3.ok("pbrl-data", &[&"query", remote, &sql, &"--json"]).stdout, ok("pbrl-data", &[&"query", local, &sql, &"--json"]).stdout);
+        assert!(r.len() > 10 && r == l, "{sql}: {} vs {}", String::from_utf8_lossy(&r), String::from_utf8_lossy(&l));
+    }
     let (rl, rs) = (d.join("rl.safetensors"), d.join("rs.safetensors"));
     ok("pbrl", &[&"train", &"reward", &"--store", &local, &"--prefs", &local_prefs, &"-o", &rl, &"--epochs", &"3", &"--threads", &"1", &"-q"]);
     s3.ok("pbrl", &[&"train", &"reward", &"--store", &url, &"--prefs", &prefs_url, &"-o", &rs, &"--epochs", &"3", &"--threads", &"1", &"-q"]);
@@ -1488,7 +1498,8 @@ fn stores_and_preferences_in_an_s3_bucket_train_as_the_local_copies_do() {
         (vec!["inspect", "s3://pbrl-test/stores/nothing-here"], "s3://pbrl-test/stores/nothing-here: not a pbrl Parquet store"),
         (vec!["inspect", "s3://no-such-bucket/x"], "s3://no-such-bucket/x: no such bucket"),
         (vec!["inspect", "s3://pbrl-test/x.mcap"], "MCAP stores in a bucket are not supported"),
-        (vec!["query", "s3://pbrl-test/stores/drawer", "SELECT 1"], "query scans local stores"),
+        (vec!["query", "s3://pbrl-test/stores/nothing-here", "SELECT 1"], "s3://pbrl-test/stores/nothing-here: not a pbrl Parquet store"),
+        (vec!["query", "s3://pbrl-test/stores/drawer", "SELECT nope FROM episodes"], "s3://pbrl-test/stores/drawer: "),
     ] {
         let o = s3.run("pbrl-data", &args.iter().map(|a| a as &dyn AsRef<std::ffi::OsStr>).collect::<Vec<_>>());
         let e = String::from_utf8_lossy(&o.stderr);

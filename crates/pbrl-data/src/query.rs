@@ -23,9 +23,12 @@ Examples:
   pbrl-data query dial.parquet "SELECT e.source, AVG(t.reward) FROM transitions t JOIN episodes e ON t.episode_id = e.episode_id GROUP BY e.source"
   # preference ties by teacher
   pbrl-data query prefs.parquet "SELECT teacher, AVG(CAST(label = 0.5 AS DOUBLE)) AS ties, COUNT(*) AS pairs FROM pairs GROUP BY teacher"
+  # a Parquet store in a bucket (AWS_* from the environment, as for every command)
+  pbrl-data query s3://my-bucket/stores/dial "SELECT source, COUNT(*) FROM episodes GROUP BY source"
 "#)]
 pub struct QueryArgs {
-    /// A pbrl store (Parquet directory or MCAP file) or a preference set (Parquet file).
+    /// A pbrl store (Parquet directory or MCAP file) or a preference set (Parquet file); a
+    /// Parquet store or preference set may be in a bucket (s3://, gs://, az://, http(s)://).
     pub path: PathBuf,
     /// The SQL query (polars SQL) over the tables below.
     pub sql: String,
@@ -48,10 +51,7 @@ pub struct QueryArgs {
 
 pub fn run(args: QueryArgs, _quiet: bool) -> Result<()> {
     let shown = args.path.display().to_string();
-    if pbrl_store::object::is_url(&args.path) {
-        bail!("{shown}: query scans local stores and preference sets only (pbrl-data filter and every other command read a bucket; for SQL, convert the store to a local path first)");
-    }
-    if !args.path.exists() {
+    if !pbrl_store::object::is_url(&args.path) && !args.path.exists() {
         bail!("{shown}: no such file or directory");
     }
     if let Some(out) = &args.output {

@@ -15,7 +15,9 @@
 //! `reward` is float64 (exactly the stored float32); `return` is an SQL keyword and is written
 //! `"return"`.
 //!
-//! A Parquet store is scanned in place. An MCAP store's episode index is read into memory
+//! A Parquet store is scanned in place, on local disk or in a bucket (`s3://…`, `gs://…`,
+//! `az://…`, `http(s)://…`, configured from the environment as pbrl-store's own reads are:
+//! polars then makes the ranged GETs). An MCAP store's episode index is read into memory
 //! (one row per episode); its transitions, when a query names them, are first streamed into
 //! a temporary Parquet copy (one chunk in memory at a time), removed afterwards.
 use pbrl_store::{EpisodeMeta, StoreKind, StoreReader};
@@ -85,8 +87,27 @@ pub fn episodes_frame(index: &[EpisodeMeta]) -> PolarsResult<DataFrame> {
 const EPISODE_COLUMNS: [&str; 8] = ["episode_id", "source", "length", "return", "success", "terminated", "truncated", "first_row"];
 
 fn scan(path: &Path, files: Vec<PathBuf>) -> Result<LazyFrame> {
-    let paths: Vec<PlRefPath> = files.iter().map(|f| PlRefPath::try_from_path(f)).collect::<PolarsResult<_>>().map_err(|e| query_error(path, &e))?;
-    LazyFrame::scan_parquet_files(paths.into_iter().collect(), ScanArgsParquet::default()).map_err(|e| query_error(path, &e))
+    let url = pbrl_store::object::is_url(path);
+    let paths: Vec<PlRefPath> = if url {
+        files.iter().map(|f| PlRefPath::new(f.to_string_lossy().as_ref())).collect()
+    } else {
+        files.iter().map(|f| PlRefPath::try_from_path(f)).collect::<PolarsResult<_>>().map_err(|e| query_error(path, &e))?
+    };
+    let args = ScanArgsParquet { cloud_options: if url { Some(cloud_options(path)?) } else { None }, ..Default::default() };
+    LazyFrame::scan_parquet_files(paths.into_iter().collect(), args).map_err(|e| query_error(path, &e))
+}
+
+/// polars' options for the bucket `url` is in: what the environment says (polars reads
+/// `AWS_*` etc. itself, as pbrl-store does), and, as pbrl-store allows, an `http://`
+/// `AWS_ENDPOINT_URL` (a server on the local network or loopback).
+fn cloud_options(url: &Path) -> Result<polars::io::cloud::CloudOptions> {
+    let s = url.to_string_lossy();
+    let scheme = polars::prelude::CloudScheme::from_path(&s);
+    let mut config: Vec<(String, String)> = Vec::new();
+    if s.starts_with("s3://") && std::env::var("AWS_ENDPOINT_URL").is_ok_and(|e| e.starts_with("http://")) && std::env::var_os("AWS_ALLOW_HTTP").is_none() {
+        config.push(("aws_allow_http".into(), "true".into()));
+    }
+    polars::io::cloud::CloudOptions::from_untyped_config(scheme, config).map_err(|e| query_error(url, &e))
 }
 
 fn query_error(path: &Path, e: &PolarsError) -> Error {
@@ -107,6 +128,9 @@ impl Tables {
     /// registers its tables; `sql` decides whether an MCAP store's transitions are needed.
     pub fn open(path: &Path, sql: &str) -> Result<Tables> {
         let ctx = SQLContext::new();
+        if pbrl_store::object::is_url(path) {
+            return Tables::open_url(path);
+        }
         if path.is_file() && pbrl_store::StoreKind::detect(path).is_err() {
             // Not a store: a preference set is a Parquet file.
             ctx.register("pairs", scan(path, vec![path.to_path_buf()])?);
@@ -145,6 +169,29 @@ impl Tables {
         }
         let names = if scratch.is_some() || kind == StoreKind::Parquet { vec!["episodes", "transitions"] } else { vec!["episodes"] };
         Ok(Tables { path: path.to_path_buf(), ctx, names, _scratch: scratch })
+    }
+
+    /// A Parquet store or a preference set in a bucket: the store's files are listed under
+    /// its prefix (a preference set is one object ending in `.parquet`).
+    fn open_url(path: &Path) -> Result<Tables> {
+        let ctx = SQLContext::new();
+        let shown = path.to_string_lossy().trim_end_matches('/').to_string();
+        let location = pbrl_store::object::ObjectLocation::parse(path)?;
+        let is_store = location.exists("manifest.json")?;
+        if !is_store && shown.ends_with(".parquet") && location.exists("")? {
+            ctx.register("pairs", scan(path, vec![PathBuf::from(&shown)])?);
+            return Ok(Tables { path: path.to_path_buf(), ctx, names: vec!["pairs"], _scratch: None });
+        }
+        // The store's own checks and words (an MCAP object, no manifest, no bucket).
+        pbrl_store::StoreKind::detect(path)?;
+        pbrl_store::Manifest::from_json(&PathBuf::from(format!("{shown}/{}", "manifest.json")), &String::from_utf8_lossy(&location.read("manifest.json")?))?;
+        let mut parts: Vec<String> = location.list()?.into_iter().filter(|k| k.starts_with("transitions/") && k.ends_with(".parquet")).collect();
+        parts.sort();
+        let file = |name: &str| PathBuf::from(format!("{shown}/{name}"));
+        let episodes = scan(path, vec![file("episodes.parquet")])?.select(EPISODE_COLUMNS.iter().map(|c| col(*c)).collect::<Vec<_>>());
+        ctx.register("episodes", episodes);
+        ctx.register("transitions", indexable(scan(path, parts.iter().map(|p| file(p)).collect())?, &["obs", "action", "next_obs"]));
+        Ok(Tables { path: path.to_path_buf(), ctx, names: vec!["episodes", "transitions"], _scratch: None })
     }
 
     /// The table names registered.
