@@ -1493,11 +1493,40 @@ fn stores_and_preferences_in_an_s3_bucket_train_as_the_local_copies_do() {
     s3.ok("pbrl-data", &[&"convert", &url, &"-o", &mcap, &"-q"]);
     let episodes = |o: Output| serde_json::from_slice::<serde_json::Value>(&o.stdout).unwrap()["episodes"].clone();
     assert_eq!(episodes(ok("pbrl-data", &[&"inspect", &mcap, &"--json"])), episodes(ok("pbrl-data", &[&"inspect", &local, &"--json"])));
+    // An MCAP store in the bucket: one object, the local file's bytes; read by inspect, query,
+    // pairs and a streaming run as the local file is.
+    let mcap_url = "s3://pbrl-test/mcap/drawer.mcap";
+    s3.ok("pbrl-data", &[&"convert", &mcap, &"-o", &mcap_url, &"-q"]);
+    let local_mcap = d.join("local.mcap");
+    ok("pbrl-data", &[&"convert", &mcap, &"-o", &local_mcap, &"-q"]);
+    let got_mcap = d.join("got-mcap");
+    assert_eq!(s3.download("mcap", &got_mcap), 1);
+    assert!(std::fs::read(got_mcap.join("drawer.mcap")).unwrap() == std::fs::read(&local_mcap).unwrap(), "the object is the local MCAP file, byte for byte");
+    assert_eq!(strip(s3.ok("pbrl-data", &[&"inspect", &mcap_url, &"--json"])), strip(ok("pbrl-data", &[&"inspect", &local_mcap, &"--json"])));
+    let sql = "SELECT e.source, COUNT(*) AS n, SUM(t.reward) AS r FROM transitions t JOIN episodes e ON t.episode_id = e.episode_id GROUP BY e.source ORDER BY e.source";
+    assert_eq!(s3.ok("pbrl-data", &[&"query", &mcap_url, &sql, &"--json"]).stdout, ok("pbrl-data", &[&"query", &local_mcap, &sql, &"--json"]).stdout);
+    let (pm, pl) = (d.join("pm.parquet"), d.join("pl.parquet"));
+    s3.ok("pbrl-data", &[&"pairs", &mcap_url, &"-n", &"50", &"--seed", &"4", &"-q", &"-o", &pm]);
+    ok("pbrl-data", &[&"pairs", &local_mcap, &"-n", &"50", &"--seed", &"4", &"-q", &"-o", &pl]);
+    assert_eq!(rows(&pm), rows(&pl));
+    assert_eq!(train(&mcap_url, &d.join("run-mcap-s3")), train(&local_mcap, &d.join("run-mcap-local")), "streaming PVO from an MCAP object logs the local file's metrics");
+    // Back out of the bucket: the same Parquet store as from the local file (but the input's
+    // name in the manifest).
+    let (back_s3, back_local) = (d.join("back-s3"), d.join("back-local"));
+    s3.ok("pbrl-data", &[&"convert", &mcap_url, &"-o", &back_s3, &"-q"]);
+    ok("pbrl-data", &[&"convert", &local_mcap, &"-o", &back_local, &"-q"]);
+    let sources = |p: &Path| {
+        let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(p.join("manifest.json")).unwrap()).unwrap();
+        m["sources"].as_array().unwrap().iter().map(|s| s["sha256"].clone()).collect::<Vec<_>>()
+    };
+    assert_eq!(sources(&back_s3), sources(&back_local), "the input hashed is the object's bytes");
+    assert_eq!(std::fs::read(back_s3.join("transitions/part-00000.parquet")).unwrap(), std::fs::read(back_local.join("transitions/part-00000.parquet")).unwrap());
     // Bad locations: one line naming the location, exit 1.
     for (args, want) in [
         (vec!["inspect", "s3://pbrl-test/stores/nothing-here"], "s3://pbrl-test/stores/nothing-here: not a pbrl Parquet store"),
         (vec!["inspect", "s3://no-such-bucket/x"], "s3://no-such-bucket/x: no such bucket"),
-        (vec!["inspect", "s3://pbrl-test/x.mcap"], "MCAP stores in a bucket are not supported"),
+        (vec!["inspect", "s3://pbrl-test/x.mcap"], "s3://pbrl-test/x.mcap: no such MCAP store in the bucket"),
+        (vec!["inspect", "s3://no-such-bucket/x.mcap"], "s3://no-such-bucket/x.mcap: no such bucket"),
         (vec!["query", "s3://pbrl-test/stores/nothing-here", "SELECT 1"], "s3://pbrl-test/stores/nothing-here: not a pbrl Parquet store"),
         (vec!["query", "s3://pbrl-test/stores/drawer", "SELECT nope FROM episodes"], "s3://pbrl-test/stores/drawer: "),
     ] {

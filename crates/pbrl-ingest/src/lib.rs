@@ -104,7 +104,7 @@ impl Format {
     /// Detects the format from what is on disk (magic bytes, directory layout).
     pub fn detect(path: &Path) -> Result<Format> {
         if pbrl_store::object::is_url(path) {
-            // in a bucket: pbrl Parquet stores only
+            // in a bucket: pbrl stores only (a Parquet prefix or an MCAP object)
             return match pbrl_store::StoreKind::detect(path)? {
                 pbrl_store::StoreKind::Parquet => Ok(Format::Parquet),
                 pbrl_store::StoreKind::Mcap => Ok(Format::Mcap),
@@ -229,8 +229,8 @@ pub fn open_source(path: &Path, format: Option<Format>, opts: &IngestOptions) ->
         None => Format::detect(path)?,
     };
     if pbrl_store::object::is_url(path) {
-        if format != Format::Parquet {
-            return Err(Error::format(path, format!("only pbrl Parquet stores are read from a bucket, not {} (download it first)", format.name())));
+        if !matches!(format, Format::Parquet | Format::Mcap) {
+            return Err(Error::format(path, format!("only pbrl stores are read from a bucket, not {} (download it first)", format.name())));
         }
     } else if !path.exists() {
         return Err(Error::io(path, std::io::Error::new(std::io::ErrorKind::NotFound, "no such file or directory")));
@@ -273,7 +273,21 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
 /// SHA-256 of a file (for a directory: of the file that holds its data), hex.
 pub fn sha256_file(path: &Path) -> Result<String> {
     if pbrl_store::object::is_url(path) {
-        // a store in a bucket: its manifest object, as for a local store directory
+        if pbrl_store::StoreKind::for_output(path) == pbrl_store::StoreKind::Mcap {
+            // an MCAP store in a bucket: the object's bytes, streamed, as for a local file
+            use sha2::Digest;
+            const BLOCK: u64 = 8 << 20;
+            let blob = pbrl_store::object::open_file(path)?;
+            let mut h = sha2::Sha256::new();
+            let mut at = 0;
+            while at < blob.size() {
+                let n = BLOCK.min(blob.size() - at);
+                h.update(blob.read_at(path, at, n as usize)?);
+                at += n;
+            }
+            return Ok(h.finalize().iter().map(|b| format!("{b:02x}")).collect());
+        }
+        // a Parquet store in a bucket: its manifest object, as for a local store directory
         let bytes = pbrl_store::object::ObjectLocation::parse(path)?.read(pbrl_store::parquet_store::MANIFEST_FILE)?;
         return Ok(sha256_hex(&bytes));
     }

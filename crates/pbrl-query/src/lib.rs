@@ -17,7 +17,7 @@
 //!
 //! A Parquet store is scanned in place, on local disk or in a bucket (`s3://…`, `gs://…`,
 //! `az://…`, `http(s)://…`, configured from the environment as pbrl-store's own reads are:
-//! polars then makes the ranged GETs). An MCAP store's episode index is read into memory
+//! polars then makes the ranged GETs). An MCAP store (local or in a bucket) has its episode index read into memory
 //! (one row per episode); its transitions, when a query names them, are first streamed into
 //! a temporary Parquet copy (one chunk in memory at a time), removed afterwards.
 use pbrl_store::{EpisodeMeta, StoreKind, StoreReader};
@@ -128,7 +128,7 @@ impl Tables {
     /// registers its tables; `sql` decides whether an MCAP store's transitions are needed.
     pub fn open(path: &Path, sql: &str) -> Result<Tables> {
         let ctx = SQLContext::new();
-        if pbrl_store::object::is_url(path) {
+        if pbrl_store::object::is_url(path) && StoreKind::for_output(path) == StoreKind::Parquet {
             return Tables::open_url(path);
         }
         if path.is_file() && pbrl_store::StoreKind::detect(path).is_err() {

@@ -75,10 +75,15 @@ impl StoreKind {
     /// The flavour of an existing store, from what is on disk (or in the bucket).
     pub fn detect(path: &Path) -> Result<StoreKind> {
         if object::is_url(path) {
-            if StoreKind::for_output(path) == StoreKind::Mcap {
-                return Err(Error::format(path, MCAP_IN_A_BUCKET));
-            }
             let location = object::ObjectLocation::parse(path)?;
+            if StoreKind::for_output(path) == StoreKind::Mcap {
+                // one object (its magic is checked when it is opened)
+                if !location.exists("")? {
+                    location.check_bucket()?;
+                    return Err(Error::format(path, "no such MCAP store in the bucket"));
+                }
+                return Ok(StoreKind::Mcap);
+            }
             if !location.exists(parquet_store::MANIFEST_FILE)? {
                 location.check_bucket()?;
                 return Err(Error::format(path, "not a pbrl Parquet store (no manifest.json under this prefix)"));
@@ -102,8 +107,6 @@ impl StoreKind {
         Err(Error::format(path, "not a pbrl store (neither a Parquet store directory nor an MCAP file)"))
     }
 }
-
-const MCAP_IN_A_BUCKET: &str = "MCAP stores in a bucket are not supported: keep a Parquet store there (pbrl-data convert STORE.mcap -o s3://BUCKET/STORE)";
 
 /// Default number of transitions buffered before a Parquet row group is closed (always at an
 /// episode end, so groups hold whole episodes).
@@ -302,10 +305,7 @@ impl StoreWriter {
     /// written to a local staging directory and uploaded by [`StoreWriter::finish`].
     pub fn create_kind(path: &Path, kind: StoreKind, opts: StoreWriterOptions) -> Result<StoreWriter> {
         let staged = if object::is_url(path) {
-            if kind == StoreKind::Mcap {
-                return Err(Error::format(path, MCAP_IN_A_BUCKET));
-            }
-            Some(object::Staged::new(path, parquet_store::MANIFEST_FILE, opts.force)?)
+            Some(object::Staged::new(path, upload_marker(kind), opts.force)?)
         } else {
             None
         };
@@ -377,9 +377,18 @@ impl StoreWriter {
         };
         if let Some(staged) = self.staged {
             summary.path = PathBuf::from(staged.dest.url());
-            staged.upload(parquet_store::MANIFEST_FILE)?;
+            staged.upload(upload_marker(summary.kind))?;
         }
         Ok(summary)
+    }
+}
+
+/// What marks a store in a bucket as complete, uploaded last: a Parquet store's manifest; an
+/// MCAP store is one object (one upload, multipart above 8 MiB, visible only when whole).
+fn upload_marker(kind: StoreKind) -> &'static str {
+    match kind {
+        StoreKind::Parquet => parquet_store::MANIFEST_FILE,
+        StoreKind::Mcap => "",
     }
 }
 

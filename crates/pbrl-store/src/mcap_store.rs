@@ -15,6 +15,7 @@
 //! `pbrl.dataset` record or `/pbrl/episode` messages, the index and manifest are rebuilt
 //! by one pass over the transitions.
 use crate::atomic::TempOutput;
+use crate::object::Blob;
 use crate::proto;
 use crate::stats::ObsStats;
 use crate::{
@@ -28,7 +29,8 @@ use ::mcap::{Summary, WriteOptions, Writer};
 use prost::Message as _;
 use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::{BufWriter, Read, Seek, SeekFrom};
+use std::io::{BufWriter, SeekFrom};
+use std::sync::Arc;
 use std::path::{Path, PathBuf};
 
 /// Topic of the per-step messages.
@@ -274,27 +276,42 @@ impl McapStoreWriter {
     }
 }
 
-/// Reads the summary section of an MCAP file.
-fn read_summary(path: &Path, file: &mut File) -> Result<Summary> {
-    let len = file.metadata().map_err(|e| Error::io(path, e))?.len();
+/// Reads the summary section of an MCAP file (local or in a bucket), through a 1 MiB read
+/// buffer: the summary reader asks for each record separately, which from a bucket would
+/// otherwise be one request per chunk index.
+fn read_summary(path: &Path, blob: &Blob) -> Result<Summary> {
+    const BLOCK: u64 = 1 << 20;
+    let len = blob.size();
     let magic = ::mcap::MAGIC.len() as u64;
-    let head = read_exact_at(path, file, 0, magic.min(len) as usize)?;
-    if head != ::mcap::MAGIC {
+    if len < magic || blob.read_at(path, 0, magic as usize)? != ::mcap::MAGIC {
         return Err(Error::format(path, "not an MCAP file (bad start magic)"));
     }
-    if len < 2 * magic || read_exact_at(path, file, len - magic, magic as usize)? != ::mcap::MAGIC {
+    if len < 2 * magic || blob.read_at(path, len - magic, magic as usize)? != ::mcap::MAGIC {
         return Err(Error::format(path, "MCAP file is truncated or was not finished (no end magic)"));
     }
-    file.seek(SeekFrom::Start(0)).map_err(|e| Error::io(path, e))?;
+    let (mut pos, mut block_start, mut block) = (0u64, 0u64, bytes::Bytes::new());
     let mut reader = SummaryReader::new();
     while let Some(event) = reader.next_event() {
         match event.map_err(|e| Error::mcap(path, e))? {
             SummaryReadEvent::ReadRequest(need) => {
-                let n = file.read(reader.insert(need)).map_err(|e| Error::io(path, e))?;
+                let covered = pos >= block_start && pos < block_start + block.len() as u64;
+                if !covered && pos < len {
+                    block_start = pos;
+                    block = blob.read_at(path, pos, (need as u64).max(BLOCK).min(len - pos) as usize)?;
+                }
+                let have = if pos < len { &block[(pos - block_start) as usize..] } else { &[][..] };
+                let n = need.min(have.len());
+                reader.insert(need)[..n].copy_from_slice(&have[..n]);
                 reader.notify_read(n);
+                pos += n as u64;
             }
             SummaryReadEvent::SeekRequest(to) => {
-                let pos = file.seek(to).map_err(|e| Error::io(path, e))?;
+                let target = match to {
+                    SeekFrom::Start(o) => Some(o),
+                    SeekFrom::End(d) => len.checked_add_signed(d),
+                    SeekFrom::Current(d) => pos.checked_add_signed(d),
+                };
+                pos = target.ok_or_else(|| Error::format(path, "MCAP summary points before the start of the file"))?;
                 reader.notify_seeked(pos);
             }
         }
@@ -304,37 +321,22 @@ fn read_summary(path: &Path, file: &mut File) -> Result<Summary> {
         .ok_or_else(|| Error::format(path, "MCAP file has no summary section (it is unindexed or was not finished)"))
 }
 
-fn read_exact_at(path: &Path, file: &mut File, offset: u64, length: usize) -> Result<Vec<u8>> {
-    let mut buf = vec![0u8; length];
-    file.seek(SeekFrom::Start(offset)).map_err(|e| Error::io(path, e))?;
-    file.read_exact(&mut buf).map_err(|e| {
-        if e.kind() == std::io::ErrorKind::UnexpectedEof {
-            Error::format(path, format!("file is truncated (record at byte {offset} runs past the end)"))
-        } else {
-            Error::io(path, e)
-        }
-    })?;
-    Ok(buf)
-}
-
 /// Messages of one topic (optionally a log-time range), in file order, decompressing one
 /// chunk at a time.
 struct TopicMessages {
     path: PathBuf,
-    file: File,
+    blob: Arc<Blob>,
     reader: IndexedReader,
-    buf: Vec<u8>,
 }
 
 impl TopicMessages {
-    fn try_new(path: &Path, summary: &Summary, topic: &str, range: Option<(u64, u64)>) -> Result<Self> {
-        let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    fn try_new(path: &Path, blob: &Arc<Blob>, summary: &Summary, topic: &str, range: Option<(u64, u64)>) -> Result<Self> {
         let mut opts = IndexedReaderOptions::new().with_order(ReadOrder::File).include_topics([topic]);
         if let Some((start, end_inclusive)) = range {
             opts = opts.starting_at(start).ending_at(end_inclusive);
         }
         let reader = IndexedReader::new_with_options(summary, opts).map_err(|e| Error::mcap(path, e))?;
-        Ok(TopicMessages { path: path.to_path_buf(), file, reader, buf: Vec::new() })
+        Ok(TopicMessages { path: path.to_path_buf(), blob: blob.clone(), reader })
     }
 
     /// Decodes the next message as `M`.
@@ -350,11 +352,11 @@ impl TopicMessages {
                 Ok(IndexedReadEvent::ReadChunkRequest { offset, length }) => (offset, length),
             };
             let (offset, length) = request;
-            self.buf = match read_exact_at(&self.path, &mut self.file, offset, length) {
+            let chunk = match self.blob.read_at(&self.path, offset, length) {
                 Ok(b) => b,
                 Err(e) => return Some(Err(e)),
             };
-            if let Err(e) = self.reader.insert_chunk_record_data(offset, &self.buf) {
+            if let Err(e) = self.reader.insert_chunk_record_data(offset, &chunk) {
                 return Some(Err(Error::mcap(&self.path, e)));
             }
         }
@@ -365,6 +367,8 @@ impl TopicMessages {
 /// episode messages; transitions are decoded on demand.
 pub struct McapStoreReader {
     path: PathBuf,
+    /// The file, local or an object in a bucket (read by positioned reads).
+    blob: Arc<Blob>,
     summary: Summary,
     manifest: Manifest,
     index: Vec<EpisodeMeta>,
@@ -385,14 +389,14 @@ fn check_channel(path: &Path, summary: &Summary, topic: &str) -> Result<bool> {
 impl McapStoreReader {
     /// Opens the store at `path`.
     pub fn try_new(path: &Path) -> Result<Self> {
-        let mut file = File::open(path).map_err(|e| Error::io(path, e))?;
-        let summary = read_summary(path, &mut file)?;
+        let blob = Arc::new(crate::object::open_file(path)?);
+        let summary = read_summary(path, &blob)?;
         if !check_channel(path, &summary, TRANSITION_TOPIC)? {
             return Err(Error::format(path, format!("MCAP file has no {TRANSITION_TOPIC} channel; it is not a pbrl store")));
         }
         let manifest = match summary.metadata_indexes.iter().find(|m| m.name == DATASET_METADATA) {
             Some(mi) => {
-                let buf = read_exact_at(path, &mut file, mi.offset, mi.length as usize)?;
+                let buf = blob.read_at(path, mi.offset, mi.length as usize)?;
                 let local = MetadataIndex { offset: 0, length: mi.length, name: mi.name.clone() };
                 let record = ::mcap::read::metadata(&buf, &local).map_err(|e| Error::mcap(path, e))?;
                 let text = record
@@ -406,7 +410,7 @@ impl McapStoreReader {
         let mut index = Vec::new();
         let mut times = Vec::new();
         if check_channel(path, &summary, EPISODE_TOPIC)? {
-            let mut msgs = TopicMessages::try_new(path, &summary, EPISODE_TOPIC, None)?;
+            let mut msgs = TopicMessages::try_new(path, &blob, &summary, EPISODE_TOPIC, None)?;
             while let Some(m) = msgs.next_decoded::<proto::Episode>() {
                 let (_, e) = m?;
                 if e.length == 0 {
@@ -425,7 +429,7 @@ impl McapStoreReader {
                 });
             }
         }
-        let mut reader = McapStoreReader { path: path.to_path_buf(), summary, manifest: placeholder_manifest(), index, times };
+        let mut reader = McapStoreReader { path: path.to_path_buf(), blob, summary, manifest: placeholder_manifest(), index, times };
         match manifest {
             Some(m) if !reader.index.is_empty() || m.episodes == 0 => reader.manifest = m,
             other => reader.rebuild_from_transitions(other)?,
@@ -451,7 +455,7 @@ impl McapStoreReader {
 
     /// One pass over the transitions to rebuild what a foreign writer left out.
     fn rebuild_from_transitions(&mut self, manifest: Option<Manifest>) -> Result<()> {
-        let mut msgs = TopicMessages::try_new(&self.path, &self.summary, TRANSITION_TOPIC, None)?;
+        let mut msgs = TopicMessages::try_new(&self.path, &self.blob, &self.summary, TRANSITION_TOPIC, None)?;
         let mut dims: Option<(usize, usize)> = None;
         let mut stats = ObsStats::new(0);
         let mut index: Vec<EpisodeMeta> = Vec::new();
@@ -542,7 +546,7 @@ impl McapStoreReader {
     /// Reads the episode at `position` of the index (the chunk(s) its log-time range covers).
     pub fn read_episode_at(&self, position: usize) -> Result<Episode> {
         let meta = self.index.get(position).ok_or(Error::NoSuchEpisode { episode_id: position as u64 })?;
-        let mut msgs = TopicMessages::try_new(&self.path, &self.summary, TRANSITION_TOPIC, Some(self.times[position]))?;
+        let mut msgs = TopicMessages::try_new(&self.path, &self.blob, &self.summary, TRANSITION_TOPIC, Some(self.times[position]))?;
         let mut ep = self.empty_episode(meta);
         while let Some(m) = msgs.next_decoded::<proto::Transition>() {
             let (_, t) = m?;
@@ -593,7 +597,7 @@ impl McapStoreReader {
     /// Streams all episodes in store order, one chunk decompressed at a time.
     pub fn episodes(&self) -> Result<McapEpisodes<'_>> {
         Ok(McapEpisodes {
-            msgs: TopicMessages::try_new(&self.path, &self.summary, TRANSITION_TOPIC, None)?,
+            msgs: TopicMessages::try_new(&self.path, &self.blob, &self.summary, TRANSITION_TOPIC, None)?,
             reader: self,
             next: 0,
             failed: false,

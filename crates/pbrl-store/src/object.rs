@@ -9,7 +9,9 @@
 //! [`ChunkReader`]). Writing stages the store in a local temporary directory (streamed there
 //! as for a local store) and uploads it when it is finished: the part files and the episode
 //! index first, multipart for large files, the manifest last, so a reader never sees a store
-//! without its manifest; a failed upload deletes what it had uploaded.
+//! without its manifest; a failed upload deletes what it had uploaded. An MCAP store is one
+//! object: read by range (its summary, then the chunks an episode's messages are in, as
+//! [`Blob::read_at`]), written staged and uploaded as one object.
 use crate::{Error, Result};
 use bytes::Bytes;
 use object_store::path::Path as ObjectPath;
@@ -339,6 +341,37 @@ pub enum Blob {
     Local(std::fs::File),
     /// An object.
     Object(ObjectFile),
+}
+
+impl Blob {
+    /// The file's size in bytes.
+    pub fn size(&self) -> u64 {
+        Length::len(self)
+    }
+
+    /// `length` bytes at `offset` (a positioned read: several threads may read one blob at
+    /// once); `path` names the file in errors. Reading past the end is an error.
+    pub fn read_at(&self, path: &Path, offset: u64, length: usize) -> Result<Bytes> {
+        if offset.checked_add(length as u64).is_none_or(|end| end > self.len()) {
+            return Err(Error::format(path, format!("file is truncated (record at byte {offset} runs past the end)")));
+        }
+        match self {
+            Blob::Local(f) => {
+                let mut buf = vec![0u8; length];
+                #[cfg(unix)]
+                std::os::unix::fs::FileExt::read_exact_at(f, &mut buf, offset).map_err(|e| Error::io(path, e))?;
+                #[cfg(not(unix))]
+                {
+                    use std::io::{Seek, SeekFrom};
+                    let mut g = f.try_clone().map_err(|e| Error::io(path, e))?;
+                    g.seek(SeekFrom::Start(offset)).map_err(|e| Error::io(path, e))?;
+                    g.read_exact(&mut buf).map_err(|e| Error::io(path, e))?;
+                }
+                Ok(Bytes::from(buf))
+            }
+            Blob::Object(o) => o.fetch(offset, offset + length as u64),
+        }
+    }
 }
 
 impl Length for Blob {
