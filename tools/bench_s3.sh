@@ -31,19 +31,22 @@ export AWS_ENDPOINT_URL="http://127.0.0.1:$port" AWS_ACCESS_KEY_ID="$key" AWS_SE
 t0=$(date +%s.%N)
 target/release/pbrl-data convert "$store" -o s3://pbrl-test/s1000000 -q
 echo "uploaded $store to s3://pbrl-test/s1000000 in $(python3 -c "print(f'{$(date +%s.%N) - $t0:.1f}')") s"
-run() { # STORE -> "steps/s peak_rss_MiB"
+run() { # STORE -> "steps/s peak_rss_MiB cpu_seconds"
   /usr/bin/time -v target/release/pbrl train pvo --store "$1" --reward "$dir/r-paper.safetensors" -o "$dir/s3-run" --force \
     --steps "$steps" --log-every "$steps" --memory "$budget" --threads 1 -q --json 2>"$dir/time.txt" \
     | python3 -c "import json,sys; print(json.load(sys.stdin)['steps_per_second'], end=' ')"
-  awk '/Maximum resident set size/ {printf "%.0f\n", $6/1024}' "$dir/time.txt"
+  awk '/Maximum resident set size/ {rss = $6 / 1024} /User time|System time/ {cpu += $NF} END {printf "%.0f %.1f\n", rss, cpu}' "$dir/time.txt"
 }
 speed=(); rss=()
 for r in $(seq "$rounds"); do
-  read -r ss sr <<<"$(run s3://pbrl-test/s1000000)"
-  read -r ls lr <<<"$(run "$store")"
+  read -r ss sr sc <<<"$(run s3://pbrl-test/s1000000)"
+  read -r ls lr lc <<<"$(run "$store")"
   speed+=("$(python3 -c "print($ss / $ls)")"); rss+=("$(python3 -c "print($sr / $lr)")")
-  echo "round $r: bucket $ss steps/s, peak RSS $sr MiB; disk $ls steps/s, peak RSS $lr MiB"
+  echo "round $r: bucket $ss steps/s, peak RSS $sr MiB, CPU $sc s; disk $ls steps/s, peak RSS $lr MiB, CPU $lc s"
 done
+# The server shares this machine's cores with the runs: its CPU time says how much of the
+# bucket runs' gap it can explain.
+read -r -a st < "/proc/$S3_PID/stat" && echo "server CPU during the bench: $(python3 -c "print(f'{(${st[13]} + ${st[14]}) / $(getconf CLK_TCK):.1f}')") s"
 python3 -c "
 import statistics, sys
 n = len(sys.argv) // 2

@@ -248,6 +248,13 @@ pub struct ObjectFile {
 
 const BLOCK: u64 = 1 << 20;
 
+/// Ranges of a prefetch closer than this are fetched by one request. object_store's own
+/// default, 1 MiB, merges an episode's pages in every column into its whole row group
+/// (≈ 8× the bytes the episode needs, with 512-row pages and 8192-row groups), and bytes
+/// cost a server more than requests do: s3s-fs on loopback spent 30 CPU-s serving one
+/// 400-step streaming run that way.
+pub const PREFETCH_GAP: u64 = 64 << 10;
+
 impl ObjectFile {
     /// The object's URL.
     pub fn url(&self) -> &str {
@@ -255,12 +262,12 @@ impl ObjectFile {
     }
 
     /// A copy of this file whose reads within `ranges` are served from memory, the ranges
-    /// fetched now in one go: object_store merges those less than 1 MiB apart and fetches
-    /// the rest concurrently. Reading one episode thus costs one round trip instead of one
-    /// per column and page (on a loopback server adding 40 ms per request, 0.4 s per
-    /// episode).
+    /// fetched now, concurrently, those less than [`PREFETCH_GAP`] apart merged into one
+    /// request. Reading one episode thus costs one round trip instead of one per column and
+    /// page (on a loopback server adding 40 ms per request, 0.4 s per episode).
     pub fn prefetched(&self, ranges: &[std::ops::Range<u64>]) -> Result<ObjectFile> {
-        let got = block_on(self.store.get_ranges(&self.key, ranges)).map_err(|e| object_error(&self.url, e))?;
+        let fetch = |r: std::ops::Range<u64>| self.store.get_range(&self.key, r);
+        let got = block_on(object_store::coalesce_ranges(ranges, fetch, PREFETCH_GAP)).map_err(|e| object_error(&self.url, e))?;
         let mut fetched: Vec<(u64, Bytes)> = ranges.iter().map(|r| r.start).zip(got).collect();
         fetched.sort_by_key(|(s, _)| *s);
         Ok(ObjectFile { block: Arc::new(Mutex::new(None)), fetched: Arc::new(fetched), ..self.clone() })
