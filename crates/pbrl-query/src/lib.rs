@@ -20,6 +20,7 @@
 //! polars then makes the ranged GETs). An MCAP store (local or in a bucket) has its episode index read into memory
 //! (one row per episode); its transitions, when a query names them, are first streamed into
 //! a temporary Parquet copy (one chunk in memory at a time), removed afterwards.
+use pbrl_store::parquet_store::MANIFEST_FILE;
 use pbrl_store::{EpisodeMeta, StoreKind, StoreReader};
 use polars::prelude::*;
 use polars::sql::SQLContext;
@@ -84,6 +85,9 @@ pub fn episodes_frame(index: &[EpisodeMeta]) -> PolarsResult<DataFrame> {
     )
 }
 
+/// The transition columns that are vectors (lists of float32 in SQL).
+const VECTOR_COLUMNS: [&str; 3] = ["obs", "action", "next_obs"];
+
 const EPISODE_COLUMNS: [&str; 8] = ["episode_id", "source", "length", "return", "success", "terminated", "truncated", "first_row"];
 
 fn scan(path: &Path, files: Vec<PathBuf>) -> Result<LazyFrame> {
@@ -137,16 +141,15 @@ impl Tables {
             return Ok(Tables { path: path.to_path_buf(), ctx, names: vec!["pairs"], _scratch: None });
         }
         let kind = StoreKind::detect(path)?;
-        let vectors = ["obs", "action", "next_obs"];
         let mut scratch = None;
         match kind {
             StoreKind::Parquet => {
                 // Scanned in place: only the manifest is read here (so that a directory
                 // without a valid one is refused in pbrl's words), not the episode index.
-                pbrl_store::Manifest::read(&path.join("manifest.json"))?;
+                pbrl_store::Manifest::read(&path.join(MANIFEST_FILE))?;
                 let episodes = scan(path, vec![path.join("episodes.parquet")])?.select(EPISODE_COLUMNS.iter().map(|c| col(*c)).collect::<Vec<_>>());
                 ctx.register("episodes", episodes);
-                ctx.register("transitions", indexable(scan(path, transition_files(path)?)?, &vectors));
+                ctx.register("transitions", indexable(scan(path, transition_files(path)?)?, &VECTOR_COLUMNS));
             }
             StoreKind::Mcap => {
                 let reader = StoreReader::open(path)?;
@@ -162,7 +165,7 @@ impl Tables {
                         w.write_episode(&ep?)?;
                     }
                     w.finish()?;
-                    ctx.register("transitions", indexable(scan(path, transition_files(&copy)?)?, &vectors));
+                    ctx.register("transitions", indexable(scan(path, transition_files(&copy)?)?, &VECTOR_COLUMNS));
                     scratch = Some(dir);
                 }
             }
@@ -177,20 +180,22 @@ impl Tables {
         let ctx = SQLContext::new();
         let shown = path.to_string_lossy().trim_end_matches('/').to_string();
         let location = pbrl_store::object::ObjectLocation::parse(path)?;
-        let is_store = location.exists("manifest.json")?;
+        let is_store = location.exists(MANIFEST_FILE)?;
         if !is_store && shown.ends_with(".parquet") && location.exists("")? {
             ctx.register("pairs", scan(path, vec![PathBuf::from(&shown)])?);
             return Ok(Tables { path: path.to_path_buf(), ctx, names: vec!["pairs"], _scratch: None });
         }
-        // The store's own checks and words (an MCAP object, no manifest, no bucket).
-        pbrl_store::StoreKind::detect(path)?;
-        pbrl_store::Manifest::from_json(&PathBuf::from(format!("{shown}/{}", "manifest.json")), &String::from_utf8_lossy(&location.read("manifest.json")?))?;
+        if !is_store {
+            // in pbrl-store's words: no manifest under this prefix, or no such bucket
+            pbrl_store::StoreKind::detect(path)?;
+        }
+        pbrl_store::Manifest::from_json(&PathBuf::from(format!("{shown}/{MANIFEST_FILE}")), &String::from_utf8_lossy(&location.read(MANIFEST_FILE)?))?;
         let mut parts: Vec<String> = location.list()?.into_iter().filter(|k| k.starts_with("transitions/") && k.ends_with(".parquet")).collect();
         parts.sort();
         let file = |name: &str| PathBuf::from(format!("{shown}/{name}"));
         let episodes = scan(path, vec![file("episodes.parquet")])?.select(EPISODE_COLUMNS.iter().map(|c| col(*c)).collect::<Vec<_>>());
         ctx.register("episodes", episodes);
-        ctx.register("transitions", indexable(scan(path, parts.iter().map(|p| file(p)).collect())?, &["obs", "action", "next_obs"]));
+        ctx.register("transitions", indexable(scan(path, parts.iter().map(|p| file(p)).collect())?, &VECTOR_COLUMNS));
         Ok(Tables { path: path.to_path_buf(), ctx, names: vec!["episodes", "transitions"], _scratch: None })
     }
 
