@@ -30,7 +30,7 @@ use std::process::ExitCode;
 /// Offline preference-based RL data tooling: convert upstream logs into pbrl trajectory
 /// stores (Parquet or MCAP) and inspect them.
 #[derive(Parser)]
-#[command(name = "pbrl-data", version, about, long_about = None, propagate_version = true)]
+#[command(name = "pbrl-data", version, about, long_about = None, propagate_version = true, after_help = "Stores and preference sets may be in a bucket wherever a path is taken: s3://BUCKET/PATH (gs://, az://, http(s):// read-only), configured from the environment as the AWS tools are (AWS_ENDPOINT_URL, AWS_ACCESS_KEY_ID, AWS_SECRET_ACCESS_KEY, AWS_REGION). The upstream formats (pickles, npz, HDF5) are read from local paths.")]
 struct Cli {
     /// Print less (no progress bars).
     #[arg(short, long, global = true)]

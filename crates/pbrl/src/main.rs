@@ -513,7 +513,8 @@ impl Compute {
 /// learning rate.
 #[derive(Args)]
 struct TrainArgs {
-    /// Trajectory store.
+    /// Trajectory store: a Parquet directory or an MCAP file, local or in a bucket
+    /// (s3://BUCKET/PATH, configured by AWS_* from the environment; streamed by range).
     #[arg(long)]
     store: PathBuf,
     /// Reward model from `pbrl train reward` (NAME.safetensors with NAME.json beside it).
@@ -915,7 +916,8 @@ fn train_agent<A: pbrl_learn::agent::Agent>(a: TrainArgs, quiet: bool, name: &st
 /// Flags of `pbrl train reward`.
 #[derive(Args)]
 struct RewardArgs {
-    /// Trajectory store the preference set was sampled from.
+    /// Trajectory store the preference set was sampled from (local or s3://…, as for
+    /// `train pvo --store`).
     #[arg(long)]
     store: PathBuf,
     /// Preference set (from `pbrl-data pairs`).
