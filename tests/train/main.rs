@@ -1493,6 +1493,15 @@ fn stores_and_preferences_in_an_s3_bucket_train_as_the_local_copies_do() {
     s3.ok("pbrl-data", &[&"convert", &url, &"-o", &mcap, &"-q"]);
     let episodes = |o: Output| serde_json::from_slice::<serde_json::Value>(&o.stdout).unwrap()["episodes"].clone();
     assert_eq!(episodes(ok("pbrl-data", &[&"inspect", &mcap, &"--json"])), episodes(ok("pbrl-data", &[&"inspect", &local, &"--json"])));
+    // An experiment plan whose store is in the bucket: the results of the same plan on the
+    // local copy.
+    let plan_for = |store: &str| format!("name = \"bucket\"\nlabels = [40]\nalgorithms = [\"iql\"]\nseeds = [0]\nsteps = 100\neval_every = 100\neval_episodes = 1\nreward_epochs = 2\nreward_args = [\"--hidden\", \"32,32\"]\ntrain_args = [\"--hidden\", \"32,32\"]\n\n[[dataset]]\nname = \"drawer\"\nenv = \"metaworld:drawer-open-v3\"\nstore = \"{store}\"\n");
+    let (plan_s3, plan_local) = (d.join("bucket.toml"), d.join("local.toml"));
+    std::fs::write(&plan_s3, plan_for(url)).unwrap();
+    std::fs::write(&plan_local, plan_for(&local.to_string_lossy())).unwrap();
+    s3.ok("pbrl", &[&"experiment", &plan_s3, &"-o", &d.join("grid-s3"), &"-q"]);
+    ok("pbrl", &[&"experiment", &plan_local, &"-o", &d.join("grid-local"), &"-q"]);
+    assert_eq!(stable_csv(&d.join("grid-s3")), stable_csv(&d.join("grid-local")), "a plan on the bucket's store gives the local copy's results");
     // An MCAP store in the bucket: one object, the local file's bytes; read by inspect, query,
     // pairs and a streaming run as the local file is.
     let mcap_url = "s3://pbrl-test/mcap/drawer.mcap";

@@ -243,7 +243,10 @@ impl Plan {
         let base = path.parent().unwrap_or(Path::new("."));
         for d in &mut plan.datasets {
             if let Some(s) = &d.store {
-                d.store = Some(base.join(s));
+                // relative to the plan, unless in a bucket (s3://…)
+                if !pbrl_store::object::is_url(s) {
+                    d.store = Some(base.join(s));
+                }
             }
         }
         Ok(plan)
@@ -388,6 +391,12 @@ impl Layout {
     pub fn store(&self, plan: &Plan, dataset: usize) -> PathBuf {
         let d = &plan.datasets[dataset];
         d.store.clone().unwrap_or_else(|| self.root.join("datasets").join(&d.name))
+    }
+
+    /// Whether dataset `dataset`'s store is there (on disk, or a complete store in a bucket).
+    pub fn store_exists(&self, plan: &Plan, dataset: usize) -> bool {
+        let store = self.store(plan, dataset);
+        if pbrl_store::object::is_url(&store) { pbrl_store::StoreKind::detect(&store).is_ok() } else { store.exists() }
     }
 
     pub(crate) fn reward_stem(plan: &Plan, j: &RewardJob) -> String {

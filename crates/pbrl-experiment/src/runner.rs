@@ -232,7 +232,7 @@ impl Job {
     /// Whether its output is there.
     pub fn done(&self, plan: &Plan, layout: &Layout) -> bool {
         match self {
-            Job::Dataset(i) => layout.store(plan, *i).exists(),
+            Job::Dataset(i) => layout.store_exists(plan, *i),
             Job::Reward(r) => layout.reward(plan, r).exists(),
             Job::Run(j) => layout.run_dir(plan, j).join("result.json").exists(),
         }
@@ -271,9 +271,8 @@ pub fn job_graph(plan: &Plan, layout: &Layout) -> Vec<JobInfo> {
 /// Checks what every job needs before any runs: stores that are not collected must exist.
 fn check_stores(plan: &Plan, layout: &Layout) -> Result<()> {
     for (i, d) in plan.datasets.iter().enumerate() {
-        let store = layout.store(plan, i);
-        if d.collect.is_none() && !store.exists() {
-            return Err(Error::Plan(format!("dataset '{}': store {} does not exist", d.name, store.display())));
+        if d.collect.is_none() && !layout.store_exists(plan, i) {
+            return Err(Error::Plan(format!("dataset '{}': store {} does not exist", d.name, layout.store(plan, i).display())));
         }
     }
     Ok(())
@@ -322,7 +321,7 @@ pub fn execute(plan: &Plan, layout: &Layout, tools: &Tools, log: &(dyn Fn(&str) 
 
     // Datasets: a collection uses the cores itself (--workers).
     for (i, d) in plan.datasets.iter().enumerate() {
-        if !needed.contains(&Job::Dataset(i)) && !layout.store(plan, i).exists() {
+        if !needed.contains(&Job::Dataset(i)) && !layout.store_exists(plan, i) {
             skipped.fetch_add(1, Ordering::Relaxed);
             log(&format!("skip    dataset {} (every run on it is finished)", d.name));
         } else {
@@ -358,7 +357,7 @@ pub fn execute(plan: &Plan, layout: &Layout, tools: &Tools, log: &(dyn Fn(&str) 
 fn collect_dataset(plan: &Plan, layout: &Layout, tools: &Tools, i: usize, log: &(dyn Fn(&str) + Sync)) -> Result<bool> {
     let d = &plan.datasets[i];
     let store = layout.store(plan, i);
-    if store.exists() {
+    if layout.store_exists(plan, i) {
         log(&format!("skip    dataset {} ({} exists)", d.name, store.display()));
         return Ok(false);
     }

@@ -101,7 +101,7 @@ fn report(a: ReportArgs) -> Result<()> {
 #[derive(Args)]
 #[command(after_long_help = PLAN_HELP)]
 struct ExperimentArgs {
-    /// The plan (TOML; see experiments/ for examples). Relative store paths are relative to it.
+    /// The plan (TOML; see experiments/ for examples). Relative store paths are relative to it; a store may be in a bucket (store = "s3://BUCKET/PATH").
     plan: PathBuf,
     /// Output directory: datasets/, prefs/, reward/, runs/, results.csv, curves.csv,
     /// results.md, plots/. Running again continues: finished stages are skipped, interrupted
