@@ -267,7 +267,11 @@ pub const NAME_LIST_MAX_CHARS: usize = 200;
 
 /// SHA-256 of bytes, hex.
 pub fn sha256_hex(bytes: &[u8]) -> String {
-    sha2::Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
+    hex(&sha2::Sha256::digest(bytes))
+}
+
+fn hex(digest: &[u8]) -> String {
+    digest.iter().map(|b| format!("{b:02x}")).collect()
 }
 
 /// SHA-256 of a file (for a directory: of the file that holds its data), hex.
@@ -275,7 +279,6 @@ pub fn sha256_file(path: &Path) -> Result<String> {
     if pbrl_store::object::is_url(path) {
         if pbrl_store::StoreKind::for_output(path) == pbrl_store::StoreKind::Mcap {
             // an MCAP store in a bucket: the object's bytes, streamed, as for a local file
-            use sha2::Digest;
             const BLOCK: u64 = 8 << 20;
             let blob = pbrl_store::object::open_file(path)?;
             let mut h = sha2::Sha256::new();
@@ -285,7 +288,7 @@ pub fn sha256_file(path: &Path) -> Result<String> {
                 h.update(blob.read_at(path, at, n as usize)?);
                 at += n;
             }
-            return Ok(h.finalize().iter().map(|b| format!("{b:02x}")).collect());
+            return Ok(hex(&h.finalize()));
         }
         // a Parquet store in a bucket: its manifest object, as for a local store directory
         let bytes = pbrl_store::object::ObjectLocation::parse(path)?.read(pbrl_store::parquet_store::MANIFEST_FILE)?;
@@ -307,7 +310,7 @@ pub fn sha256_file(path: &Path) -> Result<String> {
         }
         h.update(&buf[..n]);
     }
-    Ok(h.finalize().iter().map(|b| format!("{b:02x}")).collect())
+    Ok(hex(&h.finalize()))
 }
 
 /// Builds per-step terminated/truncated flags: all false but the last step.
