@@ -68,7 +68,8 @@ pub struct Variant {
     pub name: String,
     /// The algorithm it runs.
     pub algorithm: Algorithm,
-    /// Its flags (after the plan's `train_args`, so they win).
+    /// Its flags (after the plan's `train_args` and its algorithm's `[algorithm_args]`, so
+    /// they win).
     #[serde(default)]
     pub args: Vec<String>,
 }
@@ -180,10 +181,14 @@ pub struct Plan {
     /// Extra flags for `pbrl train reward`.
     #[serde(default)]
     pub reward_args: Vec<String>,
-    /// Extra flags for every `pbrl train AGENT` of the plan (flags of one agent only belong in
-    /// a `[[variant]]`).
+    /// Extra flags for every `pbrl train AGENT` of the plan.
     #[serde(default)]
     pub train_args: Vec<String>,
+    /// Extra flags for every run of one algorithm, its `[[variant]]`s included (after
+    /// `train_args`, before a variant's own), e.g. `iql = ["--actor-lr-schedule", "constant"]`
+    /// to pin a default that changed since the plan ran.
+    #[serde(default)]
+    pub algorithm_args: std::collections::BTreeMap<String, Vec<String>>,
     /// Extra flags for `pbrl-data pairs`.
     #[serde(default)]
     pub pairs_args: Vec<String>,
@@ -261,11 +266,19 @@ impl Plan {
                 return Err(format!("variant '{}' is defined twice or shadows an algorithm", v.name));
             }
         }
+        if let Some(k) = self.algorithm_args.keys().find(|k| Algorithm::parse(k).is_none()) {
+            return Err(format!("[algorithm_args]: '{k}' is not iql, pvo, xql, td3bc, appo or pac"));
+        }
+        let spec = |name: &str, algorithm: Algorithm, own: &[String]| {
+            let mut args = self.algorithm_args.get(algorithm.name()).cloned().unwrap_or_default();
+            args.extend_from_slice(own);
+            AlgorithmSpec { name: name.to_string(), algorithm, args }
+        };
         self.algorithm_names
             .iter()
             .map(|n| match (Algorithm::parse(n), self.variants.iter().find(|v| &v.name == n)) {
-                (Some(a), _) => Ok(AlgorithmSpec { name: n.clone(), algorithm: a, args: Vec::new() }),
-                (None, Some(v)) => Ok(AlgorithmSpec { name: n.clone(), algorithm: v.algorithm, args: v.args.clone() }),
+                (Some(a), _) => Ok(spec(n, a, &[])),
+                (None, Some(v)) => Ok(spec(n, v.algorithm, &v.args)),
                 (None, None) => Err(format!("algorithm '{n}' is neither iql, pvo, xql, td3bc, appo, pac nor a [[variant]] name")),
             })
             .collect()
@@ -487,6 +500,21 @@ collect = { recipe = "random" }
         std::fs::write(&path, text.replace(r#"["pvo", "pvo-p64"]"#, r#"["pvo", "pvo-p65"]"#)).unwrap();
         let e = Plan::load(&path).unwrap_err().to_string();
         assert!(e.contains("'pvo-p65' is neither"), "{e}");
+    }
+
+    #[test]
+    fn algorithm_args_reach_every_run_of_their_algorithm_before_a_variants_own() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("p.toml");
+        let text = PLAN.replace(r#"algorithms = ["iql", "pvo"]"#, r#"algorithms = ["iql", "pvo", "pvo-b3", "xql"]"#).replace("[[dataset]]\nname = \"a\"", "[algorithm_args]\npvo = [\"--beta\", \"10\"]\niql = [\"--expectile\", \"0.8\"]\n\n[[dataset]]\nname = \"a\"")
+            + "[[variant]]\nname = \"pvo-b3\"\nalgorithm = \"pvo\"\nargs = [\"--beta\", \"3\"]\n";
+        std::fs::write(&path, &text).unwrap();
+        let plan = Plan::load(&path).unwrap();
+        let args: Vec<(&str, Vec<&str>)> = plan.algorithms.iter().map(|a| (a.name(), a.args.iter().map(String::as_str).collect())).collect();
+        assert_eq!(args, [("iql", vec!["--expectile", "0.8"]), ("pvo", vec!["--beta", "10"]), ("pvo-b3", vec!["--beta", "10", "--beta", "3"]), ("xql", vec![])]);
+        std::fs::write(&path, text.replace("iql = [", "iqll = [")).unwrap();
+        let e = Plan::load(&path).unwrap_err().to_string();
+        assert!(e.contains("[algorithm_args]: 'iqll'") && e.contains("p.toml"), "{e}");
     }
 
     #[test]

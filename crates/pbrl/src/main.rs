@@ -150,7 +150,7 @@ const PLAN_HELP: &str = r#"A plan (every key but the [[dataset]] tables, labels,
 
   name = "Meta-World medium-expert"
   labels = [500, 1000]              # preference labels per reward model
-  algorithms = ["iql", "pvo", "pvo-p64"]   # iql, pvo, or the name of a [[variant]]
+  algorithms = ["iql", "pvo", "pvo-p64"]   # iql, pvo, xql, td3bc, appo, pac, or a [[variant]]
   seeds = [0, 1, 2]                 # pairs, reward model, training and evaluation seeds
   steps = 6000                      # gradient steps per run (default 250000)
   eval_every = 2000                 # evaluations (and checkpoints); steps must be a multiple
@@ -159,7 +159,10 @@ const PLAN_HELP: &str = r#"A plan (every key but the [[dataset]] tables, labels,
   segment_len = 25
   teacher = "oracle"                # pbrl-data pairs --teacher
   parallel = 2                      # jobs at once (torch threads: 1 each, else 2)
-  train_args = ["--beta", "3"]      # extra flags for pbrl train iql|pvo (also reward_args, pairs_args)
+  train_args = ["--log-every", "500"]   # extra flags for every pbrl train AGENT (also reward_args, pairs_args)
+
+  [algorithm_args]                  # extra flags for every run of one algorithm, variants included
+  iql = ["--actor-lr-schedule", "constant"]
 
   [[dataset]]
   name = "drawer-open"
@@ -171,7 +174,7 @@ const PLAN_HELP: &str = r#"A plan (every key but the [[dataset]] tables, labels,
   [[variant]]                       # an algorithm with its own flags, under its own name
   name = "pvo-p64"
   algorithm = "pvo"
-  args = ["--pairs", "64"]          # after train_args, so these win
+  args = ["--pairs", "64"]          # after train_args and algorithm_args, so these win
 
 Reward models are shared by the algorithms of the same dataset, label count and seed."#;
 
