@@ -730,9 +730,13 @@ print(json.dumps([r.min(), r.max(), r.mean(), r.std()]))
     ok("pbrl", &[&"train", &"iql", &"--store", &s, &"--reward", &rm, &"-o", &iql, &"--steps", &"20", &"--log-every", &"20", &"--hidden", &"32,32", &"--threads", &"1", &"-q", &"--reward-scale", &"raw"]);
     let m = &lines(&iql)[0];
     assert!(m["va_residual_abs"].is_null() && m["adv_std"].as_f64().is_some(), "{m}");
-    // a constant actor rate (the default) writes the config.json it wrote before the schedule
-    let icfg: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(iql.join("config.json")).unwrap()).unwrap();
-    assert!(icfg["agent"].get("actor_lr_cosine_steps").is_none(), "{icfg}");
+    // the default actor rate is the cosine over the run's steps; a constant one writes the
+    // config.json that runs wrote before the schedule existed (so their --resume still matches)
+    let icfg = |run: &Path| -> serde_json::Value { serde_json::from_str(&std::fs::read_to_string(run.join("config.json")).unwrap()).unwrap() };
+    assert_eq!(icfg(&iql)["agent"]["actor_lr_cosine_steps"], 20);
+    let constant = dir.path().join("iql-constant");
+    ok("pbrl", &[&"train", &"iql", &"--store", &s, &"--reward", &rm, &"-o", &constant, &"--steps", &"20", &"--log-every", &"20", &"--hidden", &"32,32", &"--threads", &"1", &"-q", &"--actor-lr-schedule", &"constant"]);
+    assert!(icfg(&constant)["agent"].get("actor_lr_cosine_steps").is_none(), "{}", icfg(&constant));
     // A run's health as one picture.
     let png = dir.path().join("health.png");
     ok("pbrl", &[&"report", &a, &iql, &"-o", &png]);

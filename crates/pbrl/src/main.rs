@@ -595,9 +595,12 @@ struct ExpectileAwrArgs {
     /// Expectile tau of the V regression (Eq. 5).
     #[arg(long, default_value_t = 0.7)]
     expectile: f64,
-    /// The policy's learning rate over the run: constant (Table 7), or annealed to 0 by a
-    /// cosine over --steps, as the IQL implementation the paper used does (LiRE/CORL).
-    #[arg(long, value_enum, default_value_t = ActorLrSchedule::Constant)]
+    /// The policy's learning rate over the run: annealed to 0 by a cosine over --steps, as
+    /// the IQL implementation the paper built on does (LiRE's, from CORL: CosineAnnealingLR on
+    /// the actor), or constant (Table 7 names only the rate). Cosine is the default since
+    /// it kept PVO's policy out of late dips on every cell measured
+    /// (docs/results/pvo-stability.md, stage 4).
+    #[arg(long, value_enum, default_value_t = ActorLrSchedule::Cosine)]
     actor_lr_schedule: ActorLrSchedule,
 }
 
