@@ -858,12 +858,27 @@ fn new_agents_resume_exactly_refuse_bad_flags_and_run_in_a_plan() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("must end in .safetensors"));
     // Both agents, one as a --va variant, in an experiment plan.
     let plan = dir.path().join("plan.toml");
-    std::fs::write(&plan, TINY_PLAN.replace(r#"algorithms = ["iql", "pvo"]"#, r#"algorithms = ["xql", "td3bc-va", "pac"]"#).replace("seeds = [0, 1]", "seeds = [0]")
-        + "\n[[variant]]\nname = \"td3bc-va\"\nalgorithm = \"td3bc\"\nargs = [\"--va\", \"--segment-len\", \"10\"]\n").unwrap();
+    // PVO with a learned transition model as a variant: the runner trains the dataset's model
+    // (after the dataset, before the run) and passes it.
+    std::fs::write(&plan, TINY_PLAN.replace(r#"algorithms = ["iql", "pvo"]"#, r#"algorithms = ["xql", "td3bc-va", "pac", "pvo-model"]"#).replace("seeds = [0, 1]", "seeds = [0]").replace("train_args = ", "dynamics_args = [\"--hidden\", \"8\", \"--epochs\", \"1\", \"--ensemble\", \"2\"]\ntrain_args = ")
+        + "\n[[variant]]\nname = \"td3bc-va\"\nalgorithm = \"td3bc\"\nargs = [\"--va\", \"--segment-len\", \"10\"]\n"
+        + "\n[[variant]]\nname = \"pvo-model\"\nalgorithm = \"pvo\"\ntransition_model = true\nargs = [\"--model-samples\", \"2\"]\n").unwrap();
     let out = dir.path().join("grid");
+    let o = ok("pbrl", &[&"experiment", &plan, &"-o", &out, &"--list-jobs", &"--json"]);
+    let jobs: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let job = |id: &str| jobs.as_array().unwrap().iter().find(|j| j["id"] == id).cloned().unwrap_or_else(|| panic!("{id} in {jobs}"));
+    assert_eq!(job("dynamics:drawer-open-s0")["deps"], serde_json::json!(["dataset:drawer-open"]));
+    assert_eq!(job("run:drawer-open-L40-pvo-model-s0")["deps"], serde_json::json!(["dataset:drawer-open", "reward:drawer-open-L40-s0", "dynamics:drawer-open-s0"]));
+    assert_eq!(job("run:drawer-open-L40-pac-s0")["deps"].as_array().unwrap().len(), 2);
     ok("pbrl", &[&"experiment", &plan, &"-o", &out, &"-q"]);
     let csv = std::fs::read_to_string(out.join("results.csv")).unwrap();
-    assert_eq!(csv.lines().count(), 4, "{csv}");
+    assert_eq!(csv.lines().count(), 5, "{csv}");
+    let model = out.join("dynamics").join("drawer-open-s0.safetensors");
+    let mcfg: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(model.with_extension("json")).unwrap()).unwrap();
+    assert_eq!(mcfg["config"]["ensemble"], 2, "{mcfg}");
+    let c: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("runs/drawer-open-L40-pvo-model-s0/config.json")).unwrap()).unwrap();
+    assert_eq!(c["agent"]["transition_model"]["path"].as_str().map(PathBuf::from), Some(model.clone()), "{c}");
+    assert_eq!(c["agent"]["transition_model"]["samples"], 2, "{c}");
     for name in ["drawer-open-L40-xql-s0", "drawer-open-L40-td3bc-va-s0", "drawer-open-L40-pac-s0"] {
         let c: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("runs").join(name).join("config.json")).unwrap()).unwrap();
         if name.contains("pac") {

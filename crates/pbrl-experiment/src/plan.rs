@@ -72,6 +72,11 @@ pub struct Variant {
     /// they win).
     #[serde(default)]
     pub args: Vec<String>,
+    /// PVO with a learned transition model (paper appendix F.1): the runner trains one
+    /// ensemble per dataset and seed (`pbrl train dynamics`, `OUT_DIR/dynamics/`) and passes
+    /// it as `--transition-model`.
+    #[serde(default)]
+    pub transition_model: bool,
 }
 
 /// An entry of `algorithms`, resolved: a plain algorithm or a `[[variant]]` of one.
@@ -82,6 +87,8 @@ pub struct AlgorithmSpec {
     pub algorithm: Algorithm,
     /// Extra flags of this entry.
     pub args: Vec<String>,
+    /// Whether its runs take a learned transition model ([`Variant::transition_model`]).
+    pub transition_model: bool,
 }
 
 impl AlgorithmSpec {
@@ -192,6 +199,9 @@ pub struct Plan {
     /// Extra flags for `pbrl-data pairs`.
     #[serde(default)]
     pub pairs_args: Vec<String>,
+    /// Extra flags for `pbrl train dynamics` (the variants with `transition_model = true`).
+    #[serde(default)]
+    pub dynamics_args: Vec<String>,
 }
 
 mod defaults {
@@ -229,6 +239,15 @@ pub struct RewardJob {
     pub seed: u64,
 }
 
+/// One learned transition model (`pbrl train dynamics`) of a dataset.
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub struct DynamicsJob {
+    /// Index into [`Plan::datasets`].
+    pub dataset: usize,
+    /// Seed (the runs of this seed use it).
+    pub seed: u64,
+}
+
 /// One training run.
 #[derive(Debug, Clone, PartialEq, Eq, Hash)]
 pub struct RunJob {
@@ -236,6 +255,13 @@ pub struct RunJob {
     pub reward: RewardJob,
     /// Algorithm.
     pub algorithm: AlgorithmSpec,
+}
+
+impl RunJob {
+    /// The transition model it takes, if its algorithm has one.
+    pub fn dynamics(&self) -> Option<DynamicsJob> {
+        self.algorithm.transition_model.then(|| DynamicsJob { dataset: self.reward.dataset, seed: self.reward.seed })
+    }
 }
 
 impl Plan {
@@ -269,16 +295,19 @@ impl Plan {
         if let Some(k) = self.algorithm_args.keys().find(|k| Algorithm::parse(k).is_none()) {
             return Err(format!("[algorithm_args]: '{k}' is not iql, pvo, xql, td3bc, appo or pac"));
         }
-        let spec = |name: &str, algorithm: Algorithm, own: &[String]| {
+        if let Some(v) = self.variants.iter().find(|v| v.transition_model && v.algorithm != Algorithm::Pvo) {
+            return Err(format!("variant '{}': transition_model is for pvo only", v.name));
+        }
+        let spec = |name: &str, algorithm: Algorithm, own: &[String], transition_model: bool| {
             let mut args = self.algorithm_args.get(algorithm.name()).cloned().unwrap_or_default();
             args.extend_from_slice(own);
-            AlgorithmSpec { name: name.to_string(), algorithm, args }
+            AlgorithmSpec { name: name.to_string(), algorithm, args, transition_model }
         };
         self.algorithm_names
             .iter()
             .map(|n| match (Algorithm::parse(n), self.variants.iter().find(|v| &v.name == n)) {
-                (Some(a), _) => Ok(spec(n, a, &[])),
-                (None, Some(v)) => Ok(spec(n, v.algorithm, &v.args)),
+                (Some(a), _) => Ok(spec(n, a, &[], false)),
+                (None, Some(v)) => Ok(spec(n, v.algorithm, &v.args, v.transition_model)),
                 (None, None) => Err(format!("algorithm '{n}' is neither iql, pvo, xql, td3bc, appo, pac nor a [[variant]] name")),
             })
             .collect()
@@ -372,6 +401,15 @@ impl Plan {
         v
     }
 
+    /// Every transition model the plan's runs take, in plan order (dataset, seed): none unless
+    /// a variant has `transition_model = true`.
+    pub fn dynamics_jobs(&self) -> Vec<DynamicsJob> {
+        if !self.algorithms.iter().any(|a| a.transition_model) {
+            return Vec::new();
+        }
+        (0..self.datasets.len()).flat_map(|dataset| self.seeds.iter().map(move |&seed| DynamicsJob { dataset, seed })).collect()
+    }
+
     /// Every run, in plan order (dataset, labels, algorithm, seed).
     pub fn run_jobs(&self) -> Vec<RunJob> {
         let mut v = Vec::new();
@@ -419,6 +457,11 @@ impl Layout {
     /// The labelled preference set.
     pub fn prefs(&self, plan: &Plan, j: &RewardJob) -> PathBuf {
         self.root.join("prefs").join(format!("{}.parquet", Self::reward_stem(plan, j)))
+    }
+
+    /// The transition model of a dataset and seed (its `.json` beside it).
+    pub fn dynamics(&self, plan: &Plan, j: &DynamicsJob) -> PathBuf {
+        self.root.join("dynamics").join(format!("{}-s{}.safetensors", plan.datasets[j.dataset].name, j.seed))
     }
 
     /// The reward model (its `.json` beside it).
@@ -515,6 +558,18 @@ collect = { recipe = "random" }
         std::fs::write(&path, text.replace("iql = [", "iqll = [")).unwrap();
         let e = Plan::load(&path).unwrap_err().to_string();
         assert!(e.contains("[algorithm_args]: 'iqll'") && e.contains("p.toml"), "{e}");
+        assert!(plan.dynamics_jobs().is_empty() && plan.run_jobs().iter().all(|j| j.dynamics().is_none()));
+        // a transition-model variant: one model per dataset and seed, for PVO only
+        std::fs::write(&path, text.replace("args = [\"--beta\", \"3\"]\n", "args = [\"--beta\", \"3\"]\ntransition_model = true\n")).unwrap();
+        let plan = Plan::load(&path).unwrap();
+        assert_eq!(plan.dynamics_jobs().len(), 2 * 3);
+        let j = plan.run_jobs().into_iter().find(|j| j.algorithm.name() == "pvo-b3" && j.reward.dataset == 1 && j.reward.seed == 2).unwrap();
+        assert_eq!(j.dynamics(), Some(DynamicsJob { dataset: 1, seed: 2 }));
+        let layout = Layout { root: dir.path().join("out"), archive: None };
+        assert_eq!(layout.dynamics(&plan, &j.dynamics().unwrap()), dir.path().join("out/dynamics/b-s2.safetensors"));
+        std::fs::write(&path, text.replace("algorithm = \"pvo\"\nargs", "algorithm = \"iql\"\ntransition_model = true\nargs")).unwrap();
+        let e = Plan::load(&path).unwrap_err().to_string();
+        assert!(e.contains("variant 'pvo-b3': transition_model is for pvo only"), "{e}");
     }
 
     #[test]

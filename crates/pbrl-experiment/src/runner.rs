@@ -5,7 +5,7 @@
 //! killed mid-way has checkpoints and no `result.json`; it is continued with `--resume`.
 //! Only the stages that an unfinished run needs are run: a grid whose runs are all in its
 //! archive ([`Layout::archive`]) collects no dataset and trains no reward model.
-use crate::plan::{Layout, Plan, RewardJob, RunJob};
+use crate::plan::{DynamicsJob, Layout, Plan, RewardJob, RunJob};
 use crate::{write_atomic, Error, Result};
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
@@ -189,24 +189,28 @@ pub struct Executed {
     pub skipped: usize,
 }
 
-/// One stage of a plan: a dataset collection, a preference set with its reward model, or a
-/// training run. Each is one command of the local runner, or one task of a cluster's.
+/// One stage of a plan: a dataset collection, a preference set with its reward model, a
+/// learned transition model, or a training run. Each is one command of the local runner, or one task of a cluster's.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Job {
     /// Index into [`Plan::datasets`].
     Dataset(usize),
     /// Pairs and reward model.
     Reward(RewardJob),
+    /// A transition model (for the variants with `transition_model = true`).
+    Dynamics(DynamicsJob),
     /// Training and evaluation.
     Run(RunJob),
 }
 
 impl Job {
-    /// `dataset:NAME`, `reward:NAME-L{labels}-s{seed}` or `run:RUN_NAME`.
+    /// `dataset:NAME`, `reward:NAME-L{labels}-s{seed}`, `dynamics:NAME-s{seed}` or
+    /// `run:RUN_NAME`.
     pub fn id(&self, plan: &Plan) -> String {
         match self {
             Job::Dataset(i) => format!("dataset:{}", plan.datasets[*i].name),
             Job::Reward(r) => format!("reward:{}", Layout::reward_stem(plan, r)),
+            Job::Dynamics(d) => format!("dynamics:{}-s{}", plan.datasets[d.dataset].name, d.seed),
             Job::Run(j) => format!("run:{}", Layout::run_name(plan, j)),
         }
     }
@@ -216,7 +220,8 @@ impl Job {
         match self {
             Job::Dataset(_) => vec![],
             Job::Reward(r) => vec![Job::Dataset(r.dataset)],
-            Job::Run(j) => vec![Job::Dataset(j.reward.dataset), Job::Reward(j.reward.clone())],
+            Job::Dynamics(d) => vec![Job::Dataset(d.dataset)],
+            Job::Run(j) => [Job::Dataset(j.reward.dataset), Job::Reward(j.reward.clone())].into_iter().chain(j.dynamics().map(Job::Dynamics)).collect(),
         }
     }
 
@@ -225,7 +230,7 @@ impl Job {
         match self {
             Job::Dataset(i) if plan.datasets[*i].collect.as_ref().is_some_and(|c| c.recipe == crate::plan::SAC_REPLAY) => (plan.parallel * plan.threads()).max(1),
             Job::Dataset(_) => plan.parallel.max(plan.threads()),
-            Job::Reward(_) | Job::Run(_) => plan.threads(),
+            Job::Reward(_) | Job::Dynamics(_) | Job::Run(_) => plan.threads(),
         }
     }
 
@@ -234,6 +239,7 @@ impl Job {
         match self {
             Job::Dataset(i) => layout.store_exists(plan, *i),
             Job::Reward(r) => layout.reward(plan, r).exists(),
+            Job::Dynamics(d) => layout.dynamics(plan, d).exists(),
             Job::Run(j) => layout.run_dir(plan, j).join("result.json").exists(),
         }
     }
@@ -252,13 +258,15 @@ pub struct JobInfo {
     pub done: bool,
 }
 
-/// The jobs the unfinished runs of `plan` need, datasets first, then reward models, then runs
+/// The jobs the unfinished runs of `plan` need, datasets first, then reward models and
+/// transition models, then runs
 /// (each after what it depends on); finished runs, and the stages only they need, are left
 /// out even when their outputs are gone.
 pub fn needed_jobs(plan: &Plan, layout: &Layout) -> Vec<Job> {
     let pending: Vec<RunJob> = plan.run_jobs().into_iter().filter(|j| !Job::Run(j.clone()).done(plan, layout)).collect();
     let mut jobs: Vec<Job> = (0..plan.datasets.len()).filter(|&i| pending.iter().any(|j| j.reward.dataset == i)).map(Job::Dataset).collect();
     jobs.extend(plan.reward_jobs().into_iter().filter(|r| pending.iter().any(|j| &j.reward == r)).map(Job::Reward));
+    jobs.extend(plan.dynamics_jobs().into_iter().filter(|d| pending.iter().any(|j| j.dynamics().as_ref() == Some(d))).map(Job::Dynamics));
     jobs.extend(pending.into_iter().map(Job::Run));
     jobs
 }
@@ -279,7 +287,7 @@ fn check_stores(plan: &Plan, layout: &Layout) -> Result<()> {
 }
 
 fn make_dirs(layout: &Layout) -> Result<()> {
-    for sub in ["datasets", "prefs", "reward", "runs"] {
+    for sub in ["datasets", "prefs", "reward", "dynamics", "runs"] {
         let p = layout.root.join(sub);
         std::fs::create_dir_all(&p).map_err(|e| Error::Io(p, e))?;
     }
@@ -293,17 +301,18 @@ fn make_dirs(layout: &Layout) -> Result<()> {
 pub fn execute_job(plan: &Plan, layout: &Layout, tools: &Tools, id: &str, log: &(dyn Fn(&str) + Sync)) -> Result<bool> {
     check_stores(plan, layout)?;
     make_dirs(layout)?;
-    let all = (0..plan.datasets.len()).map(Job::Dataset).chain(plan.reward_jobs().into_iter().map(Job::Reward)).chain(plan.run_jobs().into_iter().map(Job::Run));
+    let all = (0..plan.datasets.len()).map(Job::Dataset).chain(plan.reward_jobs().into_iter().map(Job::Reward)).chain(plan.dynamics_jobs().into_iter().map(Job::Dynamics)).chain(plan.run_jobs().into_iter().map(Job::Run));
     let job = all.into_iter().find(|j| j.id(plan) == id).ok_or_else(|| Error::Plan(format!("job '{id}' is not in the plan (pbrl experiment --list-jobs lists them)")))?;
     match &job {
         Job::Dataset(i) => collect_dataset(plan, layout, tools, *i, log),
         Job::Reward(r) => train_reward(plan, layout, tools, r, &id["reward:".len()..], log),
+        Job::Dynamics(d) => train_dynamics(plan, layout, tools, d, &id["dynamics:".len()..], log),
         Job::Run(j) => train_run(plan, layout, tools, j, &id["run:".len()..], log),
     }
 }
 
-/// Runs `plan` into `layout`: datasets one after the other, then reward models and
-/// training runs, each `plan.parallel` at a time. `log` gets one line per job.
+/// Runs `plan` into `layout`: datasets one after the other, then reward models, transition
+/// models and training runs, each `plan.parallel` at a time. `log` gets one line per job.
 pub fn execute(plan: &Plan, layout: &Layout, tools: &Tools, log: &(dyn Fn(&str) + Sync)) -> Result<Executed> {
     check_stores(plan, layout)?;
     // One runner per output: two would run the same jobs into the same run directories.
@@ -342,6 +351,13 @@ pub fn execute(plan: &Plan, layout: &Layout, tools: &Tools, log: &(dyn Fn(&str) 
     pool(plan.parallel, reward_jobs, &|k, j: RewardJob| {
         let what = format!("[{}/{total}] reward {} L{} s{}", k + 1, plan.datasets[j.dataset].name, j.labels, j.seed);
         count(train_reward(plan, layout, tools, &j, &what, log))
+    })?;
+
+    let dynamics_jobs: Vec<DynamicsJob> = plan.dynamics_jobs().into_iter().filter(|d| needed.contains(&Job::Dynamics(d.clone()))).collect();
+    let total = dynamics_jobs.len();
+    pool(plan.parallel, dynamics_jobs, &|k, j: DynamicsJob| {
+        let what = format!("[{}/{total}] dynamics {} s{}", k + 1, plan.datasets[j.dataset].name, j.seed);
+        count(train_dynamics(plan, layout, tools, &j, &what, log))
     })?;
 
     let run_jobs = plan.run_jobs();
@@ -409,6 +425,21 @@ fn train_reward(plan: &Plan, layout: &Layout, tools: &Tools, j: &RewardJob, what
     Ok(true)
 }
 
+/// Trains the transition model of `j` unless it is there.
+fn train_dynamics(plan: &Plan, layout: &Layout, tools: &Tools, j: &DynamicsJob, what: &str, log: &(dyn Fn(&str) + Sync)) -> Result<bool> {
+    let (store, model) = (layout.store(plan, j.dataset), layout.dynamics(plan, j));
+    if model.exists() {
+        log(&format!("skip    {what}"));
+        return Ok(false);
+    }
+    let t = Instant::now();
+    let mut cmd = Command::new(&tools.pbrl);
+    cmd.args(["train", "dynamics", "--store"]).arg(&store).args(["--seed", &j.seed.to_string(), "--threads", &plan.threads().to_string(), "-q"]).args(&plan.dynamics_args).arg("-o").arg(&model);
+    run_child(tools, what, &mut cmd)?;
+    log(&format!("done    {what} in {:.0} s", t.elapsed().as_secs_f64()));
+    Ok(true)
+}
+
 /// Trains and evaluates run `j` (resumed from its checkpoint if it has one) unless it has its
 /// `result.json`, then writes that and archives the run.
 fn train_run(plan: &Plan, layout: &Layout, tools: &Tools, j: &RunJob, what: &str, log: &(dyn Fn(&str) + Sync)) -> Result<bool> {
@@ -429,6 +460,9 @@ fn train_run(plan: &Plan, layout: &Layout, tools: &Tools, j: &RunJob, what: &str
     cmd.args(["--eval", &d.env, "--eval-every", &plan.eval_every.to_string(), "--eval-episodes", &plan.eval_episodes.to_string()]);
     cmd.args(["--checkpoint-every", &plan.eval_every.to_string(), "--log-every", &plan.eval_every.min(1000).to_string(), "-q"]);
     cmd.args(&plan.train_args).args(&j.algorithm.args).arg("-o").arg(&dir);
+    if let Some(m) = j.dynamics() {
+        cmd.arg("--transition-model").arg(layout.dynamics(plan, &m));
+    }
     if resumed {
         cmd.arg("--resume");
     } else if dir.exists() {
