@@ -176,6 +176,11 @@ const PLAN_HELP: &str = r#"A plan (every key but the [[dataset]] tables, labels,
   algorithm = "pvo"
   args = ["--pairs", "64"]          # after train_args and algorithm_args, so these win
 
+  [[variant]]                       # PVO with a learned transition model (appendix F.1): the
+  name = "pvo-model"                # runner fits one per dataset and seed (pbrl train dynamics,
+  algorithm = "pvo"                 # flags from dynamics_args) into OUT_DIR/dynamics/
+  transition_model = true
+
 Reward models are shared by the algorithms of the same dataset, label count and seed."#;
 
 fn experiment(a: ExperimentArgs, quiet: bool) -> Result<()> {
