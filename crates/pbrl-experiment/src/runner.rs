@@ -190,7 +190,8 @@ pub struct Executed {
 }
 
 /// One stage of a plan: a dataset collection, a preference set with its reward model, a
-/// learned transition model, or a training run. Each is one command of the local runner, or one task of a cluster's.
+/// learned transition model, or a training run. Each is one command of the local runner, or
+/// one task of a cluster's.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Job {
     /// Index into [`Plan::datasets`].
@@ -259,9 +260,8 @@ pub struct JobInfo {
 }
 
 /// The jobs the unfinished runs of `plan` need, datasets first, then reward models and
-/// transition models, then runs
-/// (each after what it depends on); finished runs, and the stages only they need, are left
-/// out even when their outputs are gone.
+/// transition models, then runs (each after what it depends on); finished runs, and the
+/// stages only they need, are left out even when their outputs are gone.
 pub fn needed_jobs(plan: &Plan, layout: &Layout) -> Vec<Job> {
     let pending: Vec<RunJob> = plan.run_jobs().into_iter().filter(|j| !Job::Run(j.clone()).done(plan, layout)).collect();
     let mut jobs: Vec<Job> = (0..plan.datasets.len()).filter(|&i| pending.iter().any(|j| j.reward.dataset == i)).map(Job::Dataset).collect();
