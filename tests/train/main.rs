@@ -7,9 +7,21 @@ fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").canonicalize().unwrap()
 }
 
+/// `pbrl` or `pbrl-data`. Cargo names only this package's binaries (`CARGO_BIN_EXE_pbrl`);
+/// `pbrl-data` is built beside it (same profile, same target directory, `CARGO_TARGET_DIR`
+/// honoured), so it is looked up in `pbrl`'s own directory.
+fn exe(bin: &str) -> PathBuf {
+    let pbrl = PathBuf::from(env!("CARGO_BIN_EXE_pbrl"));
+    if bin == "pbrl" {
+        return pbrl;
+    }
+    let p = pbrl.with_file_name(format!("{bin}{}", std::env::consts::EXE_SUFFIX));
+    assert!(p.is_file(), "{} is missing: build the workspace first (cargo build --release --workspace)", p.display());
+    p
+}
+
 fn run(bin: &str, args: &[&dyn AsRef<std::ffi::OsStr>]) -> Output {
-    let exe = if bin == "pbrl" { PathBuf::from(env!("CARGO_BIN_EXE_pbrl")) } else { root().join("target/release/pbrl-data") };
-    let mut c = Command::new(exe);
+    let mut c = Command::new(exe(bin));
     c.current_dir(root());
     for a in args {
         c.arg(a.as_ref());
@@ -620,7 +632,7 @@ fn experiment_rejects_bad_plans_in_one_line() {
     for (plan, expect) in [
         (TINY_PLAN.replace("steps = 200", "steps = 250"), "must be a multiple of eval_every"),
         (TINY_PLAN.replace("parallel = 2", "paralel = 2"), "unknown field `paralel`"),
-        (TINY_PLAN.replace("\"iql\", \"pvo\"", "\"iql\", \"sac\""), "algorithm 'sac' is neither iql, pvo, xql, td3bc, appo, pac nor a [[variant]] name"),
+        (TINY_PLAN.replace("\"iql\", \"pvo\"", "\"iql\", \"sac\""), "algorithm 'sac' is neither an algorithm (iql, pvo, xql, td3bc, appo, pac) nor a [[variant]] name"),
         (TINY_PLAN.replace("collect = { recipe = \"medium-expert\", episodes = 6, seed = 0 }", "store = \"nowhere\""), "does not exist"),
         (TINY_PLAN.replace("recipe = \"medium-expert\"", "recipe = \"sac-replay\""), "takes steps, not episodes"),
         (TINY_PLAN.replace("recipe = \"medium-expert\", episodes = 6", "recipe = \"sac-replay\""), "needs steps"),
@@ -1300,7 +1312,7 @@ impl S3Server {
 
     /// `pbrl-data ARGS` with this server's environment and `env` on top.
     fn data_with(&self, env: &[(&str, &str)], args: &[&dyn AsRef<std::ffi::OsStr>]) -> Output {
-        let mut c = self.command(root().join("target/release/pbrl-data"));
+        let mut c = self.command(exe("pbrl-data"));
         c.envs(env.iter().copied());
         for a in args {
             c.arg(a.as_ref());
@@ -1309,8 +1321,7 @@ impl S3Server {
     }
 
     fn run(&self, bin: &str, args: &[&dyn AsRef<std::ffi::OsStr>]) -> Output {
-        let exe = if bin == "pbrl" { PathBuf::from(env!("CARGO_BIN_EXE_pbrl")) } else { root().join("target/release/pbrl-data") };
-        let mut c = self.command(exe);
+        let mut c = self.command(exe(bin));
         for a in args {
             c.arg(a.as_ref());
         }

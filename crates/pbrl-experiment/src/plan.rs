@@ -46,16 +46,16 @@ impl Algorithm {
         }
     }
 
+    /// Every algorithm, in the order error messages list them.
+    const ALL: [Algorithm; 6] = [Algorithm::Iql, Algorithm::Pvo, Algorithm::Xql, Algorithm::Td3bc, Algorithm::Appo, Algorithm::Pac];
+
     fn parse(name: &str) -> Option<Algorithm> {
-        match name {
-            "iql" => Some(Algorithm::Iql),
-            "pvo" => Some(Algorithm::Pvo),
-            "xql" => Some(Algorithm::Xql),
-            "td3bc" => Some(Algorithm::Td3bc),
-            "appo" => Some(Algorithm::Appo),
-            "pac" => Some(Algorithm::Pac),
-            _ => None,
-        }
+        Algorithm::ALL.into_iter().find(|a| a.name() == name)
+    }
+
+    /// The names, for an error message: "iql, pvo, …, pac".
+    fn names() -> String {
+        Algorithm::ALL.map(Algorithm::name).join(", ")
     }
 }
 
@@ -293,7 +293,7 @@ impl Plan {
             }
         }
         if let Some(k) = self.algorithm_args.keys().find(|k| Algorithm::parse(k).is_none()) {
-            return Err(format!("[algorithm_args]: '{k}' is not iql, pvo, xql, td3bc, appo or pac"));
+            return Err(format!("[algorithm_args]: '{k}' is not an algorithm ({})", Algorithm::names()));
         }
         if let Some(v) = self.variants.iter().find(|v| v.transition_model && v.algorithm != Algorithm::Pvo) {
             return Err(format!("variant '{}': transition_model is for pvo only", v.name));
@@ -308,7 +308,7 @@ impl Plan {
             .map(|n| match (Algorithm::parse(n), self.variants.iter().find(|v| &v.name == n)) {
                 (Some(a), _) => Ok(spec(n, a, &[], false)),
                 (None, Some(v)) => Ok(spec(n, v.algorithm, &v.args, v.transition_model)),
-                (None, None) => Err(format!("algorithm '{n}' is neither iql, pvo, xql, td3bc, appo, pac nor a [[variant]] name")),
+                (None, None) => Err(format!("algorithm '{n}' is neither an algorithm ({}) nor a [[variant]] name", Algorithm::names())),
             })
             .collect()
     }
@@ -543,6 +543,29 @@ collect = { recipe = "random" }
         std::fs::write(&path, text.replace(r#"["pvo", "pvo-p64"]"#, r#"["pvo", "pvo-p65"]"#)).unwrap();
         let e = Plan::load(&path).unwrap_err().to_string();
         assert!(e.contains("'pvo-p65' is neither"), "{e}");
+    }
+
+    #[test]
+    fn every_algorithm_is_listed_once_and_parses_as_the_plan_file_reads_it() {
+        // the match makes a new variant a compile error here until ALL has it too
+        let index = |a: Algorithm| match a {
+            Algorithm::Iql => 0,
+            Algorithm::Pvo => 1,
+            Algorithm::Xql => 2,
+            Algorithm::Td3bc => 3,
+            Algorithm::Appo => 4,
+            Algorithm::Pac => 5,
+        };
+        assert_eq!(Algorithm::ALL.map(index), [0, 1, 2, 3, 4, 5]);
+        #[derive(Deserialize)]
+        struct One {
+            a: Algorithm,
+        }
+        for a in Algorithm::ALL {
+            let read: One = toml::from_str(&format!("a = \"{}\"", a.name())).unwrap();
+            assert_eq!((read.a, Algorithm::parse(a.name())), (a, Some(a)));
+        }
+        assert_eq!(Algorithm::names(), "iql, pvo, xql, td3bc, appo, pac");
     }
 
     #[test]

@@ -259,16 +259,28 @@ pub struct JobInfo {
     pub done: bool,
 }
 
-/// The jobs the unfinished runs of `plan` need, datasets first, then reward models and
-/// transition models, then runs (each after what it depends on); finished runs, and the
-/// stages only they need, are left out even when their outputs are gone.
+/// Every job of `plan`, datasets first, then reward models and transition models, then runs
+/// (each after what it depends on).
+pub fn all_jobs(plan: &Plan) -> impl Iterator<Item = Job> {
+    (0..plan.datasets.len())
+        .map(Job::Dataset)
+        .chain(plan.reward_jobs().into_iter().map(Job::Reward))
+        .chain(plan.dynamics_jobs().into_iter().map(Job::Dynamics))
+        .chain(plan.run_jobs().into_iter().map(Job::Run))
+}
+
+/// The jobs the unfinished runs of `plan` need, in [`all_jobs`]' order; finished runs, and
+/// the stages only they need, are left out even when their outputs are gone.
 pub fn needed_jobs(plan: &Plan, layout: &Layout) -> Vec<Job> {
     let pending: Vec<RunJob> = plan.run_jobs().into_iter().filter(|j| !Job::Run(j.clone()).done(plan, layout)).collect();
-    let mut jobs: Vec<Job> = (0..plan.datasets.len()).filter(|&i| pending.iter().any(|j| j.reward.dataset == i)).map(Job::Dataset).collect();
-    jobs.extend(plan.reward_jobs().into_iter().filter(|r| pending.iter().any(|j| &j.reward == r)).map(Job::Reward));
-    jobs.extend(plan.dynamics_jobs().into_iter().filter(|d| pending.iter().any(|j| j.dynamics().as_ref() == Some(d))).map(Job::Dynamics));
-    jobs.extend(pending.into_iter().map(Job::Run));
-    jobs
+    all_jobs(plan)
+        .filter(|job| match job {
+            Job::Dataset(i) => pending.iter().any(|j| j.reward.dataset == *i),
+            Job::Reward(r) => pending.iter().any(|j| &j.reward == r),
+            Job::Dynamics(d) => pending.iter().any(|j| j.dynamics().as_ref() == Some(d)),
+            Job::Run(r) => pending.contains(r),
+        })
+        .collect()
 }
 
 /// [`needed_jobs`] with their dependencies, for an external scheduler (`tools/ray_experiment.py`).
@@ -301,8 +313,7 @@ fn make_dirs(layout: &Layout) -> Result<()> {
 pub fn execute_job(plan: &Plan, layout: &Layout, tools: &Tools, id: &str, log: &(dyn Fn(&str) + Sync)) -> Result<bool> {
     check_stores(plan, layout)?;
     make_dirs(layout)?;
-    let all = (0..plan.datasets.len()).map(Job::Dataset).chain(plan.reward_jobs().into_iter().map(Job::Reward)).chain(plan.dynamics_jobs().into_iter().map(Job::Dynamics)).chain(plan.run_jobs().into_iter().map(Job::Run));
-    let job = all.into_iter().find(|j| j.id(plan) == id).ok_or_else(|| Error::Plan(format!("job '{id}' is not in the plan (pbrl experiment --list-jobs lists them)")))?;
+    let job = all_jobs(plan).find(|j| j.id(plan) == id).ok_or_else(|| Error::Plan(format!("job '{id}' is not in the plan (pbrl experiment --list-jobs lists them)")))?;
     match &job {
         Job::Dataset(i) => collect_dataset(plan, layout, tools, *i, log),
         Job::Reward(r) => train_reward(plan, layout, tools, r, &id["reward:".len()..], log),
