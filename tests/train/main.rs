@@ -749,6 +749,13 @@ print(json.dumps([r.min(), r.max(), r.mean(), r.std()]))
     let constant = dir.path().join("iql-constant");
     ok("pbrl", &[&"train", &"iql", &"--store", &s, &"--reward", &rm, &"-o", &constant, &"--steps", &"20", &"--log-every", &"20", &"--hidden", &"32,32", &"--threads", &"1", &"-q", &"--actor-lr-schedule", &"constant"]);
     assert!(icfg(&constant)["agent"].get("actor_lr_cosine_steps").is_none(), "{}", icfg(&constant));
+    // XQL's AWR policy has the same schedule and default
+    let xql = dir.path().join("xql");
+    ok("pbrl", &[&"train", &"xql", &"--store", &s, &"--reward", &rm, &"-o", &xql, &"--steps", &"20", &"--log-every", &"20", &"--hidden", &"32,32", &"--threads", &"1", &"-q"]);
+    assert_eq!(icfg(&xql)["agent"]["actor_lr_cosine_steps"], 20);
+    let xql_constant = dir.path().join("xql-constant");
+    ok("pbrl", &[&"train", &"xql", &"--store", &s, &"--reward", &rm, &"-o", &xql_constant, &"--steps", &"20", &"--log-every", &"20", &"--hidden", &"32,32", &"--threads", &"1", &"-q", &"--actor-lr-schedule", &"constant"]);
+    assert!(icfg(&xql_constant)["agent"].get("actor_lr_cosine_steps").is_none(), "{}", icfg(&xql_constant));
     // A run's health as one picture.
     let png = dir.path().join("health.png");
     ok("pbrl", &[&"report", &a, &iql, &"-o", &png]);

@@ -54,7 +54,7 @@ fn xql_and_xql_va_steps_match_the_numpy_reference() {
         let g = |k: &str| f[k].as_f64().unwrap();
         let (od, ad, b, p, l, hidden) = dims(f);
         let va = f["va"].as_bool().unwrap();
-        let cfg = XqlConfig { gamma: g("gamma"), temperature: g("temperature"), max_clip: g("max_clip"), beta: g("beta"), lr: g("lr"), target_tau: g("target_tau"), hidden, batch: b as usize, adam_eps: g("adam_eps"), va, pairs: p as usize, segment_len: l as u32 };
+        let cfg = XqlConfig { gamma: g("gamma"), temperature: g("temperature"), max_clip: g("max_clip"), beta: g("beta"), lr: g("lr"), target_tau: g("target_tau"), hidden, batch: b as usize, adam_eps: g("adam_eps"), va, pairs: p as usize, segment_len: l as u32, actor_lr_cosine_steps: None };
         let mut agent = Xql::new(od as usize, ad as usize, cfg, Device::Cpu).unwrap();
         set(&agent.nets.q_vs, &twin(&f["init"]["q"]));
         set(&agent.nets.q_target_vs, &twin(&f["init"]["q"]));

@@ -600,11 +600,18 @@ struct ExpectileAwrArgs {
     /// Expectile tau of the V regression (Eq. 5).
     #[arg(long, default_value_t = 0.7)]
     expectile: f64,
+    #[command(flatten)]
+    schedule: ActorLrScheduleArgs,
+}
+
+/// The AWR policy's learning-rate schedule (IQL, PVO, XQL).
+#[derive(Args)]
+struct ActorLrScheduleArgs {
     /// The policy's learning rate over the run: annealed to 0 by a cosine over --steps, as
     /// the IQL implementation the paper built on does (LiRE's, from CORL: CosineAnnealingLR on
-    /// the actor), or constant (Table 7 names only the rate). Cosine is the default since
-    /// it kept PVO's policy out of late dips on every cell measured
-    /// (docs/results/pvo-stability.md, stage 4).
+    /// the actor; XQL's code, from IQL's, too), or constant (Table 7 names only the rate).
+    /// Cosine is the default since it kept PVO's policy out of late dips on 6 of 8 paired
+    /// cells; on slow dial-turn it cost PVO 16 points (docs/results/pvo-stability.md, stage 4).
     #[arg(long, value_enum, default_value_t = ActorLrSchedule::Cosine)]
     actor_lr_schedule: ActorLrSchedule,
 }
@@ -620,7 +627,9 @@ impl ExpectileAwrArgs {
     fn beta_or(&self, default: f64) -> f64 {
         self.beta.unwrap_or(default)
     }
+}
 
+impl ActorLrScheduleArgs {
     /// The agents' `actor_lr_cosine_steps` for a run of `steps`.
     fn actor_lr_cosine_steps(&self, steps: usize) -> Option<u64> {
         (self.actor_lr_schedule == ActorLrSchedule::Cosine).then_some(steps as u64)
@@ -699,6 +708,8 @@ struct XqlArgs {
     /// AWR inverse temperature beta of the policy (Eq. 7; Table 7's value).
     #[arg(long, default_value_t = 10.0)]
     beta: f64,
+    #[command(flatten)]
+    schedule: ActorLrScheduleArgs,
     /// Train Q by the value alignment loss (Eq. 6) on unlabelled segment pairs instead of TD
     /// (XQL+VA, paper §5.3).
     #[arg(long)]
@@ -776,7 +787,7 @@ fn train_pvo(a: PvoArgs, quiet: bool) -> Result<()> {
             PairingArg::Independent => pbrl_learn::agents::pvo::Pairing::Independent,
             PairingArg::All => pbrl_learn::agents::pvo::Pairing::All,
         },
-        actor_lr_cosine_steps: a.awr.actor_lr_cosine_steps(c.steps),
+        actor_lr_cosine_steps: a.awr.schedule.actor_lr_cosine_steps(c.steps),
         transition_model: a.transition_model.as_ref().map(|p| pbrl_learn::agents::pvo::TransitionModelUse { path: p.display().to_string(), samples: a.model_samples, seed: c.seed }),
     };
     let model = match &a.transition_model {
@@ -805,7 +816,7 @@ fn train_pvo(a: PvoArgs, quiet: bool) -> Result<()> {
 
 fn train_iql(a: IqlArgs, quiet: bool) -> Result<()> {
     let c = &a.common;
-    let cfg = pbrl_learn::agents::iql::IqlConfig { gamma: c.gamma, expectile: a.awr.expectile, beta: a.awr.beta_or(pbrl_learn::agents::iql::IqlConfig::default().beta), lr: c.lr, target_tau: 0.005, hidden: c.hidden.clone(), batch: c.batch, adam_eps: 1e-8, actor_lr_cosine_steps: a.awr.actor_lr_cosine_steps(c.steps) };
+    let cfg = pbrl_learn::agents::iql::IqlConfig { gamma: c.gamma, expectile: a.awr.expectile, beta: a.awr.beta_or(pbrl_learn::agents::iql::IqlConfig::default().beta), lr: c.lr, target_tau: 0.005, hidden: c.hidden.clone(), batch: c.batch, adam_eps: 1e-8, actor_lr_cosine_steps: a.awr.schedule.actor_lr_cosine_steps(c.steps) };
     train_agent(a.common, quiet, "IQL", |od, ad, device| pbrl_learn::agents::iql::Iql::new(od, ad, cfg, device))
 }
 
@@ -828,6 +839,7 @@ fn train_xql(a: XqlArgs, quiet: bool) -> Result<()> {
         va: a.va,
         pairs: if a.va { a.pairs.pairs } else { 0 },
         segment_len: if a.va { a.pairs.segment_len } else { 1 },
+        actor_lr_cosine_steps: a.schedule.actor_lr_cosine_steps(c.steps),
     };
     let name = if a.va { "XQL+VA" } else { "XQL" };
     train_agent(a.common, quiet, name, |od, ad, device| pbrl_learn::agents::xql::Xql::new(od, ad, cfg, device))

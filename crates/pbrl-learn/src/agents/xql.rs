@@ -9,8 +9,9 @@
 //! * Each Q by the TD loss towards `r̂(s, a) + γ (1 − terminated) V(s′)` (XQL), or with
 //!   `--va` by the value alignment loss on unlabelled segment pairs (Eq. 6, exactly PVO's Q
 //!   update: [`super::pvo::update_q_value_alignment`]).
-//! * π by AWR (Eq. 7) with the min target Q, the updated V and PVO's β = 10; target Q by
-//!   Polyak averaging (τ = 0.005).
+//! * π by AWR (Eq. 7) with the min target Q, the updated V and PVO's β = 10, its learning
+//!   rate annealed by a cosine over the run by default as IQL's and PVO's (Garg et al.'s
+//!   code, built on IQL's, does so too); target Q by Polyak averaging (τ = 0.005).
 //!
 //! Everything but the V loss is IQL's and PVO's ([`super::expectile_awr`]), so XQL against
 //! XQL+VA isolates the Q loss as IQL against PVO does. Where we differ from Garg et al.'s
@@ -49,11 +50,15 @@ pub struct XqlConfig {
     pub pairs: usize,
     /// Steps per segment (with `va`).
     pub segment_len: u32,
+    /// Anneal π's learning rate to 0 by a cosine over this many steps (the run's length);
+    /// `None`: constant ([`super::expectile_awr::cosine_lr`]).
+    #[serde(default, skip_serializing_if = "super::expectile_awr::is_constant")]
+    pub actor_lr_cosine_steps: Option<u64>,
 }
 
 impl Default for XqlConfig {
     fn default() -> Self {
-        XqlConfig { gamma: 0.99, temperature: 1.0, max_clip: 7.0, beta: 10.0, lr: 3e-4, target_tau: 0.005, hidden: vec![256, 256, 256], batch: 256, adam_eps: 1e-8, va: false, pairs: 0, segment_len: 25 }
+        XqlConfig { gamma: 0.99, temperature: 1.0, max_clip: 7.0, beta: 10.0, lr: 3e-4, target_tau: 0.005, hidden: vec![256, 256, 256], batch: 256, adam_eps: 1e-8, va: false, pairs: 0, segment_len: 25, actor_lr_cosine_steps: None }
     }
 }
 
@@ -82,7 +87,7 @@ pub struct Xql {
 impl Xql {
     /// Fresh networks (seeded through `tch::manual_seed` by the caller).
     pub fn new(obs_dim: usize, action_dim: usize, cfg: XqlConfig, device: Device) -> tch::Result<Self> {
-        let nets = ExpectileAwr::new(obs_dim, action_dim, &cfg.hidden, cfg.lr, cfg.adam_eps, device)?;
+        let nets = ExpectileAwr::new(obs_dim, action_dim, &cfg.hidden, cfg.lr, cfg.adam_eps, device)?.with_actor_lr_cosine(cfg.actor_lr_cosine_steps);
         Ok(Xql { cfg, nets })
     }
 
