@@ -4,10 +4,12 @@ success rate %, mean ± std over five seeds): one Markdown table, ours (mean ± 
 seeds, population std) next to the paper's, for the final and the best evaluation.
 
     python3 tools/paper_table4.py data/experiments/metaworld-medium-expert/results.csv
+    python3 tools/paper_table4.py --iql iql-cosine --pvo pvo-beta3-cosine \
+        docs/results/pvo-stability/stage4/results.csv    # plan variants in the two columns
 """
+import argparse
 import csv
 import statistics
-import sys
 
 # Table 4 of the paper (appendix F.4): (task, labels) -> {algorithm: (mean, std)}
 PAPER = {
@@ -30,20 +32,25 @@ PAPER = {
 }
 
 
-def main(path):
-    rows = list(csv.DictReader(open(path)))
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("results", help="results.csv of pbrl experiment")
+    ap.add_argument("--iql", default="iql", help="the plan's algorithm name in the IQL column (default iql)")
+    ap.add_argument("--pvo", default="pvo", help="the plan's algorithm name in the PVO column (default pvo)")
+    a = ap.parse_args(argv)
+    rows = list(csv.DictReader(open(a.results)))
     groups = {}
     for r in rows:
         groups.setdefault((r["dataset"], int(r["labels"]), r["algorithm"]), []).append(r)
     keys = sorted({(d, l) for d, l, _ in groups}, key=lambda k: (k[1], k[0]))
     fmt = lambda xs: f"{statistics.fmean(xs):.1f} ± {statistics.pstdev(xs):.1f} (n={len(xs)})"
     for column, title in (("final_success", "final evaluation"), ("best_success", "best evaluation during training")):
-        print(f"| Dataset (labels) | IQL, ours ({title}) | IQL, paper | PVO, ours ({title}) | PVO, paper |")
+        print(f"| Dataset (labels) | IQL, ours: {a.iql} ({title}) | IQL, paper | PVO, ours: {a.pvo} ({title}) | PVO, paper |")
         print("|---|---|---|---|---|")
         for d, l in keys:
             cells = []
-            for alg in ("iql", "pvo"):
-                ours = [100 * float(r[column]) for r in groups.get((d, l, alg), [])]
+            for alg, ours_name in (("iql", a.iql), ("pvo", a.pvo)):
+                ours = [100 * float(r[column]) for r in groups.get((d, l, ours_name), [])]
                 paper = PAPER.get((d, l), {}).get(alg)
                 cells += [fmt(ours) if ours else "–", f"{paper[0]:.1f} ± {paper[1]:.1f}" if paper else "–"]
             print(f"| {d}-{l} | " + " | ".join(cells) + " |")
@@ -51,4 +58,4 @@ def main(path):
 
 
 if __name__ == "__main__":
-    main(sys.argv[1])
+    main()
