@@ -3,7 +3,11 @@
 use crate::util::*;
 use std::path::Path;
 
-const SMALL: usize = 40_000;
+// Even the small input fills the writer's pipeline (~10 row groups of 8192 against at most
+// 2 × workers + 1 in flight), so the comparison is steady state against steady state: with
+// 40k rows (5 groups) the small run never held a full pipeline and the large one looked
+// ~6 MiB "bigger" for that alone.
+const SMALL: usize = 80_000;
 const LARGE: usize = 320_000;
 
 fn make_inputs(dir: &Path, n: usize) {
@@ -13,10 +17,30 @@ fn make_inputs(dir: &Path, n: usize) {
     );
 }
 
-fn peak(args: &[&dyn AsRef<std::ffi::OsStr>]) -> u64 {
-    let out = ok(args);
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    v["peak_rss_bytes"].as_u64().expect("peak_rss_bytes reported on Linux")
+/// The smallest peak RSS of three runs of `convert ARGS -o OUT` (OUT removed before each).
+/// One run's peak moves with how glibc's arenas and its adaptive mmap threshold happen to
+/// reuse the encoder threads' freed buffers: on one 320k-row input single runs measured
+/// 37–52 MiB (small input: 33–39). A cost that grows with the input is in every run, so
+/// the minimum keeps that signal and drops the timing noise. (Measured, min of 3: D4RL
+/// 46 → 52 MiB from 80k to 320k rows and 56 at 960k: a slow residue, inside libhdf5's
+/// reads or the allocator, not in our buffers — heaptrack shows the peak heap in the row
+/// groups in flight.)
+fn peak(out: &Path, args: &[&dyn AsRef<std::ffi::OsStr>]) -> u64 {
+    (0..3)
+        .map(|_| {
+            if out.exists() {
+                if out.is_dir() { std::fs::remove_dir_all(out) } else { std::fs::remove_file(out) }.unwrap();
+            }
+            let mut all: Vec<&dyn AsRef<std::ffi::OsStr>> = vec![&"convert", &"--json"];
+            all.extend_from_slice(args);
+            all.push(&"-o");
+            all.push(&out);
+            let o = ok(&all);
+            let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+            v["peak_rss_bytes"].as_u64().expect("peak_rss_bytes reported on Linux")
+        })
+        .min()
+        .unwrap()
 }
 
 const MIB: u64 = 1 << 20;
@@ -32,15 +56,12 @@ fn peak_memory_does_not_grow_with_the_input() {
         let mut p = Vec::new();
         for d in [&small, &large] {
             let out = d.path().join(format!("{name}.store"));
-            let mut args: Vec<&dyn AsRef<std::ffi::OsStr>> = vec![&"convert", &"--json"];
             let input = d.path().join(name);
-            args.push(&input);
-            args.push(&"-o");
-            args.push(&out);
+            let mut args: Vec<&dyn AsRef<std::ffi::OsStr>> = vec![&input];
             for e in &extra {
                 args.push(e);
             }
-            p.push(peak(&args));
+            p.push(peak(&out, &args));
         }
         report.push(format!("{name}: {} MiB -> {} MiB", p[0] / MIB, p[1] / MIB));
         // The input grows by ~46 MiB of raw arrays; peak RSS may move by noise only.
@@ -52,7 +73,7 @@ fn peak_memory_does_not_grow_with_the_input() {
         let pq = d.path().join("d4rl.hdf5.store");
         let mc = d.path().join("x.mcap");
         let back = d.path().join("back");
-        p.push((peak(&[&"convert", &"--json", &pq, &"-o", &mc]), peak(&[&"convert", &"--json", &mc, &"-o", &back])));
+        p.push((peak(&mc, &[&pq]), peak(&back, &[&mc])));
     }
     report.push(format!("parquet->mcap: {} -> {} MiB, mcap->parquet: {} -> {} MiB", p[0].0 / MIB, p[1].0 / MIB, p[0].1 / MIB, p[1].1 / MIB));
     assert!(p[1].0 < p[0].0 + 12 * MIB, "{report:?}");
@@ -60,7 +81,7 @@ fn peak_memory_does_not_grow_with_the_input() {
     // A pickle is memory-mapped: about one copy of its arrays, plus a fixed overhead.
     let pkl = large.path().join("lire.pkl");
     let size = std::fs::metadata(&pkl).unwrap().len();
-    let pk = peak(&[&"convert", &"--json", &pkl, &"-o", &large.path().join("lire.store")]);
+    let pk = peak(&large.path().join("lire.store"), &[&pkl]);
     report.push(format!("pickle of {} MiB: peak {} MiB", size / MIB, pk / MIB));
     assert!(pk < size + size / 4 + 48 * MIB, "{report:?}");
     eprintln!("{}", report.join("\n"));
