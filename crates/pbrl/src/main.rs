@@ -610,8 +610,9 @@ struct ActorLrScheduleArgs {
     /// The policy's learning rate over the run: annealed to 0 by a cosine over --steps, as
     /// the IQL implementation the paper built on does (LiRE's, from CORL: CosineAnnealingLR on
     /// the actor; XQL's code, from IQL's, too), or constant (Table 7 names only the rate).
-    /// Cosine is the default since it kept PVO's policy out of late dips on 6 of 8 paired
-    /// cells; on slow dial-turn it cost PVO 16 points (docs/results/pvo-stability.md, stage 4).
+    /// Cosine is the default: on 11 paired PVO cells of the medium-expert grid it was >= the
+    /// constant rate on 9 (mean final success 89.1 vs 87.3 %), keeping the policy out of late
+    /// dips; on slow dial-turn it cost PVO 16 points (docs/results/pvo-stability.md, stage 4).
     #[arg(long, value_enum, default_value_t = ActorLrSchedule::Cosine)]
     actor_lr_schedule: ActorLrSchedule,
 }
