@@ -32,9 +32,11 @@ install_reqs() { # venv requirements-file [pip flags...]
   shift 2
   if [ -x "$v/bin/python" ] && cmp -s "$req" "$stamp"; then return; fi
   log "installing $req into $v"
+  local t0=$SECONDS
   [ -x "$v/bin/python" ] || python3 -m venv "$v"
   "$v/bin/pip" install -q --disable-pip-version-check "$@" -r "$req"
   cp "$req" "$stamp"
+  log "installed $req in $((SECONDS - t0)) s"
 }
 install_reqs "$venv" tools/requirements.txt
 # libtorch (≈1.25 GB): the shared libraries of the PyPI torch wheel, found by the build
@@ -61,4 +63,6 @@ if ! command -v cargo >/dev/null; then
   log "cargo not found: install a Rust toolchain (rustup) first"; exit 1
 fi
 log "building (release)"
+t0=$SECONDS
 cargo build --release --workspace --quiet
+log "built in $((SECONDS - t0)) s (set-up so far: $SECONDS s)"

@@ -4,4 +4,6 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash tools/setup.sh
+t0=$SECONDS
 cargo test --release --workspace
+echo "[test] set-up $t0 s, tests (their build included) $((SECONDS - t0)) s" >&2
