@@ -1042,6 +1042,22 @@ print(json.dumps(dict(steps=steps, continuous=bool(cont), lengths=lengths, cuts=
     }
 }
 
+/// Into a log file (stderr not a terminal) a collection prints one line per evaluation
+/// instead of a progress bar, so that a long background collection can be followed.
+#[test]
+fn sac_collection_logs_one_line_per_evaluation_when_stderr_is_a_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("c");
+    let o = ok("pbrl", &[&"collect", &"--env", &"dmc:cartpole-balance", &"--steps", &"1500", &"--warmup", &"500", &"--hidden", &"32,32", &"--batch", &"64", &"--eval-every", &"500", &"--eval-episodes", &"1", &"-o", &out]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    let lines: Vec<&str> = err.lines().filter(|l| l.starts_with("step ")).collect();
+    assert_eq!(lines.len(), 3, "{err}");
+    for (line, step) in lines.iter().zip([500, 1000, 1500]) {
+        assert!(line.starts_with(&format!("step {step}/1500: eval success ")) && line.contains(" return ") && line.ends_with(" steps/s)"), "{line}");
+    }
+    assert!(String::from_utf8_lossy(&o.stdout).starts_with("wrote "), "{}", String::from_utf8_lossy(&o.stdout));
+}
+
 /// A collection killed (SIGKILL) after a checkpoint and resumed gives the store, the
 /// evaluation curve and the agent's last metrics of an uninterrupted one; resuming with other
 /// flags or a damaged checkpoint is a one-line error.

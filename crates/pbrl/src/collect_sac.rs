@@ -247,6 +247,7 @@ pub fn run(a: CollectArgs, quiet: bool) -> Result<()> {
     let bar = ProgressBar::new(a.steps).with_style(ProgressStyle::with_template("{spinner} SAC [{bar:30}] {pos}/{len} steps ({per_sec}, {eta}) {msg}").expect("valid template").progress_chars("=> "));
     bar.set_draw_target(if quiet || a.json { ProgressDrawTarget::hidden() } else { ProgressDrawTarget::stderr_with_hz(5) });
     let started = std::time::Instant::now();
+    let log_lines = !quiet && !a.json && !std::io::IsTerminal::is_terminal(&std::io::stderr());
     let mut rng = Rng::new(a.seed ^ 0x5AC0_5AC0_5AC0_5AC0);
     let mut replay = Replay { od, ad, obs: Vec::new(), action: Vec::new(), reward: Vec::new(), next_obs: Vec::new(), not_done: Vec::new(), truncated: Vec::new(), success: Vec::new() };
     let metaworld = family == "metaworld";
@@ -332,6 +333,11 @@ pub fn run(a: CollectArgs, quiet: bool) -> Result<()> {
             if curve.last().is_none_or(|p: &EvalPoint| p.step != done) {
                 let p = eval(&sac, done)?;
                 bar.set_message(format!("eval success {:.2} return {:.1}", p.success_rate, p.mean_return));
+                if log_lines {
+                    // no bar is drawn into a log file: one line per evaluation instead
+                    let secs = started.elapsed().as_secs_f64();
+                    eprintln!("step {done}/{}: eval success {:.2} return {:.1} ({:.0} s, {:.1} steps/s)", a.steps, p.success_rate, p.mean_return, secs, (done - start) as f64 / secs.max(1e-9));
+                }
                 curve.push(p);
             }
         }
