@@ -10,7 +10,15 @@ takes the evaluation logged at STEP in metrics.jsonl (a longer run's evaluation 
 shorter run's final one: the runs are deterministic), and prints per dataset mean ± std (ddof 0)
 over seeds and, over all datasets, the interquartile mean with a 95 % stratified-bootstrap
 interval (Agarwal et al. 2021: each dataset's seeds resampled with replacement, 2000 times).
+
+    --curves CURVES.csv  also a runner report's curves.csv (every evaluation of every run; what
+                         survives of runs whose directories are gone): its row at STEP
+    --rows RESULTS.csv   also a runner's results.csv: a row counts when its `steps` is STEP,
+                         with its final_success
+    --datasets A,B       only these datasets
+A run directory wins over a curves row of the same cell, and that over a results row.
 """
+import csv
 import argparse
 import json
 import re
@@ -21,8 +29,9 @@ import numpy as np
 from scipy.stats import trim_mean
 
 NAME = re.compile(r"^(?P<dataset>.+)-L(?P<labels>\d+)-(?P<algorithm>.+)-s(?P<seed>\d+)$")
-ORDER = ["iql", "pvo", "xql", "xql-va", "td3bc", "td3bc-va", "appo", "pac"]
-SHOW = {"iql": "IQL", "pvo": "PVO (IQL+VA)", "xql": "XQL", "xql-va": "XQL+VA", "td3bc": "TD3+BC", "td3bc-va": "TD3+BC+VA", "appo": "APPO", "pac": "PAC (APPO+VA)"}
+# va-ablation.toml's algorithms: its PVO is IQL's β 10 with Q by the value alignment loss
+ORDER = ["iql", "pvo-beta10", "xql", "xql-va", "td3bc", "td3bc-va", "appo", "pac", "pvo-beta10-model"]
+SHOW = {"iql": "IQL", "pvo-beta10": "PVO β 10 (IQL+VA)", "xql": "XQL", "xql-va": "XQL+VA", "td3bc": "TD3+BC", "td3bc-va": "TD3+BC+VA", "appo": "APPO", "pac": "PAC (APPO+VA)", "pvo-beta10-model": "PVO β 10 + transition model"}
 
 
 def score_at(run: Path, step: int):
@@ -45,9 +54,22 @@ def main():
     ap.add_argument("step", type=int)
     ap.add_argument("runs", nargs="+", type=Path)
     ap.add_argument("--csv", type=Path)
+    ap.add_argument("--curves", type=Path, action="append", default=[], help="a curves.csv of runs whose directories are gone")
+    ap.add_argument("--rows", type=Path, action="append", default=[], help="a results.csv of runs whose directories are gone")
+    ap.add_argument("--datasets", help="only these datasets (comma-separated)")
     ap.add_argument("--all", action="store_true", help="also the runs of other algorithms (e.g. the stability plan's variants)")
     a = ap.parse_args()
     scores = defaultdict(dict)  # (algorithm, dataset) -> {seed: score}
+    for f in a.rows:
+        with open(f, newline="") as fh:
+            for r in csv.DictReader(fh):
+                if int(r["steps"]) == a.step:
+                    scores[(r["algorithm"], r["dataset"])][int(r["seed"])] = 100.0 * float(r["final_success"])
+    for f in a.curves:
+        with open(f, newline="") as fh:
+            for r in csv.DictReader(fh):
+                if int(r["step"]) == a.step and r["eval_success"] != "":
+                    scores[(r["algorithm"], r["dataset"])][int(r["seed"])] = 100.0 * float(r["eval_success"])
     for d in a.runs:
         for run in sorted(d.iterdir()):
             m = NAME.match(run.name)
@@ -56,7 +78,8 @@ def main():
             s = score_at(run, a.step)
             if s is not None:
                 scores[(m["algorithm"], m["dataset"])][int(m["seed"])] = s
-    datasets = sorted({k[1] for k in scores})
+    keep = set(a.datasets.split(",")) if a.datasets else None
+    datasets = sorted({k[1] for k in scores if keep is None or k[1] in keep})
     algorithms = [x for x in ORDER if any((x, d) in scores for d in datasets)] + (sorted({k[0] for k in scores} - set(ORDER)) if a.all else [])
     print(f"| Algorithm | " + " | ".join(datasets) + " | IQM over datasets [95 % CI] |")
     print("|---|" + "---|" * (len(datasets) + 1))
