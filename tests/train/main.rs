@@ -106,6 +106,26 @@ fn same_seed_same_weights() {
     }
     assert!(w[0] == w[1], "same seed and threads must give the same weights");
     assert!(w[0] != w[2]);
+    // The binary pins libtorch's CPU kernels to AVX2 (pbrl_learn::pin_cpu_numerics): the same
+    // weights as with the pin set by hand. (Unpinned, MKL's own choice on an AMD EPYC is its Zen
+    // path, which rounds differently: there this equality fails when the pin is not applied.)
+    let out = dir.path().join("pinned.safetensors");
+    let o = Command::new(exe("pbrl"))
+        .current_dir(root())
+        .env("MKL_CBWR", "AVX2")
+        .env("ATEN_CPU_CAPABILITY", "avx2")
+        .args(["train", "reward", "--epochs", "3", "--seed", "1", "--threads", "1", "-q", "--store"])
+        .arg(&s)
+        .arg("--prefs")
+        .arg(&p)
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        assert!(std::fs::read(&out).unwrap() == w[0], "the default must be the AVX2 pin");
+    }
 }
 
 #[test]

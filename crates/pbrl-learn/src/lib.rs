@@ -59,6 +59,34 @@ pub enum Error {
 /// Result alias of this crate.
 pub type Result<T, E = Error> = std::result::Result<T, E>;
 
+/// Pins libtorch's CPU kernels to their AVX2 versions where the CPU has AVX2 and FMA, unless
+/// the user chose otherwise: MKL's matrix products (`MKL_CBWR=AVX2`, its conditional numerical
+/// reproducibility) and ATen's own vectorised kernels (`ATEN_CPU_CAPABILITY=avx2`).
+///
+/// Left to itself MKL runs outside its reproducibility mode, where a product's rounding may
+/// depend on the arrays' memory alignment and on the CPU's branch (Zen on an AMD EPYC,
+/// AVX-512 on a recent Intel), and ATen takes AVX-512 kernels where it finds them: the same
+/// plan trained a reward model of held-out accuracy 0.833 on one machine and 0.819 on another
+/// (docs/results/pvo-stability.md). On this 2-core AMD EPYC an unpinned reward model differs
+/// in its bits from a pinned one, and `MKL_CBWR=AUTO` (reproducible on the CPU's own branch)
+/// equals `AVX2`. Pinned, a run with the same flags and thread count should give the same bits
+/// on any x86-64 machine with AVX2, so a grid continued on a fresh machine stays paired with
+/// what it holds. Cost measured here: none (reward model 5.93 s vs 5.87 s; PVO 600 steps 33.9
+/// vs 33.9 s); on an AVX-512 machine it gives up those kernels. Set either variable yourself
+/// to choose otherwise.
+///
+/// Must run before the first tensor operation: both libraries read their variable once.
+pub fn pin_cpu_numerics() {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        for (key, value) in [("MKL_CBWR", "AVX2"), ("ATEN_CPU_CAPABILITY", "avx2")] {
+            if std::env::var_os(key).is_none() {
+                std::env::set_var(key, value);
+            }
+        }
+    }
+}
+
 /// Sets libtorch's intra-op thread count and keeps freed tensor memory mapped in the process.
 ///
 /// A training step allocates and frees dozens of activation and gradient buffers of

@@ -1070,6 +1070,8 @@ fn peak_rss_bytes() -> Option<u64> {
 }
 
 fn main() -> ExitCode {
+    // first, before any tensor exists (and inherited by the runner's children)
+    pbrl_learn::pin_cpu_numerics();
     let cli = match Cli::try_parse() {
         Ok(c) => c,
         Err(e) => {
