@@ -32,3 +32,19 @@ for r in 0 0.25 0.5 0.75 1; do
   step "dial-turn-mix-r$r" "$bin" mix --expert "$out/dial-turn-expert-pool" --random "$out/dial-turn-random" \
     --random-ratio "$r" --trajectories 600 --seed 0
 done
+# Medium-replay (paper Tables 3, 5 and 6): online SAC's whole replay buffer, with SAC=1 only,
+# since each 300k-step collection takes about 3 h of a core here (tools/bench_sac.sh). A killed
+# collection resumes from its checkpoint (OUT.sac-checkpoint/) on the next run of this script.
+if [ "${SAC:-0}" = 1 ]; then
+  sac() { # name env steps
+    local name="$1" env="$2" steps="$3" resume=()
+    if [ -e "$out/$name" ]; then echo "skip  $name (exists)"; return; fi
+    [ -f "$out/$name.sac-checkpoint/state.json" ] && resume=(--resume)
+    local t0=$SECONDS
+    target/release/pbrl collect --env "$env" --recipe sac-replay --steps "$steps" --seed 0 --threads 2 "${resume[@]}" -o "$out/$name" -q
+    echo "done  $name in $((SECONDS - t0)) s"
+  }
+  for task in drawer-open sweep-into button-press-topdown; do sac "$task-medium-replay-300k" "metaworld:$task-v3" 300000; done
+  for task in dial-turn lever-pull; do sac "$task-medium-replay-900k" "metaworld:$task-v3" 900000; done
+  for task in cheetah-run walker-walk quadruped-walk; do sac "dmc-$task-medium-replay-300k" "dmc:$task" 300000; done
+fi
