@@ -37,12 +37,9 @@ done
 # collection resumes from its checkpoint (OUT.sac-checkpoint/) on the next run of this script.
 if [ "${SAC:-0}" = 1 ]; then
   sac() { # name env steps
-    local name="$1" env="$2" steps="$3" resume=()
-    if [ -e "$out/$name" ]; then echo "skip  $name (exists)"; return; fi
-    [ -f "$out/$name.sac-checkpoint/state.json" ] && resume=(--resume)
-    local t0=$SECONDS
-    target/release/pbrl collect --env "$env" --recipe sac-replay --steps "$steps" --seed 0 --threads 2 "${resume[@]}" -o "$out/$name" -q
-    echo "done  $name in $((SECONDS - t0)) s"
+    local resume=()
+    [ -f "$out/$1.sac-checkpoint/state.json" ] && resume=(--resume)
+    step "$1" target/release/pbrl collect --env "$2" --recipe sac-replay --steps "$3" --seed 0 --threads 2 "${resume[@]}"
   }
   for task in drawer-open sweep-into button-press-topdown; do sac "$task-medium-replay-300k" "metaworld:$task-v3" 300000; done
   for task in dial-turn lever-pull; do sac "$task-medium-replay-900k" "metaworld:$task-v3" 900000; done

@@ -68,16 +68,14 @@ def main():
     ap.add_argument("--all", action="store_true", help="also the runs of other algorithms (e.g. the stability plan's variants)")
     a = ap.parse_args()
     scores = defaultdict(dict)  # (algorithm, dataset) -> {seed: score}
-    for f in a.rows:
-        with open(f, newline="") as fh:
-            for r in csv.DictReader(fh):
-                if int(r["steps"]) == a.step and r["algorithm"] not in a.drop_rows.split(","):
-                    scores[(r["algorithm"], r["dataset"])][int(r["seed"])] = 100.0 * float(r["final_success"])
-    for f in a.curves:
-        with open(f, newline="") as fh:
-            for r in csv.DictReader(fh):
-                if int(r["step"]) == a.step and r["eval_success"] != "":
-                    scores[(r["algorithm"], r["dataset"])][int(r["seed"])] = 100.0 * float(r["eval_success"])
+    # later sources win: results rows, then curves rows, then run directories
+    drop = set(a.drop_rows.split(","))
+    for files, step_col, value_col, skip in [(a.rows, "steps", "final_success", drop), (a.curves, "step", "eval_success", set())]:
+        for f in files:
+            with open(f, newline="") as fh:
+                for r in csv.DictReader(fh):
+                    if int(r[step_col]) == a.step and r[value_col] != "" and r["algorithm"] not in skip:
+                        scores[(r["algorithm"], r["dataset"])][int(r["seed"])] = 100.0 * float(r[value_col])
     for d in a.runs:
         for run in sorted(d.iterdir()):
             m = NAME.match(run.name)
