@@ -17,6 +17,9 @@ interval (Agarwal et al. 2021: each dataset's seeds resampled with replacement, 
                          with its final_success
     --datasets A,B       only these datasets
     --drop-rows A,B      ignore these algorithms' rows in the --rows files
+    --skip-runs A,B      ignore these algorithms' run directories (their cells then come from
+                         --curves/--rows: e.g. a variant rerun on other reward models)
+    --only A,B           only these algorithms' rows
     --svg OUT.svg        a plot like the paper's Fig. 3 left: each algorithm's IQM over the
                          datasets with its 95 % interval, the seeds' scores as dots
 Also prints, per agent family, the value alignment variant minus its TD counterpart on each
@@ -35,7 +38,9 @@ from scipy.stats import trim_mean
 
 NAME = re.compile(r"^(?P<dataset>.+)-L(?P<labels>\d+)-(?P<algorithm>.+)-s(?P<seed>\d+)$")
 # va-ablation.toml's algorithms: its PVO is IQL's β 10 with Q by the value alignment loss
-FAMILIES = [("IQL", "iql", "pvo-beta10"), ("XQL", "xql", "xql-va"), ("TD3+BC", "td3bc", "td3bc-va"), ("APPO", "appo", "pac")]
+FAMILIES = [("IQL", "iql", "pvo-beta10"), ("XQL", "xql", "xql-va"), ("TD3+BC", "td3bc", "td3bc-va"), ("APPO", "appo", "pac"),
+            # appendix F.1, Table F.1: the expectation over a learned model against the dataset's next state
+            ("PVO β 10, model − samples", "pvo-beta10", "pvo-beta10-model")]
 ORDER = ["iql", "pvo-beta10", "xql", "xql-va", "td3bc", "td3bc-va", "appo", "pac", "pvo-beta10-model"]
 SHOW = {"iql": "IQL", "pvo-beta10": "PVO β 10 (IQL+VA)", "xql": "XQL", "xql-va": "XQL+VA", "td3bc": "TD3+BC", "td3bc-va": "TD3+BC+VA", "appo": "APPO", "pac": "PAC (APPO+VA)", "pvo-beta10-model": "PVO β 10 + transition model"}
 
@@ -64,12 +69,15 @@ def main():
     ap.add_argument("--rows", type=Path, action="append", default=[], help="a results.csv of runs whose directories are gone")
     ap.add_argument("--datasets", help="only these datasets (comma-separated)")
     ap.add_argument("--drop-rows", default="", help="ignore these algorithms' rows in the --rows files (e.g. runs made before a change)")
+    ap.add_argument("--skip-runs", default="", help="ignore these algorithms' run directories")
+    ap.add_argument("--only", help="only these algorithms (comma-separated)")
     ap.add_argument("--svg", type=Path, help="write the IQM plot here")
     ap.add_argument("--all", action="store_true", help="also the runs of other algorithms (e.g. the stability plan's variants)")
     a = ap.parse_args()
     scores = defaultdict(dict)  # (algorithm, dataset) -> {seed: score}
     # later sources win: results rows, then curves rows, then run directories
     drop = set(a.drop_rows.split(","))
+    skip_runs = set(a.skip_runs.split(","))
     for files, step_col, value_col, skip in [(a.rows, "steps", "final_success", drop), (a.curves, "step", "eval_success", set())]:
         for f in files:
             with open(f, newline="") as fh:
@@ -79,7 +87,7 @@ def main():
     for d in a.runs:
         for run in sorted(d.iterdir()):
             m = NAME.match(run.name)
-            if not m or not (run / "metrics.jsonl").exists():
+            if not m or m["algorithm"] in skip_runs or not (run / "metrics.jsonl").exists():
                 continue
             s = score_at(run, a.step)
             if s is not None:
@@ -87,6 +95,8 @@ def main():
     keep = set(a.datasets.split(",")) if a.datasets else None
     datasets = sorted({k[1] for k in scores if keep is None or k[1] in keep})
     algorithms = [x for x in ORDER if any((x, d) in scores for d in datasets)] + (sorted({k[0] for k in scores} - set(ORDER)) if a.all else [])
+    if a.only:
+        algorithms = [x for x in algorithms if x in a.only.split(",")]
     print(f"| Algorithm | " + " | ".join(datasets) + " | IQM over datasets [95 % CI] |")
     print("|---|" + "---|" * (len(datasets) + 1))
     rows, bars = [], []
@@ -110,6 +120,8 @@ def main():
     print("| family | dataset | seeds | VA − TD per seed (points) | mean |")
     print("|---|---|---|---|---|")
     for name, td, va in FAMILIES:
+        if td not in algorithms or va not in algorithms:
+            continue
         for d in datasets:
             x, y = scores.get((td, d), {}), scores.get((va, d), {})
             both = sorted(set(x) & set(y))
