@@ -8,11 +8,10 @@
 use crate::plan::{DynamicsJob, Layout, Plan, RewardJob, RunJob};
 use crate::{write_atomic, Error, Result};
 use serde::{Deserialize, Serialize};
-use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Condvar, Mutex};
 use std::time::Instant;
 
 /// The binaries a plan drives.
@@ -314,16 +313,22 @@ pub fn execute_job(plan: &Plan, layout: &Layout, tools: &Tools, id: &str, log: &
     check_stores(plan, layout)?;
     make_dirs(layout)?;
     let job = all_jobs(plan).find(|j| j.id(plan) == id).ok_or_else(|| Error::Plan(format!("job '{id}' is not in the plan (pbrl experiment --list-jobs lists them)")))?;
-    match &job {
+    run_job(plan, layout, tools, &job, id.split_once(':').map_or(id, |(_, what)| what), log)
+}
+
+/// Runs one job (`what` names it in the log); whether it ran (false: its output was there).
+fn run_job(plan: &Plan, layout: &Layout, tools: &Tools, job: &Job, what: &str, log: &(dyn Fn(&str) + Sync)) -> Result<bool> {
+    match job {
         Job::Dataset(i) => collect_dataset(plan, layout, tools, *i, log),
-        Job::Reward(r) => train_reward(plan, layout, tools, r, &id["reward:".len()..], log),
-        Job::Dynamics(d) => train_dynamics(plan, layout, tools, d, &id["dynamics:".len()..], log),
-        Job::Run(j) => train_run(plan, layout, tools, j, &id["run:".len()..], log),
+        Job::Reward(r) => train_reward(plan, layout, tools, r, what, log),
+        Job::Dynamics(d) => train_dynamics(plan, layout, tools, d, what, log),
+        Job::Run(j) => train_run(plan, layout, tools, j, what, log),
     }
 }
 
 /// Runs `plan` into `layout`: datasets one after the other, then reward models, transition
-/// models and training runs, each `plan.parallel` at a time. `log` gets one line per job.
+/// models and training runs, `plan.parallel` at a time, each as soon as what it reads is
+/// there. `log` gets one line per job.
 pub fn execute(plan: &Plan, layout: &Layout, tools: &Tools, log: &(dyn Fn(&str) + Sync)) -> Result<Executed> {
     check_stores(plan, layout)?;
     // One runner per output: two would run the same jobs into the same run directories.
@@ -349,34 +354,33 @@ pub fn execute(plan: &Plan, layout: &Layout, tools: &Tools, log: &(dyn Fn(&str) 
         }
     }
 
-    let mut reward_jobs = Vec::new();
-    for r in plan.reward_jobs() {
-        if needed.contains(&Job::Reward(r.clone())) {
-            reward_jobs.push(r);
-        } else {
-            skipped.fetch_add(1, Ordering::Relaxed);
-            log(&format!("skip    reward {} L{} s{} (every run on it is finished)", plan.datasets[r.dataset].name, r.labels, r.seed));
-        }
+    // Reward models, transition models and runs, each started as soon as a worker is free
+    // and the jobs it reads are done: a run needs no other seed's transition model.
+    let mut jobs: Vec<(Job, String)> = Vec::new();
+    let rewards: Vec<RewardJob> = plan.reward_jobs().into_iter().filter(|r| needed.contains(&Job::Reward(r.clone()))).collect();
+    for r in plan.reward_jobs().into_iter().filter(|r| !rewards.contains(r)) {
+        skipped.fetch_add(1, Ordering::Relaxed);
+        log(&format!("skip    reward {} L{} s{} (every run on it is finished)", plan.datasets[r.dataset].name, r.labels, r.seed));
     }
-    let total = reward_jobs.len();
-    pool(plan.parallel, reward_jobs, &|k, j: RewardJob| {
-        let what = format!("[{}/{total}] reward {} L{} s{}", k + 1, plan.datasets[j.dataset].name, j.labels, j.seed);
-        count(train_reward(plan, layout, tools, &j, &what, log))
-    })?;
-
-    let dynamics_jobs: Vec<DynamicsJob> = plan.dynamics_jobs().into_iter().filter(|d| needed.contains(&Job::Dynamics(d.clone()))).collect();
-    let total = dynamics_jobs.len();
-    pool(plan.parallel, dynamics_jobs, &|k, j: DynamicsJob| {
-        let what = format!("[{}/{total}] dynamics {} s{}", k + 1, plan.datasets[j.dataset].name, j.seed);
-        count(train_dynamics(plan, layout, tools, &j, &what, log))
-    })?;
-
-    let run_jobs = plan.run_jobs();
-    let total = run_jobs.len();
-    pool(plan.parallel, run_jobs, &|k, j: RunJob| {
+    let total = rewards.len();
+    for (k, r) in rewards.into_iter().enumerate() {
+        let what = format!("[{}/{total}] reward {} L{} s{}", k + 1, plan.datasets[r.dataset].name, r.labels, r.seed);
+        jobs.push((Job::Reward(r), what));
+    }
+    let dynamics: Vec<DynamicsJob> = plan.dynamics_jobs().into_iter().filter(|d| needed.contains(&Job::Dynamics(d.clone()))).collect();
+    let total = dynamics.len();
+    for (k, d) in dynamics.into_iter().enumerate() {
+        let what = format!("[{}/{total}] dynamics {} s{}", k + 1, plan.datasets[d.dataset].name, d.seed);
+        jobs.push((Job::Dynamics(d), what));
+    }
+    let runs = plan.run_jobs();
+    let total = runs.len();
+    for (k, j) in runs.into_iter().enumerate() {
         let what = format!("[{}/{total}] train {}", k + 1, Layout::run_name(plan, &j));
-        count(train_run(plan, layout, tools, &j, &what, log))
-    })?;
+        jobs.push((Job::Run(j), what));
+    }
+    let deps: Vec<Vec<usize>> = jobs.iter().map(|(j, _)| j.deps().iter().filter_map(|d| jobs.iter().position(|(o, _)| o == d)).collect()).collect();
+    pool(plan.parallel, &jobs, &deps, &|(job, what): &(Job, String)| count(run_job(plan, layout, tools, job, what, log)))?;
     Ok(Executed { ran: ran.into_inner(), skipped: skipped.into_inner() })
 }
 
@@ -514,27 +518,51 @@ fn train_run(plan: &Plan, layout: &Layout, tools: &Tools, j: &RunJob, what: &str
     Ok(true)
 }
 
-/// Runs `jobs` on `workers` threads; the first failure stops new jobs from starting and is
-/// returned once the running ones have finished.
-fn pool<J: Send>(workers: usize, jobs: Vec<J>, work: &(dyn Fn(usize, J) -> Result<()> + Sync)) -> Result<()> {
-    let queue = Mutex::new(jobs.into_iter().enumerate().collect::<VecDeque<_>>());
-    let failed = AtomicBool::new(false);
-    let first_error = Mutex::new(None);
+/// Runs `jobs` on `workers` threads, in order, each as soon as a thread is free and the jobs
+/// it depends on (`deps[i]`, indices of earlier jobs) have finished. After a failure no job
+/// starts; the first error is returned once the running ones have ended.
+fn pool<J: Sync>(workers: usize, jobs: &[J], deps: &[Vec<usize>], work: &(dyn Fn(&J) -> Result<()> + Sync)) -> Result<()> {
+    #[derive(Default)]
+    struct State {
+        started: Vec<bool>,
+        done: Vec<bool>,
+        error: Option<Error>,
+    }
+    let state = Mutex::new(State { started: vec![false; jobs.len()], done: vec![false; jobs.len()], error: None });
+    let changed = Condvar::new();
     std::thread::scope(|s| {
         for _ in 0..workers.max(1) {
-            s.spawn(|| loop {
-                if failed.load(Ordering::SeqCst) {
-                    return;
-                }
-                let Some((k, job)) = queue.lock().expect("queue").pop_front() else { return };
-                if let Err(e) = work(k, job) {
-                    failed.store(true, Ordering::SeqCst);
-                    first_error.lock().expect("error slot").get_or_insert(e);
+            s.spawn(|| {
+                let mut st = state.lock().expect("pool state");
+                loop {
+                    if st.error.is_some() {
+                        return;
+                    }
+                    let ready = (0..jobs.len()).find(|&i| !st.started[i] && deps[i].iter().all(|&d| st.done[d]));
+                    match ready {
+                        Some(i) => {
+                            st.started[i] = true;
+                            drop(st);
+                            let r = work(&jobs[i]);
+                            st = state.lock().expect("pool state");
+                            match r {
+                                Ok(()) => st.done[i] = true,
+                                Err(e) => {
+                                    st.error.get_or_insert(e);
+                                }
+                            }
+                            changed.notify_all();
+                        }
+                        // every job is started (others are running): this thread is done
+                        None if st.started.iter().all(|&b| b) => return,
+                        // what is left waits for a running job
+                        None => st = changed.wait(st).expect("pool state"),
+                    }
                 }
             });
         }
     });
-    match first_error.into_inner().expect("error slot") {
+    match state.into_inner().expect("pool state").error {
         Some(e) => Err(e),
         None => Ok(()),
     }
@@ -551,4 +579,85 @@ pub fn finished_runs(plan: &Plan, layout: &Layout) -> Result<Vec<RunResult>> {
         }
     }
     Ok(v)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::time::Duration;
+
+    /// Events `start i` / `end i` in the order they happened, and a way to wait for one.
+    #[derive(Default)]
+    struct Log {
+        events: Mutex<Vec<String>>,
+        changed: Condvar,
+    }
+
+    impl Log {
+        fn push(&self, e: String) {
+            self.events.lock().unwrap().push(e);
+            self.changed.notify_all();
+        }
+        fn has(&self, e: &str) -> bool {
+            self.events.lock().unwrap().iter().any(|x| x == e)
+        }
+        /// Whether `e` happened within 10 s.
+        fn wait_for(&self, e: &str) -> bool {
+            let g = self.events.lock().unwrap();
+            let (g, _) = self.changed.wait_timeout_while(g, Duration::from_secs(10), |v| !v.iter().any(|x| x == e)).unwrap();
+            g.iter().any(|x| x == e)
+        }
+    }
+
+    #[test]
+    fn pool_starts_a_job_once_a_worker_is_free_and_its_dependencies_are_done() {
+        // Jobs 0-2 stand for transition models, 3 for a run that needs none of them, 4 for a
+        // run that needs model 2. With stages (every model before any run) job 2 would run
+        // alone and wait for job 3 in vain.
+        let deps = vec![vec![], vec![], vec![], vec![], vec![2]];
+        let log = Log::default();
+        let jobs: Vec<usize> = (0..5).collect();
+        pool(2, &jobs, &deps, &|&i| {
+            log.push(format!("start {i}"));
+            let ok = match i {
+                2 => log.wait_for("start 3"),
+                4 => log.has("end 2"),
+                _ => true,
+            };
+            log.push(format!("end {i}"));
+            if ok { Ok(()) } else { Err(Error::Run(format!("job {i} ran too early or waited in vain"))) }
+        })
+        .unwrap();
+        let events = log.events.into_inner().unwrap();
+        assert_eq!(events.iter().filter(|e| e.starts_with("end")).count(), 5, "{events:?}");
+    }
+
+    #[test]
+    fn pool_starts_nothing_after_a_failure_and_returns_the_error() {
+        let log = Log::default();
+        let jobs: Vec<usize> = (0..4).collect();
+        // one worker: the jobs after the failed one never start
+        let err = pool(1, &jobs, &[vec![], vec![], vec![], vec![]], &|&i| {
+            log.push(format!("start {i}"));
+            if i == 1 { Err(Error::Run("job 1 failed".into())) } else { Ok(()) }
+        })
+        .unwrap_err();
+        assert!(err.to_string().contains("job 1 failed"), "{err}");
+        assert_eq!(log.events.lock().unwrap().as_slice(), ["start 0", "start 1"]);
+        // two workers: a job whose dependency failed never starts, the other one ends
+        let log = Log::default();
+        let err = pool(2, &jobs[..3], &[vec![], vec![0], vec![]], &|&i| {
+            log.push(format!("start {i}"));
+            match i {
+                0 => {
+                    log.wait_for("start 2");
+                    Err(Error::Run("job 0 failed".into()))
+                }
+                _ => Ok(()),
+            }
+        })
+        .unwrap_err();
+        assert!(err.to_string().contains("job 0 failed"), "{err}");
+        assert!(!log.has("start 1"), "{:?}", log.events.lock().unwrap());
+    }
 }
