@@ -443,6 +443,11 @@ struct DynamicsArgs {
     /// Most transitions held in memory: a larger store is sampled uniformly down to this.
     #[arg(long, default_value_t = 1_000_000)]
     max_transitions: usize,
+    /// β of the β-NLL loss (Seitzer et al. 2022): each step's likelihood weighed by its
+    /// predicted variance^β; 0 is the plain Gaussian likelihood, whose fit of the mean
+    /// stalled on Meta-World (held-out MSE 0.94× "no change" against 0.055× with 0.5).
+    #[arg(long, default_value_t = 0.5)]
+    nll_beta: f64,
     /// Seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -472,7 +477,7 @@ fn train_dynamics(a: DynamicsArgs, quiet: bool) -> Result<()> {
     }
     let device = a.compute.apply()?;
     let reader = StoreReader::open(&a.store).with_context(|| format!("failed to open store '{}'", a.store.display()))?;
-    let cfg = DynamicsConfig { ensemble: a.ensemble, hidden: a.hidden.clone(), epochs: a.epochs, batch: a.batch, lr: a.lr, seed: a.seed, holdout: a.holdout, max_transitions: a.max_transitions };
+    let cfg = DynamicsConfig { ensemble: a.ensemble, hidden: a.hidden.clone(), epochs: a.epochs, batch: a.batch, lr: a.lr, seed: a.seed, holdout: a.holdout, max_transitions: a.max_transitions, nll_beta: a.nll_beta };
     let t = std::time::Instant::now();
     let data = load_transitions(&reader, a.max_transitions, a.seed, device).with_context(|| format!("failed to read the transitions of '{}'", a.store.display()))?;
     let m = reader.manifest();
