@@ -445,7 +445,8 @@ struct DynamicsArgs {
     max_transitions: usize,
     /// β of the β-NLL loss (Seitzer et al. 2022): each step's likelihood weighed by its
     /// predicted variance^β; 0 is the plain Gaussian likelihood, whose fit of the mean
-    /// stalled on Meta-World (held-out MSE 0.94× "no change" against 0.055× with 0.5).
+    /// stalled on Meta-World (dial-turn, one member, 4 epochs: held-out MSE 0.94× that of
+    /// "no change"; 0.055× at 0.5 with the dimensions that never move left out).
     #[arg(long, default_value_t = 0.5)]
     nll_beta: f64,
     /// Seed.
