@@ -357,8 +357,8 @@ pub fn execute(plan: &Plan, layout: &Layout, tools: &Tools, log: &(dyn Fn(&str) 
     // Reward models, transition models and runs, each started as soon as a worker is free
     // and the jobs it reads are done: a run needs no other seed's transition model.
     let mut jobs: Vec<(Job, String)> = Vec::new();
-    let rewards: Vec<RewardJob> = plan.reward_jobs().into_iter().filter(|r| needed.contains(&Job::Reward(r.clone()))).collect();
-    for r in plan.reward_jobs().into_iter().filter(|r| !rewards.contains(r)) {
+    let (rewards, finished): (Vec<RewardJob>, Vec<RewardJob>) = plan.reward_jobs().into_iter().partition(|r| needed.contains(&Job::Reward(r.clone())));
+    for r in finished {
         skipped.fetch_add(1, Ordering::Relaxed);
         log(&format!("skip    reward {} L{} s{} (every run on it is finished)", plan.datasets[r.dataset].name, r.labels, r.seed));
     }
@@ -522,7 +522,6 @@ fn train_run(plan: &Plan, layout: &Layout, tools: &Tools, j: &RunJob, what: &str
 /// it depends on (`deps[i]`, indices of earlier jobs) have finished. After a failure no job
 /// starts; the first error is returned once the running ones have ended.
 fn pool<J: Sync>(workers: usize, jobs: &[J], deps: &[Vec<usize>], work: &(dyn Fn(&J) -> Result<()> + Sync)) -> Result<()> {
-    #[derive(Default)]
     struct State {
         started: Vec<bool>,
         done: Vec<bool>,

@@ -116,22 +116,12 @@ fn split_output(out: &Tensor, d: i64) -> (Tensor, Tensor) {
     (mu, lv)
 }
 
-/// Gaussian negative log-likelihood (without the constant), averaged over `[N, d]`, or
-/// over the dimensions where `mask [d]` is 1. The fit minimises [`beta_nll`] instead.
-pub fn gaussian_nll(delta: &Tensor, mu: &Tensor, logvar: &Tensor, mask: Option<&Tensor>) -> Tensor {
-    let per = ((delta - mu).square() * (-logvar).exp() + logvar) * 0.5;
-    match mask {
-        None => per.mean(Kind::Float),
-        Some(m) => (per * m).sum(Kind::Float) / (m.sum(Kind::Float).clamp_min(1.0) * delta.size()[0] as f64),
-    }
-}
-
 /// β-NLL (Seitzer et al. 2022, "On the pitfalls of heteroscedastic uncertainty estimation"):
 /// each element's negative log-likelihood weighed by its predicted variance to the power β,
 /// the weight held constant (`σ^{2β}` detached). With β = 0 it is the plain likelihood, whose
 /// mean gradient `(μ − z) / σ²` lets the dimensions predicted best (σ at its floor) dominate
 /// the shared layers; β = 1 gives the mean the gradient of a squared error. Over the
-/// dimensions where `mask [d]` is 1.
+/// dimensions where `mask [d]` is 1 (β = 0: the held-out likelihood the report gives).
 pub fn beta_nll(delta: &Tensor, mu: &Tensor, logvar: &Tensor, beta: f64, mask: &Tensor) -> Tensor {
     let per = ((delta - mu).square() * (-logvar).exp() + logvar) * 0.5 * (logvar.detach() * beta).exp();
     (per * mask).sum(Kind::Float) / (mask.sum(Kind::Float).clamp_min(1.0) * delta.size()[0] as f64)
@@ -283,7 +273,8 @@ impl DynamicsEnsemble {
         let moving = sd.gt(1e-8);
         let mask = moving.to_kind(Kind::Float);
         self.step_std = sd.where_self(&moving, &sd.zeros_like());
-        let zt = (&dt - &self.step_mean) / sd.where_self(&moving, &sd.ones_like());
+        let scale = sd.where_self(&moving, &sd.ones_like());
+        let zt = (&dt - &self.step_mean) / &scale;
         let mut final_nll = Vec::new();
         for k in 0..self.len() {
             let mut opt = nn::Adam::default().build(&self.stores[k], cfg.lr)?;
@@ -318,10 +309,10 @@ impl DynamicsEnsemble {
         } else {
             tch::no_grad(|| {
                 let (xh, dh) = (data.x.index_select(0, &sel(hold)), data.delta.index_select(0, &sel(hold)));
-                let zh = (&dh - &self.step_mean) / self.step_std.where_self(&moving, &self.step_std.ones_like());
+                let zh = (&dh - &self.step_mean) / &scale;
                 let nll = (0..self.len()).map(|k| {
                     let (mu, lv) = self.member(k, &xh);
-                    gaussian_nll(&zh, &mu, &lv, Some(&mask)).double_value(&[])
+                    beta_nll(&zh, &mu, &lv, 0.0, &mask).double_value(&[])
                 }).collect();
                 let outs: Vec<(Tensor, Tensor)> = (0..self.len()).map(|k| self.member_step(k, &xh)).collect();
                 let mean_mu = Tensor::stack(&outs.iter().map(|(mu, _)| mu.shallow_clone()).collect::<Vec<_>>(), 0).mean_dim(0, false, Kind::Float);
