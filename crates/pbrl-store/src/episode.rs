@@ -45,6 +45,26 @@ impl Episode {
         }
     }
 
+    /// An empty episode of an index row, with room for the `meta.length` steps a reader is
+    /// about to append.
+    pub fn for_meta(meta: &EpisodeMeta, obs_dim: usize, action_dim: usize) -> Self {
+        let mut ep = Episode::new(meta.episode_id, meta.source.clone(), obs_dim, action_dim);
+        let n = meta.length as usize;
+        ep.obs.reserve_exact(n * obs_dim);
+        ep.next_obs.reserve_exact(n * obs_dim);
+        ep.action.reserve_exact(n * action_dim);
+        ep
+    }
+
+    /// Checks that a reader found the `meta.length` steps the index of the store at `path`
+    /// promised.
+    pub(crate) fn check_length(&self, meta: &EpisodeMeta, path: &std::path::Path) -> crate::Result<()> {
+        if self.len() != meta.length as usize {
+            return Err(crate::Error::format(path, format!("episode {} has {} transitions, the index says {}", meta.episode_id, self.len(), meta.length)));
+        }
+        Ok(())
+    }
+
     /// Number of steps.
     pub fn len(&self) -> usize {
         self.reward.len()

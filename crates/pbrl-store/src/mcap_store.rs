@@ -556,22 +556,13 @@ impl McapStoreReader {
     pub fn read_episode_at(&self, position: usize) -> Result<Episode> {
         let meta = self.index.get(position).ok_or(Error::NoSuchEpisode { episode_id: position as u64 })?;
         let mut msgs = TopicMessages::try_new(&self.path, &self.blob, &self.summary, TRANSITION_TOPIC, Some(self.times[position]))?;
-        let mut ep = self.empty_episode(meta);
+        let mut ep = Episode::for_meta(meta, self.manifest.obs_dim, self.manifest.action_dim);
         while let Some(m) = msgs.next_decoded::<proto::Transition>() {
             let (_, t) = m?;
             self.append(&mut ep, t)?;
         }
-        self.check_complete(&ep, meta)?;
+        ep.check_length(meta, &self.path)?;
         Ok(ep)
-    }
-
-    fn empty_episode(&self, meta: &EpisodeMeta) -> Episode {
-        let mut ep = Episode::new(meta.episode_id, meta.source.clone(), self.manifest.obs_dim, self.manifest.action_dim);
-        let n = meta.length as usize;
-        ep.obs.reserve_exact(n * ep.obs_dim);
-        ep.next_obs.reserve_exact(n * ep.obs_dim);
-        ep.action.reserve_exact(n * ep.action_dim);
-        ep
     }
 
     fn append(&self, ep: &mut Episode, t: proto::Transition) -> Result<()> {
@@ -592,13 +583,6 @@ impl McapStoreReader {
         match t.success {
             Some(s) if first || ep.success.is_some() => ep.success.get_or_insert_with(Vec::new).push(s),
             _ => ep.success = None,
-        }
-        Ok(())
-    }
-
-    fn check_complete(&self, ep: &Episode, meta: &EpisodeMeta) -> Result<()> {
-        if ep.len() != meta.length as usize {
-            return Err(Error::format(&self.path, format!("episode {} has {} transitions, the index says {}", meta.episode_id, ep.len(), meta.length)));
         }
         Ok(())
     }
@@ -646,7 +630,7 @@ impl Iterator for McapEpisodes<'_> {
             return None;
         }
         let meta = &self.reader.index[self.next];
-        let mut ep = self.reader.empty_episode(meta);
+        let mut ep = Episode::for_meta(meta, self.reader.manifest.obs_dim, self.reader.manifest.action_dim);
         let result = (|| {
             while ep.len() < meta.length as usize {
                 match self.msgs.next_decoded::<proto::Transition>() {
@@ -654,7 +638,7 @@ impl Iterator for McapEpisodes<'_> {
                     Some(m) => self.reader.append(&mut ep, m?.1)?,
                 }
             }
-            self.reader.check_complete(&ep, meta)
+            ep.check_length(meta, &self.reader.path)
         })();
         self.next += 1;
         match result {

@@ -720,30 +720,14 @@ impl ParquetStoreReader {
             .with_batch_size(len.max(1))
             .build()
             .map_err(|e| Error::parquet(&part.path, e))?;
-        let mut ep = self.empty_episode(meta);
+        let mut ep = Episode::for_meta(meta, self.manifest.obs_dim, self.manifest.action_dim);
         for batch in reader {
             let b = batch.map_err(|e| Error::parquet(&part.path, e))?;
             let n = b.num_rows();
             self.append_rows(&mut ep, &b, 0, n, &part.path)?;
         }
-        self.check_complete(&ep, meta, &part.path)?;
+        ep.check_length(meta, &part.path)?;
         Ok(ep)
-    }
-
-    fn empty_episode(&self, meta: &EpisodeMeta) -> Episode {
-        let mut ep = Episode::new(meta.episode_id, meta.source.clone(), self.manifest.obs_dim, self.manifest.action_dim);
-        let n = meta.length as usize;
-        ep.obs.reserve_exact(n * ep.obs_dim);
-        ep.next_obs.reserve_exact(n * ep.obs_dim);
-        ep.action.reserve_exact(n * ep.action_dim);
-        ep
-    }
-
-    fn check_complete(&self, ep: &Episode, meta: &EpisodeMeta, path: &Path) -> Result<()> {
-        if ep.len() != meta.length as usize {
-            return Err(Error::format(path, format!("episode {} has {} rows, the index says {}", meta.episode_id, ep.len(), meta.length)));
-        }
-        Ok(())
     }
 
     /// Appends rows `[start, start+n)` of `b` to `ep`, checking ids and steps.
@@ -821,7 +805,7 @@ impl ParquetEpisodes<'_> {
         }
         let path = &r.files[loc.file].path;
         let (_, _, batches) = self.group.as_ref().expect("loaded above");
-        let mut ep = r.empty_episode(meta);
+        let mut ep = Episode::for_meta(meta, r.manifest.obs_dim, r.manifest.action_dim);
         // Batches are whole row groups unless a reader split them; walk them by row offset.
         let mut batch_start = 0usize;
         let (mut want, end) = (loc.group_row, loc.group_row + meta.length as usize);
@@ -834,7 +818,7 @@ impl ParquetEpisodes<'_> {
             }
             batch_start = batch_end;
         }
-        r.check_complete(&ep, meta, path)?;
+        ep.check_length(meta, path)?;
         Ok(ep)
     }
 }
