@@ -20,11 +20,26 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 fn main() {
+    const USAGE: &str = "usage: bench_agents [ROUNDS (20)] [THREADS (2)] [--json]\n\
+        steps/s of every agent at the paper's batch, each as a ratio to PVO in the same rounds";
     let args: Vec<String> = std::env::args().skip(1).collect();
+    if args.iter().any(|a| a == "-h" || a == "--help") {
+        println!("{USAGE}");
+        return;
+    }
     let json = args.iter().any(|a| a == "--json");
-    let nums: Vec<&String> = args.iter().filter(|a| !a.starts_with("--")).collect();
-    let rounds: usize = nums.first().and_then(|s| s.parse().ok()).unwrap_or(20);
-    let threads: i32 = nums.get(1).and_then(|s| s.parse().ok()).unwrap_or(2);
+    let mut nums = Vec::new();
+    for a in args.iter().filter(|a| *a != "--json") {
+        match a.parse::<usize>() {
+            Ok(n) if n > 0 && nums.len() < 2 => nums.push(n),
+            _ => {
+                eprintln!("bench_agents: unexpected argument {a:?} (ROUNDS and THREADS are positive integers)\n{USAGE}");
+                std::process::exit(2);
+            }
+        }
+    }
+    let rounds = nums.first().copied().unwrap_or(20);
+    let threads = nums.get(1).map_or(2, |&n| n as i32);
     pbrl_learn::configure_cpu(threads);
     tch::manual_seed(0);
     let (od, ad, b, p, l) = (39i64, 4i64, 256i64, 16i64, 25i64);

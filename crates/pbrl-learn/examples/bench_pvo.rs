@@ -150,10 +150,28 @@ fn serve(mut bench: Bench) {
 }
 
 fn main() {
+    const USAGE: &str = "usage: bench_pvo [STEPS (300)] [THREADS (2)] | bench_pvo serve [THREADS (2)]\n\
+        PVO steps/s against the machine's matmul throughput and the step's products alone";
     let args: Vec<String> = std::env::args().collect();
+    if args.iter().any(|a| a == "-h" || a == "--help") {
+        println!("{USAGE}");
+        return;
+    }
     let serving = args.get(1).is_some_and(|a| a == "serve");
-    let steps: usize = if serving { 0 } else { args.get(1).and_then(|s| s.parse().ok()).unwrap_or(300) };
-    let threads: i32 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(2);
+    let positive = |i: usize, default: usize| match args.get(i).map(|s| s.parse::<usize>()) {
+        None => default,
+        Some(Ok(n)) if n > 0 => n,
+        Some(_) => {
+            eprintln!("bench_pvo: unexpected argument {:?} (STEPS and THREADS are positive integers)\n{USAGE}", args[i]);
+            std::process::exit(2);
+        }
+    };
+    if args.len() > 3 {
+        eprintln!("bench_pvo: too many arguments\n{USAGE}");
+        std::process::exit(2);
+    }
+    let steps = if serving { 0 } else { positive(1, 300) };
+    let threads = positive(2, 2) as i32;
     pbrl_learn::configure_cpu(threads);
     let cfg = PvoConfig::default();
     let mut bench = Bench::new(&cfg);
