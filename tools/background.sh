@@ -14,6 +14,7 @@
 # its own group (measured: a SCHED_IDLE collection in its own group at nice 19 took 94 % of
 # a core from two grid runs whose group was also at 19; with their group at 0, 3.8 %).
 set -euo pipefail
+. "$(dirname "$0")/help.sh" "${1:-}"
 group_nice=10 idle=()
 if [ "${1:-}" = --filler ]; then group_nice=19 idle=(chrt --idle 0); shift; fi
 [ $# -ge 2 ] || { sed -n '2,4p' "$0" >&2; exit 2; }

@@ -3,6 +3,7 @@
 # in the same rounds (crates/pbrl-learn/examples/bench_agents.rs).
 #   bash tools/bench_agents.sh [ROUNDS] [THREADS] [--json]
 set -euo pipefail
+. "$(dirname "$0")/help.sh" "${1:-}"
 cd "$(dirname "$0")/.."
 bash tools/setup.sh >/dev/null
 cargo build --release -q -p pbrl-learn --example bench_agents

@@ -6,6 +6,7 @@
 # between the chunks (tools/bench_pvo.py).
 #   bash tools/bench_pvo.sh [ROUNDS] [THREADS]
 set -euo pipefail
+. "$(dirname "$0")/help.sh" "${1:-}"
 cd "$(dirname "$0")/.."
 BENCH=1 bash tools/setup.sh
 rounds="${1:-40}" threads="${2:-2}"

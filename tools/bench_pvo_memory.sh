@@ -5,6 +5,7 @@
 #   bash tools/bench_pvo_memory.sh [BUDGET] [SIZES...]      (default: 256MiB 1000000 10000000)
 # Needs ~2 GB of disk per 10M transitions under ${BENCH_DIR:-out/bench-memory}.
 set -euo pipefail
+. "$(dirname "$0")/help.sh" "${1:-}"
 cd "$(dirname "$0")/.."
 bash tools/setup.sh
 budget="${1:-256MiB}"; shift || true

@@ -6,6 +6,7 @@
 # 34 copies of it into data/bench/query-10m (10.2M transitions, about 0.5 GB). The goal of
 # issue 15 is a ratio of at most 1.5. BASE=STORE uses an existing 300k-transition store instead.
 set -euo pipefail
+. "$(dirname "$0")/help.sh" "${1:-}"
 cd "$(dirname "$0")/.."
 bin=target/release/pbrl-data
 [ -x "$bin" ] || cargo build --release --workspace   # one feature set for the whole workspace: no second polars build

@@ -6,6 +6,7 @@
 # each, the median ratio bucket / disk of steps/s (goal >= 0.9) and of peak RSS.
 #   [S3S_FS=PATH] bash tools/bench_s3.sh [ROUNDS] [STEPS] [BUDGET]   (default: 3 400 256MiB)
 set -euo pipefail
+. "$(dirname "$0")/help.sh" "${1:-}"
 cd "$(dirname "$0")/.."
 rounds="${1:-3}"; steps="${2:-400}"; budget="${3:-256MiB}"
 source tools/bench_store.sh   # $dir, $store, $dir/r-paper.safetensors

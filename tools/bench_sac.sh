@@ -5,6 +5,7 @@
 # 300k-step collection would take at that rate.
 #   bash tools/bench_sac.sh [ENV] [STEPS] [THREADS]    (default: metaworld:drawer-open-v3 3000 1)
 set -euo pipefail
+. "$(dirname "$0")/help.sh" "${1:-}"
 cd "$(dirname "$0")/.."
 env="${1:-metaworld:drawer-open-v3}"; steps="${2:-3000}"; threads="${3:-1}"
 [ -x target/release/pbrl ] || cargo build --release --workspace

@@ -9,6 +9,7 @@
 # reward model has the paper's size (3 x 128, ensemble of 3), since r̂ is what an episode
 # entering the buffer used to cost.
 set -euo pipefail
+. "$(dirname "$0")/help.sh" "${1:-}"
 cd "$(dirname "$0")/.."
 bin="${PBRL:-target/release/pbrl}"   # PBRL=another build to compare
 rounds="${1:-5}"; steps="${2:-400}"; threads="${3:-1}"

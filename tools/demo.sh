@@ -13,6 +13,7 @@
 # result is deterministic (measured here: success 1.0, 4.8 minutes on 2 cores; 0.8 before the step was differentiated by hand, which rounds differently). Outputs go to out/demo/ (replaced on each run); tools/setup.sh installs what it
 # needs first.
 set -euo pipefail
+. "$(dirname "$0")/help.sh" "${1:-}"
 cd "$(dirname "$0")/.."
 bash tools/setup.sh
 data=target/release/pbrl-data

@@ -8,6 +8,7 @@
 # Resumable: a dataset that exists is skipped (outputs appear only when complete).
 # Prints the wall time of each step; usage: bash tools/make_paper_datasets.sh [OUT_DIR]
 set -euo pipefail
+. "$(dirname "$0")/help.sh" "${1:-}"
 cd "$(dirname "$0")/.."
 bash tools/setup.sh
 bin=target/release/pbrl-data

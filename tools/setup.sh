@@ -11,6 +11,7 @@
 #   * the release build of the workspace.
 # Re-running it does only what is missing.
 set -euo pipefail
+. "$(dirname "$0")/help.sh" "${1:-}"
 cd "$(dirname "$0")/.."
 
 log() { printf '[setup] %s\n' "$*" >&2; }

@@ -2,6 +2,7 @@
 # The whole test suite, from a fresh clone: set-up (idempotent), then every Rust unit,
 # doc and end-to-end test (the end-to-end tests call tools/check_store.py in tools/.venv).
 set -euo pipefail
+. "$(dirname "$0")/help.sh" "${1:-}"
 cd "$(dirname "$0")/.."
 bash tools/setup.sh
 t0=$SECONDS
