@@ -61,10 +61,10 @@ def iqm_ci(tasks, reps=2000, seed=0):
 
 
 def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("step", type=int)
-    ap.add_argument("runs", nargs="+", type=Path)
-    ap.add_argument("--csv", type=Path)
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("step", type=int, help="the gradient step whose evaluation is each run's score (e.g. 30000)")
+    ap.add_argument("runs", nargs="+", type=Path, help="runs/ folders holding DATASET-L{labels}-{algorithm}-s{seed} run directories")
+    ap.add_argument("--csv", type=Path, help="write the table's rows (algorithm, dataset, seed, score) here")
     ap.add_argument("--curves", type=Path, action="append", default=[], help="a curves.csv of runs whose directories are gone")
     ap.add_argument("--rows", type=Path, action="append", default=[], help="a results.csv of runs whose directories are gone")
     ap.add_argument("--datasets", help="only these datasets (comma-separated)")
