@@ -372,7 +372,9 @@ struct AppoArgs {
     #[command(flatten)]
     common: TrainArgs,
     /// Conservatism weight lambda of Q(s, pi(s)) − Q(s, a) against the per-step alignment
-    /// (neither paper states the value used; 0.03 is an unofficial reimplementation's).
+    /// (neither paper states the value used; 0.03 is an unofficial reimplementation's). The
+    /// term has no lower bound: on Meta-World dial-turn λ = 1 diverged (Q's mean −1.2e3 at 5k
+    /// steps, −1.4e4 at 12k), while 0.03 barely restrains the actor (docs/results/va-ablation.md).
     #[arg(long, default_value_t = 0.03)]
     lambda: f64,
     /// Adam learning rate of the actor (--lr is the critics', V's and alpha's).
