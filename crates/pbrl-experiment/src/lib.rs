@@ -78,12 +78,12 @@ pub(crate) fn write_atomic(path: &Path, bytes: impl AsRef<[u8]>) -> Result<()> {
 /// Writes the report of the finished runs under `layout`: `results.csv`, `curves.csv` (every
 /// evaluation of every run), `results.md` and `plots/`, into the output and, when there is
 /// one, into the archive as well.
+/// The archive's report covers every run finished there, also those other runners archived.
 pub fn write_report(plan: &plan::Plan, layout: &plan::Layout) -> Result<Report> {
-    let runs = runner::finished_runs(plan, layout)?;
     if let Some(archive) = &layout.archive {
-        write_report_into(plan, &runs, archive)?;
+        write_report_into(plan, &runner::finished_or_archived_runs(plan, layout)?, archive)?;
     }
-    write_report_into(plan, &runs, &layout.root)
+    write_report_into(plan, &runner::finished_runs(plan, layout)?, &layout.root)
 }
 
 fn write_report_into(plan: &plan::Plan, runs: &[runner::RunResult], dir: &Path) -> Result<Report> {

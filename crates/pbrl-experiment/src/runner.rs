@@ -567,12 +567,24 @@ fn pool<J: Sync>(workers: usize, jobs: &[J], deps: &[Vec<usize>], work: &(dyn Fn
     }
 }
 
-/// The finished runs of `plan` found under `layout`, in plan order.
+/// The finished runs of `plan` in the output of `layout`, in plan order.
 pub fn finished_runs(plan: &Plan, layout: &Layout) -> Result<Vec<RunResult>> {
+    finished_in(plan, |j| vec![layout.run_dir(plan, j)])
+}
+
+/// The finished runs of `plan` in the output or in the archive of `layout`, in plan order: what
+/// the archive's report covers, whichever runner finished each run. Several runners (on other
+/// output directories or machines) share one archive, and each restored it when it started, so
+/// the output alone misses what the others archived since.
+pub fn finished_or_archived_runs(plan: &Plan, layout: &Layout) -> Result<Vec<RunResult>> {
+    finished_in(plan, |j| std::iter::once(layout.run_dir(plan, j)).chain(layout.archived_run_dir(plan, j)).collect())
+}
+
+/// For each run of `plan`, the `result.json` in the first of its `dirs` that has one.
+fn finished_in(plan: &Plan, dirs: impl Fn(&RunJob) -> Vec<PathBuf>) -> Result<Vec<RunResult>> {
     let mut v = Vec::new();
     for j in plan.run_jobs() {
-        let p = layout.run_dir(plan, &j).join("result.json");
-        if p.exists() {
+        if let Some(p) = dirs(&j).into_iter().map(|d| d.join("result.json")).find(|p| p.exists()) {
             let text = std::fs::read_to_string(&p).map_err(|e| Error::Io(p.clone(), e))?;
             v.push(serde_json::from_str(&text).map_err(|e| Error::Run(format!("{}: {e}", p.display())))?);
         }
@@ -658,5 +670,29 @@ mod tests {
         .unwrap_err();
         assert!(err.to_string().contains("job 0 failed"), "{err}");
         assert!(!log.has("start 1"), "{:?}", log.events.lock().unwrap());
+    }
+
+    #[test]
+    fn the_archive_report_counts_runs_other_runners_archived_and_prefers_the_output() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("p.toml");
+        std::fs::write(&path, "labels = [100]\nalgorithms = [\"iql\"]\nseeds = [0, 1, 2]\nsteps = 10\neval_every = 5\n[[dataset]]\nname = \"a\"\nenv = \"dmc:walker-walk\"\nstore = \"s\"\n").unwrap();
+        let plan = Plan::load(&path).unwrap();
+        let layout = Layout { root: dir.path().join("out"), archive: Some(dir.path().join("archive")) };
+        let jobs = plan.run_jobs();
+        let write = |run_dir: PathBuf, seed: u64, final_success: f64| {
+            let r = RunResult { dataset: "a".into(), env: "dmc:walker-walk".into(), labels: 100, algorithm: "iql".into(), seed, steps: 10, final_success, best_success: final_success, final_return: 1.0, best_return: 1.0, reward_heldout_accuracy: None, wall_seconds: 1.0, resumed: false, curve: vec![] };
+            std::fs::create_dir_all(&run_dir).unwrap();
+            std::fs::write(run_dir.join("result.json"), serde_json::to_string(&r).unwrap()).unwrap();
+        };
+        // seed 0 finished here; seed 1 only archived (by another runner); seed 2 in both, the
+        // output's copy differing so that the test sees which one is read
+        write(layout.run_dir(&plan, &jobs[0]), 0, 0.1);
+        write(layout.archived_run_dir(&plan, &jobs[1]).unwrap(), 1, 0.2);
+        write(layout.run_dir(&plan, &jobs[2]), 2, 0.3);
+        write(layout.archived_run_dir(&plan, &jobs[2]).unwrap(), 2, 0.9);
+        let seen = |v: Vec<RunResult>| v.iter().map(|r| (r.seed, r.final_success)).collect::<Vec<_>>();
+        assert_eq!(seen(finished_runs(&plan, &layout).unwrap()), [(0, 0.1), (2, 0.3)]);
+        assert_eq!(seen(finished_or_archived_runs(&plan, &layout).unwrap()), [(0, 0.1), (1, 0.2), (2, 0.3)]);
     }
 }
