@@ -231,3 +231,29 @@ fn output_into_a_closed_pipe_ends_quietly() {
     assert!(!stderr.contains("panicked"), "{stderr}");
     assert_eq!(out.status.code(), Some(0), "{stderr}");
 }
+
+/// h5py stores bools as an int8 enum {FALSE: 0, TRUE: 1}. A corrupt byte in it (here a 7 in
+/// `terminals`) is a set flag, as in any integer flag dataset, never an invalid Rust `bool`:
+/// read that way, HDF5 turned the byte into 0xff and a seeded mutant of this file once made
+/// `inspect` panic inside polars (a flag column 16 rows short of the episode ids).
+#[test]
+fn a_corrupt_byte_in_a_bool_flag_dataset_is_a_set_flag() {
+    let src = fixture("d4rl/hopper_like.hdf5");
+    // The fixture's terminals (tools/make_fixtures.py): 140 rows, set at 29 and 139; stored
+    // contiguously, so found by their bytes.
+    let mut terminals = vec![0u8; 140];
+    terminals[29] = 1;
+    terminals[139] = 1;
+    let bytes = std::fs::read(&src).unwrap();
+    let at = bytes.windows(140).position(|w| w == terminals.as_slice()).expect("the terminals' bytes in the fixture");
+    for bad in [7u8, 0xff] {
+        let (_d, p) = mutated(&src, |b| b[at + 10] = bad);
+        let out = ok(&[&"inspect", &p, &"--json"]);
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        // episode 0 (rows 0..30) now ends at row 10: 11 + 19 rows, then 45, 45, 20
+        assert_eq!(v["episodes"], 5, "byte {bad}: {v}");
+        assert_eq!(v["terminated"], 3, "byte {bad}: {v}");
+        assert_eq!(v["length"]["min"], 11, "byte {bad}: {v}");
+        assert_eq!(v["transitions"], 140, "byte {bad}: {v}");
+    }
+}

@@ -54,10 +54,19 @@ fn read_f32(path: &Path, name: &str, ds: &hdf5::Dataset, a: usize, b: usize) -> 
     r.map_err(|e| h5err(path, &format!("cannot read rows {a}..{b} of '{name}'"), e))
 }
 
-/// Rows `[a, b)` of a flag dataset (bool enum, integer or float), nonzero as true.
+/// Rows `[a, b)` of a flag dataset (h5py's bool enum, integer or float), nonzero as true.
+///
+/// Never read into Rust `bool`s: HDF5 converts an enum value outside FALSE/TRUE (a corrupt
+/// byte) to all bits set, which is not a valid `bool` (undefined behaviour: a mutated D4RL
+/// file once gave polars a flag column 16 rows short). HDF5 converts the enum to its
+/// integer values instead (integers and floats are read as f32), and any nonzero value is a set
+/// flag.
 fn read_flags(path: &Path, name: &str, ds: &hdf5::Dataset, a: usize, b: usize) -> Result<Vec<bool>> {
-    if let Ok(v) = if ds.ndim() == 1 { ds.read_slice_1d::<bool, _>(ndarray::s![a..b]).map(|x| x.to_vec()) } else { Err(hdf5::Error::from("2-D")) } {
-        return Ok(v);
+    use hdf5::types::TypeDescriptor;
+    let is_enum = ds.dtype().and_then(|t| t.to_descriptor()).is_ok_and(|t| matches!(t, TypeDescriptor::Boolean | TypeDescriptor::Enum(_)));
+    if is_enum && ds.ndim() == 1 {
+        let v = ds.read_slice_1d::<i8, _>(ndarray::s![a..b]).map_err(|e| h5err(path, &format!("cannot read rows {a}..{b} of '{name}'"), e))?;
+        return Ok(v.iter().map(|&x| x != 0).collect());
     }
     Ok(read_f32(path, name, ds, a, b)?.into_iter().map(|v| v != 0.0).collect())
 }
