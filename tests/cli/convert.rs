@@ -123,3 +123,20 @@ fn inspect_reports_boundary_semantics_and_counts() {
     let human = String::from_utf8(ok(&[&"inspect", &store]).stdout).unwrap();
     assert!(human.contains("done-marks-last-entry") && human.contains("expert"), "{human}");
 }
+
+#[test]
+fn quiet_convert_prints_only_the_notes_each_naming_its_file() {
+    let dir = tmp();
+    let input = fixture("lire/np2_p2_dones_inside.pkl");
+    let loud = ok(&[&"convert", &input, &"-o", &dir.path().join("a")]);
+    let loud = String::from_utf8_lossy(&loud.stderr).into_owned();
+    assert!(loud.contains("episodes,") && loud.contains("boundaries:"), "{loud}");
+    assert!(loud.contains("  note: ") && loud.contains("dones fall inside"), "{loud}");
+    let quiet = ok(&[&"-q", &"convert", &input, &"-o", &dir.path().join("b")]);
+    let quiet = String::from_utf8_lossy(&quiet.stderr).into_owned();
+    let lines: Vec<&str> = quiet.lines().collect();
+    assert!(!lines.is_empty(), "the note must survive --quiet");
+    for l in &lines {
+        assert!(l.starts_with(&format!("{}: note: ", input.display())), "{quiet}");
+    }
+}

@@ -230,17 +230,24 @@ pub fn run(args: ConvertArgs, quiet: bool) -> Result<()> {
         let out = serde_json::json!({ "output": summary, "inputs": infos, "peak_rss_bytes": crate::peak_rss_bytes() });
         outln!("{}", serde_json::to_string_pretty(&out)?);
     } else {
+        // One line per input, unless --quiet; notes (what was dropped or guessed) always.
         for i in &infos {
-            eprintln!(
-                "{}: {} episodes, {} transitions ({}{})",
-                i.path,
-                i.episodes,
-                i.transitions,
-                i.format,
-                i.boundaries.as_ref().map(|b| format!(", boundaries: {b}")).unwrap_or_default()
-            );
+            if !quiet {
+                eprintln!(
+                    "{}: {} episodes, {} transitions ({}{})",
+                    i.path,
+                    i.episodes,
+                    i.transitions,
+                    i.format,
+                    i.boundaries.as_ref().map(|b| format!(", boundaries: {b}")).unwrap_or_default()
+                );
+            }
             for n in &i.notes {
-                eprintln!("  note: {n}");
+                if quiet {
+                    eprintln!("{}: note: {n}", i.path);
+                } else {
+                    eprintln!("  note: {n}");
+                }
             }
         }
         outln!(
