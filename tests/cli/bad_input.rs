@@ -232,10 +232,10 @@ fn output_into_a_closed_pipe_ends_quietly() {
     assert_eq!(out.status.code(), Some(0), "{stderr}");
 }
 
-/// h5py stores bools as an int8 enum {FALSE: 0, TRUE: 1}. A corrupt byte in it (here a 7 in
-/// `terminals`) is a set flag, as in any integer flag dataset, never an invalid Rust `bool`:
-/// read that way, HDF5 turned the byte into 0xff and a seeded mutant of this file once made
-/// `inspect` panic inside polars (a flag column 16 rows short of the episode ids).
+/// h5py stores bools as an int8 enum {FALSE: 0, TRUE: 1}. A corrupt byte in it (here a 7 or
+/// a 0xff in `terminals`) is a set flag, as in any integer flag dataset, never an invalid
+/// Rust `bool`: read as bools, a seeded mutant of this file once made `inspect` panic inside
+/// polars (a flag column 16 rows short of the episode ids).
 #[test]
 fn a_corrupt_byte_in_a_bool_flag_dataset_is_a_set_flag() {
     let src = fixture("d4rl/hopper_like.hdf5");

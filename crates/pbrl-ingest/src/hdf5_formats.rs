@@ -56,11 +56,11 @@ fn read_f32(path: &Path, name: &str, ds: &hdf5::Dataset, a: usize, b: usize) -> 
 
 /// Rows `[a, b)` of a flag dataset (h5py's bool enum, integer or float), nonzero as true.
 ///
-/// Never read into Rust `bool`s: HDF5 converts an enum value outside FALSE/TRUE (a corrupt
-/// byte) to all bits set, which is not a valid `bool` (undefined behaviour: a mutated D4RL
-/// file once gave polars a flag column 16 rows short). HDF5 converts the enum to its
-/// integer values instead (integers and floats are read as f32), and any nonzero value is a set
-/// flag.
+/// Never read into Rust `bool`s: a corrupt byte in the enum (neither FALSE = 0 nor TRUE = 1)
+/// comes out of HDF5's conversion as a byte that is not a valid `bool` either, which is
+/// undefined behaviour (a mutated D4RL file once gave polars a flag column 16 rows short of
+/// the others). The enum is read as its integer values instead (integer and float datasets
+/// as f32), and any nonzero value is a set flag.
 fn read_flags(path: &Path, name: &str, ds: &hdf5::Dataset, a: usize, b: usize) -> Result<Vec<bool>> {
     use hdf5::types::TypeDescriptor;
     let is_enum = ds.dtype().and_then(|t| t.to_descriptor()).is_ok_and(|t| matches!(t, TypeDescriptor::Boolean | TypeDescriptor::Enum(_)));
