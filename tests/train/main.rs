@@ -1160,7 +1160,7 @@ train_args = ["--hidden", "16,16"]
 [[dataset]]
 name = "cartpole-replay"
 env = "dmc:cartpole-balance"
-collect = { recipe = "sac-replay", steps = 2000, seed = 0, args = ["--warmup", "500", "--hidden", "16,16", "--batch", "32", "--eval-every", "1000", "--eval-episodes", "1"] }
+collect = { recipe = "sac-replay", steps = 2000, seed = 0, threads = 1, args = ["--warmup", "500", "--hidden", "16,16", "--batch", "32", "--eval-every", "1000", "--eval-episodes", "1"] }
 "#;
     let p = dir.path().join("p.toml");
     std::fs::write(&p, plan).unwrap();
@@ -1170,6 +1170,8 @@ collect = { recipe = "sac-replay", steps = 2000, seed = 0, args = ["--warmup", "
     let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(store.join("manifest.json")).unwrap()).unwrap();
     assert_eq!((m["transitions"].as_u64(), m["sac"]["steps"].as_u64(), m["env"].as_str()), (Some(2000), Some(2000), Some("dmc:cartpole-balance")));
     assert_eq!(m["sac"]["config"]["hidden"], serde_json::json!([16, 16]), "the plan's collect args reach the collector");
+    // parallel = 1 would give the collection the plan's 2 threads; the dataset pins 1
+    assert_eq!(m["sac"]["threads"], 1, "the dataset's collect threads reach the collector");
     let csv = std::fs::read_to_string(out.join("results.csv")).unwrap();
     assert_eq!(csv.lines().count(), 2, "{csv}");
 }

@@ -120,6 +120,11 @@ pub struct Collect {
     /// Extra flags for the collecting command (e.g. `["--hidden", "64,64"]`).
     #[serde(default)]
     pub args: Vec<String>,
+    /// Threads (sac-replay: torch threads) or workers of the collection; by default the cores
+    /// the plan's jobs would use. A SAC buffer depends on its thread count (the order in which
+    /// its matrix products sum), so a plan whose finished runs trained on a buffer made with N
+    /// threads pins N to make the same buffer again on a fresh machine.
+    pub threads: Option<usize>,
 }
 
 /// The recipe that `pbrl collect` (online SAC), not `pbrl-data collect`, makes.
@@ -335,6 +340,9 @@ impl Plan {
                     (true, None, _) | (true, Some(0), _) => return Err(format!("dataset '{}': collect recipe '{SAC_REPLAY}' needs steps (at least 1)", d.name)),
                     (false, Some(_), _) => return Err(format!("dataset '{}': steps is for collect recipe '{SAC_REPLAY}' only", d.name)),
                     _ => {}
+                }
+                if c.threads == Some(0) {
+                    return Err(format!("dataset '{}': collect threads must be at least 1", d.name));
                 }
             }
             if !d.env.contains(':') {

@@ -228,8 +228,14 @@ impl Job {
     /// CPU cores the job keeps busy (a collection runs its own workers).
     pub fn cpus(&self, plan: &Plan) -> usize {
         match self {
-            Job::Dataset(i) if plan.datasets[*i].collect.as_ref().is_some_and(|c| c.recipe == crate::plan::SAC_REPLAY) => (plan.parallel * plan.threads()).max(1),
-            Job::Dataset(_) => plan.parallel.max(plan.threads()),
+            Job::Dataset(i) => {
+                let collect = plan.datasets[*i].collect.as_ref();
+                match collect.and_then(|c| c.threads) {
+                    Some(n) => n,
+                    None if collect.is_some_and(|c| c.recipe == crate::plan::SAC_REPLAY) => (plan.parallel * plan.threads()).max(1),
+                    None => plan.parallel.max(plan.threads()),
+                }
+            }
             Job::Reward(_) | Job::Dynamics(_) | Job::Run(_) => plan.threads(),
         }
     }

@@ -257,7 +257,7 @@ pub fn run(a: CollectArgs, quiet: bool) -> Result<()> {
     let (mut curve, mut last): (Vec<EvalPoint>, Option<SacMetrics>) = (Vec::new(), None);
     let mut updates = 0u64;
     let mut start = 0u64;
-    let flags = serde_json::json!({"env": a.env, "seed": a.seed, "steps": a.steps, "warmup": a.warmup, "batch": a.batch, "hidden": a.hidden, "lr": a.lr, "gamma": a.gamma, "eval_every": a.eval_every, "eval_episodes": a.eval_episodes, "phase_steps": a.phase_steps, "checkpoint_every": a.checkpoint_every, "output_kind": format!("{:?}", pbrl_store::StoreKind::for_output(&a.output))});
+    let flags = serde_json::json!({"env": a.env, "seed": a.seed, "steps": a.steps, "warmup": a.warmup, "batch": a.batch, "hidden": a.hidden, "lr": a.lr, "gamma": a.gamma, "eval_every": a.eval_every, "eval_episodes": a.eval_episodes, "phase_steps": a.phase_steps, "checkpoint_every": a.checkpoint_every, "threads": a.threads, "output_kind": format!("{:?}", pbrl_store::StoreKind::for_output(&a.output))});
     let mut reset_seed = rng.next_u64() >> 1;
     if a.resume {
         let bad = |m: String| anyhow::anyhow!("{}: corrupt checkpoint ({m})", ckpt.display());
@@ -361,7 +361,7 @@ pub fn run(a: CollectArgs, quiet: bool) -> Result<()> {
     bar.finish_and_clear();
     let wall = started.elapsed().as_secs_f64();
     let summary = serde_json::json!({
-        "env": a.env, "steps": a.steps, "episodes": episode_id, "updates": updates, "warmup": a.warmup,
+        "env": a.env, "steps": a.steps, "episodes": episode_id, "updates": updates, "warmup": a.warmup, "threads": a.threads,
         "config": cfg, "eval": curve.iter().map(|p| serde_json::json!({"step": p.step, "success_rate": p.success_rate, "mean_return": p.mean_return})).collect::<Vec<_>>(), "final": last, "wall_seconds": wall,
     });
     writer.set_extra("sac", summary.clone());

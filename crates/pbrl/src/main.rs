@@ -170,6 +170,7 @@ const PLAN_HELP: &str = r#"A plan (every key but the [[dataset]] tables, labels,
   collect = { recipe = "medium-expert", episodes = 600, seed = 0 }   # or: store = "path/to/store"
   # or the replay buffer of online SAC (medium-replay; `pbrl collect`, resumed if killed):
   # collect = { recipe = "sac-replay", steps = 300000, seed = 0, args = ["--warmup", "5000"] }
+  # (threads = N pins a collection's threads or workers: a SAC buffer depends on them)
 
   [[variant]]                       # an algorithm with its own flags, under its own name
   name = "pvo-p64"
