@@ -1060,6 +1060,17 @@ print(json.dumps(dict(steps=steps, continuous=bool(cont), lengths=lengths, cuts=
         assert_eq!(String::from_utf8_lossy(&o.stderr).trim().lines().count(), 1, "{}", String::from_utf8_lossy(&o.stderr));
         assert!(!bad.exists());
     }
+    // --threads 0 was once run on one thread and recorded as 0 in the manifest: now a usage
+    // error (clap's exit 2), for the training commands too.
+    for args in [vec!["collect", "--env", "dmc:cartpole-balance", "--steps", "10", "--threads", "0", "-o"], vec!["eval", "--env", "dmc:cartpole-balance", "--threads", "0", "--policy"], vec!["train", "dynamics", "--store", "s", "--threads=-1", "-o"]] {
+        let mut a: Vec<&dyn AsRef<std::ffi::OsStr>> = args.iter().map(|x| x as &dyn AsRef<std::ffi::OsStr>).collect();
+        a.push(&bad);
+        let o = run("pbrl", &a);
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {e}");
+        assert!(e.contains("--threads"), "{e}");
+        assert!(!bad.exists());
+    }
 }
 
 /// Into a log file (stderr not a terminal) a collection prints one line per evaluation

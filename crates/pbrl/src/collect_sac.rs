@@ -65,7 +65,7 @@ pub struct CollectArgs {
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Torch threads.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(i32).range(1..))]
     threads: i32,
     /// Output store (a directory, or FILE.mcap).
     #[arg(short, long)]

@@ -293,7 +293,7 @@ struct EvalArgs {
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Torch threads.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(i32).range(1..))]
     threads: i32,
     /// Print the report as JSON on stdout.
     #[arg(long)]
@@ -512,7 +512,7 @@ fn train_dynamics(a: DynamicsArgs, quiet: bool) -> Result<()> {
 #[derive(Args)]
 struct Compute {
     /// Torch threads (1 when another process shares the cores).
-    #[arg(long, default_value_t = 2)]
+    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(i32).range(1..))]
     threads: i32,
     /// cpu, cuda or cuda:N (CUDA needs its libraries: `CUDA=1 bash tools/setup.sh`).
     #[arg(long, default_value = "cpu")]
