@@ -34,18 +34,21 @@ for r in 0 0.25 0.5 0.75 1; do
     --random-ratio "$r" --trajectories 600 --seed 0
 done
 # Medium-replay (paper Tables 3, 5 and 6): online SAC's whole replay buffer, with SAC=1 only,
-# since each 300k-step collection takes 3-5 h of a core here (tools/bench_sac.sh). A killed
-# collection resumes from its checkpoint (OUT.sac-checkpoint/) on the next run of this script.
-# First the one that fits a session (docs/results/medium-replay.md): drawer-open, 100k steps at
-# batch 256 on one thread (2430 s of CPU), then the paper's sizes at batch 512.
+# since each 300k-step collection takes about 2 h of a core here (48 steps/s at batch 256 on
+# one thread, session 16; tools/bench_sac.sh). A killed collection resumes from its
+# checkpoint (OUT.sac-checkpoint/) on the next run of this script. All use the recipe of the
+# experiment plans (experiments/metaworld-medium-replay*.toml): batch 256 (Haarnoja et al.
+# 2018's; 512 is PEBBLE's and doubles the update) on one torch thread (a SAC buffer depends on
+# its thread count), so a 300k buffer's first 100k steps are the 100k one's.
 if [ "${SAC:-0}" = 1 ]; then
   sac() { # name env steps [flags...]
     local name="$1" env="$2" steps="$3" resume=(); shift 3
     [ -f "$out/$name.sac-checkpoint/state.json" ] && resume=(--resume)
-    step "$name" target/release/pbrl collect --env "$env" --recipe sac-replay --steps "$steps" --seed 0 "${resume[@]}" "$@"
+    step "$name" target/release/pbrl collect --env "$env" --recipe sac-replay --steps "$steps" --seed 0 \
+      --batch 256 --threads 1 "${resume[@]}" "$@"
   }
-  sac drawer-open-medium-replay-100k metaworld:drawer-open-v3 100000 --batch 256 --threads 1
-  for task in drawer-open sweep-into button-press-topdown; do sac "$task-medium-replay-300k" "metaworld:$task-v3" 300000 --threads 2; done
-  for task in dial-turn lever-pull; do sac "$task-medium-replay-900k" "metaworld:$task-v3" 900000 --threads 2; done
-  for task in cheetah-run walker-walk quadruped-walk; do sac "dmc-$task-medium-replay-300k" "dmc:$task" 300000 --threads 2; done
+  sac drawer-open-medium-replay-100k metaworld:drawer-open-v3 100000
+  for task in drawer-open sweep-into button-press-topdown; do sac "$task-medium-replay-300k" "metaworld:$task-v3" 300000; done
+  for task in dial-turn lever-pull; do sac "$task-medium-replay-900k" "metaworld:$task-v3" 900000; done
+  for task in cheetah-run walker-walk quadruped-walk; do sac "dmc-$task-medium-replay-300k" "dmc:$task" 300000; done
 fi
