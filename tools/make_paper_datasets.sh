@@ -41,11 +41,11 @@ done
 # 2018's; 512 is PEBBLE's and doubles the update) on one torch thread (a SAC buffer depends on
 # its thread count), so a 300k buffer's first 100k steps are the 100k one's.
 if [ "${SAC:-0}" = 1 ]; then
-  sac() { # name env steps [flags...]
-    local name="$1" env="$2" steps="$3" resume=(); shift 3
+  sac() { # name env steps
+    local name="$1" env="$2" steps="$3" resume=()
     [ -f "$out/$name.sac-checkpoint/state.json" ] && resume=(--resume)
     step "$name" target/release/pbrl collect --env "$env" --recipe sac-replay --steps "$steps" --seed 0 \
-      --batch 256 --threads 1 "${resume[@]}" "$@"
+      --batch 256 --threads 1 "${resume[@]}"
   }
   sac drawer-open-medium-replay-100k metaworld:drawer-open-v3 100000
   for task in drawer-open sweep-into button-press-topdown; do sac "$task-medium-replay-300k" "metaworld:$task-v3" 300000; done
