@@ -330,6 +330,12 @@ fn killed_run_resumes_to_the_same_metrics_and_policy() {
     other.push("5".into());
     let o = run("pbrl", &other.iter().map(|x| x as &dyn AsRef<std::ffi::OsStr>).collect::<Vec<_>>());
     assert!(String::from_utf8_lossy(&o.stderr).contains("different configuration"));
+    // ... and so is one that would flush denormals where the run did not (other bits).
+    let mut ftz = resume.clone();
+    ftz.push("--flush-denormals".into());
+    let o = run("pbrl", &ftz.iter().map(|x| x as &dyn AsRef<std::ffi::OsStr>).collect::<Vec<_>>());
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("'run' differs"), "{}", String::from_utf8_lossy(&o.stderr));
 }
 
 #[test]
@@ -1117,6 +1123,11 @@ fn sac_replay_resumes_after_a_kill_to_the_same_store() {
     let mut other = flags(&b);
     other.extend(["--resume".into(), "--lr".into(), "1e-3".into()]);
     let o = Command::new(env!("CARGO_BIN_EXE_pbrl")).current_dir(root()).args(&other).output().unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("different flags"), "{}", String::from_utf8_lossy(&o.stderr));
+    let mut ftz = flags(&b);
+    ftz.extend(["--resume".into(), "--flush-denormals".into()]);
+    let o = Command::new(env!("CARGO_BIN_EXE_pbrl")).current_dir(root()).args(&ftz).output().unwrap();
     assert_eq!(o.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&o.stderr).contains("different flags"), "{}", String::from_utf8_lossy(&o.stderr));
     let mut resume = flags(&b);

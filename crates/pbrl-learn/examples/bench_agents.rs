@@ -40,7 +40,7 @@ fn main() {
     }
     let rounds = nums.first().copied().unwrap_or(20);
     let threads = nums.get(1).map_or(2, |&n| n as i32);
-    pbrl_learn::configure_cpu(threads);
+    pbrl_learn::configure_cpu(threads, false).expect("cpu configuration");
     tch::manual_seed(0);
     let (od, ad, b, p, l) = (39i64, 4i64, 256i64, 16i64, 25i64);
     let o = (Kind::Float, Device::Cpu);

@@ -172,7 +172,7 @@ fn main() {
     }
     let steps = if serving { 0 } else { positive(1, 300) };
     let threads = positive(2, 2) as i32;
-    pbrl_learn::configure_cpu(threads);
+    pbrl_learn::configure_cpu(threads, false).expect("cpu configuration");
     let cfg = PvoConfig::default();
     let mut bench = Bench::new(&cfg);
     if serving {

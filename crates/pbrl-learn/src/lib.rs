@@ -87,7 +87,9 @@ pub fn pin_cpu_numerics() {
     }
 }
 
-/// Sets libtorch's intra-op thread count and keeps freed tensor memory mapped in the process.
+/// Sets libtorch's intra-op thread count, keeps freed tensor memory mapped in the process,
+/// and with `flush_denormals` makes the CPU's arithmetic treat denormal numbers as zero
+/// (see [`set_flush_denormals`]).
 ///
 /// A training step allocates and frees dozens of activation and gradient buffers of
 /// 0.1–2 MB. glibc serves blocks above its mmap threshold with fresh mappings and hands
@@ -96,7 +98,13 @@ pub fn pin_cpu_numerics() {
 /// below) and ran 15–20 % slower. Blocks up to 32 MiB now come from the heap and up to
 /// 128 MiB of free heap top is kept; peak memory is unchanged (the same blocks are reused
 /// every step). No effect outside glibc.
-pub fn configure_cpu(threads: i32) {
+///
+/// Call it on the main thread before the first tensor operation: libtorch's pool threads
+/// copy the floating-point mode of the thread that starts them.
+pub fn configure_cpu(threads: i32, flush_denormals: bool) -> Result<()> {
+    if flush_denormals {
+        set_flush_denormals(true)?;
+    }
     tch::set_num_threads(threads.max(1));
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     // SAFETY: mallopt only changes allocator parameters; it is called before the training
@@ -104,6 +112,64 @@ pub fn configure_cpu(threads: i32) {
     unsafe {
         libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
         libc::mallopt(libc::M_TRIM_THRESHOLD, 128 << 20);
+    }
+    Ok(())
+}
+
+/// Sets (or with `on == false` clears) the calling thread's SSE control register (MXCSR) bits
+/// that flush denormal results to zero (FTZ, bit 15) and read denormal inputs as zero (DAZ,
+/// bit 6): what PyTorch's `torch.set_flush_denormal` does. Threads started afterwards by this
+/// thread inherit the mode.
+///
+/// Why: the Adam moments of a dead ReLU unit (its gradient exactly zero) decay by β₁ and β₂
+/// every step, through the denormal range (below 1.2e-38 in f32), where a square root takes
+/// the CPU's and MKL's slow path. In a 300k-step SAC collection 18 % of the Adam state was
+/// denormal at 190k steps and 11.5 % of the samples of `perf` were in MKL's
+/// `vssqrt_cout_rare`, while the collection slowed from 41–42 to 28–32 steps/s. Flushed,
+/// those moments are exact zeros, whose Adam update is zero, as the denormals' (≈ 1e-31 ×
+/// the learning rate) nearly is.
+///
+/// It changes results in their low bits wherever a denormal would have appeared, so a run
+/// with it is a different run from one without: the commands take it as a flag
+/// (`--flush-denormals`), record it, and refuse to `--resume` across it.
+///
+/// Errors on a CPU other than x86-64.
+pub fn set_flush_denormals(on: bool) -> Result<()> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        const FTZ_DAZ: u32 = 0x8040;
+        let mut csr: u32 = 0;
+        // SAFETY: stmxcsr/ldmxcsr read and write the calling thread's MXCSR through a valid
+        // pointer to a local u32; only the FTZ and DAZ bits change (every x86-64 CPU has both),
+        // not the rounding mode or the exception masks.
+        unsafe {
+            std::arch::asm!("stmxcsr [{}]", in(reg) &mut csr as *mut u32, options(nostack, preserves_flags));
+            csr = if on { csr | FTZ_DAZ } else { csr & !FTZ_DAZ };
+            std::arch::asm!("ldmxcsr [{}]", in(reg) &csr as *const u32, options(nostack, readonly, preserves_flags));
+        }
+        Ok(())
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        if on {
+            return Err(Error::Invalid("--flush-denormals: only available on x86-64 CPUs".into()));
+        }
+        Ok(())
+    }
+}
+
+/// Whether the calling thread flushes denormals (FTZ and DAZ both set), for tests and reports.
+pub fn flushes_denormals() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let mut csr: u32 = 0;
+        // SAFETY: as in `set_flush_denormals`, a read of MXCSR into a local.
+        unsafe { std::arch::asm!("stmxcsr [{}]", in(reg) &mut csr as *mut u32, options(nostack, preserves_flags)) };
+        csr & 0x8040 == 0x8040
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
     }
 }
 

@@ -53,6 +53,15 @@ pub struct RunOptions {
     pub eval_every: usize,
     /// How r̂ is scaled (the same for every agent).
     pub reward_scale: RewardScale,
+    /// Denormals flushed to zero (`--flush-denormals`, see [`crate::set_flush_denormals`]).
+    /// Left out of config.json when off, so that the configs of runs made before the flag
+    /// existed still match (and resume).
+    #[serde(skip_serializing_if = "is_false")]
+    pub flush_denormals: bool,
+}
+
+fn is_false(b: &bool) -> bool {
+    !*b
 }
 
 /// What an evaluation callback reports: `(success rate, mean return)`.

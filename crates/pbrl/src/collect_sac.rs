@@ -67,6 +67,11 @@ pub struct CollectArgs {
     /// Torch threads.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(i32).range(1..))]
     threads: i32,
+    /// Treat denormal floats as zero (x86-64 FTZ/DAZ): SAC's Adam moments of dead units
+    /// decay into the denormal range late in a long collection, where they slow each update.
+    /// A different buffer in its bits, so it is recorded and a resume must match it.
+    #[arg(long)]
+    flush_denormals: bool,
     /// Output store (a directory, or FILE.mcap).
     #[arg(short, long)]
     output: PathBuf,
@@ -235,7 +240,7 @@ pub fn run(a: CollectArgs, quiet: bool) -> Result<()> {
     if family != "metaworld" && family != "dmc" {
         bail!("environment '{}' is not metaworld:TASK-v3 or dmc:DOMAIN-TASK", a.env);
     }
-    pbrl_learn::configure_cpu(a.threads);
+    pbrl_learn::configure_cpu(a.threads, a.flush_denormals)?;
     tch::manual_seed(a.seed as i64);
     let loc = BridgeLocation::find()?;
     let mut env = Bridge::spawn(&loc, &a.env, a.seed).with_context(|| format!("failed to start the simulator for '{}'", a.env))?;
@@ -258,6 +263,14 @@ pub fn run(a: CollectArgs, quiet: bool) -> Result<()> {
     let mut updates = 0u64;
     let mut start = 0u64;
     let flags = serde_json::json!({"env": a.env, "seed": a.seed, "steps": a.steps, "warmup": a.warmup, "batch": a.batch, "hidden": a.hidden, "lr": a.lr, "gamma": a.gamma, "eval_every": a.eval_every, "eval_episodes": a.eval_episodes, "phase_steps": a.phase_steps, "checkpoint_every": a.checkpoint_every, "threads": a.threads, "output_kind": format!("{:?}", pbrl_store::StoreKind::for_output(&a.output))});
+    // only when on, so that checkpoints made before the flag existed still resume
+    let flags = if a.flush_denormals {
+        let mut f = flags;
+        f["flush_denormals"] = true.into();
+        f
+    } else {
+        flags
+    };
     let mut reset_seed = rng.next_u64() >> 1;
     if a.resume {
         let bad = |m: String| anyhow::anyhow!("{}: corrupt checkpoint ({m})", ckpt.display());
@@ -361,7 +374,7 @@ pub fn run(a: CollectArgs, quiet: bool) -> Result<()> {
     bar.finish_and_clear();
     let wall = started.elapsed().as_secs_f64();
     let summary = serde_json::json!({
-        "env": a.env, "steps": a.steps, "episodes": episode_id, "updates": updates, "warmup": a.warmup, "threads": a.threads,
+        "env": a.env, "steps": a.steps, "episodes": episode_id, "updates": updates, "warmup": a.warmup, "threads": a.threads, "flush_denormals": a.flush_denormals,
         "config": cfg, "eval": curve.iter().map(|p| serde_json::json!({"step": p.step, "success_rate": p.success_rate, "mean_return": p.mean_return})).collect::<Vec<_>>(), "final": last, "wall_seconds": wall,
     });
     writer.set_extra("sac", summary.clone());

@@ -304,7 +304,7 @@ fn eval(a: EvalArgs, _quiet: bool) -> Result<()> {
     if a.episodes == 0 {
         bail!("--episodes must be at least 1");
     }
-    pbrl_learn::configure_cpu(a.threads);
+    pbrl_learn::configure_cpu(a.threads, false)?;
     let task = a.env.split_once(':').map(|(_, t)| t.to_string()).unwrap_or_default();
     let loc = pbrl_sim::bridge::BridgeLocation::find()?;
     let mut rng = pbrl_pairs::rng::Rng::new(a.seed ^ 0x5EED);
@@ -517,13 +517,18 @@ struct Compute {
     /// cpu, cuda or cuda:N (CUDA needs its libraries: `CUDA=1 bash tools/setup.sh`).
     #[arg(long, default_value = "cpu")]
     device: String,
+    /// Treat denormal floats as zero on the CPU (x86-64 FTZ/DAZ, as PyTorch's
+    /// `set_flush_denormal`): faster once Adam's moments of dead units decay below 1e-38,
+    /// but a different run in the low bits, so it is recorded and a resume must match it.
+    #[arg(long)]
+    flush_denormals: bool,
 }
 
 impl Compute {
     /// Sets libtorch's thread count (and the allocator, see `pbrl_learn::configure_cpu`)
     /// and parses the device.
     fn apply(&self) -> Result<tch::Device> {
-        pbrl_learn::configure_cpu(self.threads);
+        pbrl_learn::configure_cpu(self.threads, self.flush_denormals)?;
         Ok(pbrl_learn::parse_device(&self.device)?)
     }
 }
@@ -901,7 +906,7 @@ fn train_agent<A: pbrl_learn::agent::Agent>(a: TrainArgs, quiet: bool, name: &st
         RewardScaleArg::Raw => pbrl_learn::run::RewardScale::Raw,
         RewardScaleArg::Standard => pbrl_learn::run::RewardScale::Standard,
     };
-    let opts = pbrl_learn::run::RunOptions { steps: a.steps, seed: a.seed, log_every: a.log_every, memory_bytes, refresh_every: a.refresh_every, checkpoint_every: a.checkpoint_every, resume: a.resume, reward_model: a.reward.display().to_string(), eval_every: if a.eval.is_some() { a.eval_every } else { 0 }, reward_scale };
+    let opts = pbrl_learn::run::RunOptions { steps: a.steps, seed: a.seed, log_every: a.log_every, memory_bytes, refresh_every: a.refresh_every, checkpoint_every: a.checkpoint_every, resume: a.resume, reward_model: a.reward.display().to_string(), eval_every: if a.eval.is_some() { a.eval_every } else { 0 }, reward_scale, flush_denormals: a.compute.flush_denormals };
     let loc = match &a.eval {
         Some(_) => Some(pbrl_sim::bridge::BridgeLocation::find()?),
         None => None,
