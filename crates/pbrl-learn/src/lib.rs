@@ -129,8 +129,9 @@ pub fn configure_cpu(threads: i32, flush_denormals: bool) -> Result<()> {
 /// those moments are exact zeros, whose Adam update is zero, as the denormals' (≈ 1e-31 ×
 /// the learning rate) nearly is.
 ///
-/// It changes results in their low bits wherever a denormal would have appeared, so a run
-/// with it is a different run from one without: the commands take it as a flag
+/// It changes results in their low bits wherever a denormal would have reached one, so a run
+/// with it may differ from one without (a SAC collection continued 5000 steps from its 40k
+/// checkpoint wrote the same transitions either way): the commands take it as a flag
 /// (`--flush-denormals`), record it, and refuse to `--resume` across it.
 ///
 /// Errors on a CPU other than x86-64.

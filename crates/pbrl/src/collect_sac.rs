@@ -69,7 +69,8 @@ pub struct CollectArgs {
     threads: i32,
     /// Treat denormal floats as zero (x86-64 FTZ/DAZ): SAC's Adam moments of dead units
     /// decay into the denormal range late in a long collection, where they slow each update.
-    /// A different buffer in its bits, so it is recorded and a resume must match it.
+    /// It may change the buffer's low bits (none changed in 5000 steps from a 40k-step
+    /// checkpoint), so it is recorded and a resume must match it.
     #[arg(long)]
     flush_denormals: bool,
     /// Output store (a directory, or FILE.mcap).

@@ -518,8 +518,9 @@ struct Compute {
     #[arg(long, default_value = "cpu")]
     device: String,
     /// Treat denormal floats as zero on the CPU (x86-64 FTZ/DAZ, as PyTorch's
-    /// `set_flush_denormal`): faster once Adam's moments of dead units decay below 1e-38,
-    /// but a different run in the low bits, so it is recorded and a resume must match it.
+    /// `set_flush_denormal`), for long runs in which Adam's moments of dead units decay below
+    /// 1e-38 and slow its square roots. It may change a run's low bits, so it is recorded and
+    /// a resume must match it.
     #[arg(long)]
     flush_denormals: bool,
 }
