@@ -139,15 +139,12 @@ pub fn set_flush_denormals(on: bool) -> Result<()> {
     #[cfg(target_arch = "x86_64")]
     {
         const FTZ_DAZ: u32 = 0x8040;
-        let mut csr: u32 = 0;
-        // SAFETY: stmxcsr/ldmxcsr read and write the calling thread's MXCSR through a valid
-        // pointer to a local u32; only the FTZ and DAZ bits change (every x86-64 CPU has both),
-        // not the rounding mode or the exception masks.
-        unsafe {
-            std::arch::asm!("stmxcsr [{}]", in(reg) &mut csr as *mut u32, options(nostack, preserves_flags));
-            csr = if on { csr | FTZ_DAZ } else { csr & !FTZ_DAZ };
-            std::arch::asm!("ldmxcsr [{}]", in(reg) &csr as *const u32, options(nostack, readonly, preserves_flags));
-        }
+        let csr = read_mxcsr();
+        let csr = if on { csr | FTZ_DAZ } else { csr & !FTZ_DAZ };
+        // SAFETY: ldmxcsr loads the calling thread's MXCSR from a valid pointer to a local
+        // u32 that differs from the current value only in the FTZ and DAZ bits (every x86-64
+        // CPU has both), not in the rounding mode or the exception masks.
+        unsafe { std::arch::asm!("ldmxcsr [{}]", in(reg) &csr as *const u32, options(nostack, readonly, preserves_flags)) };
         Ok(())
     }
     #[cfg(not(target_arch = "x86_64"))]
@@ -159,14 +156,20 @@ pub fn set_flush_denormals(on: bool) -> Result<()> {
     }
 }
 
+/// The calling thread's MXCSR.
+#[cfg(target_arch = "x86_64")]
+fn read_mxcsr() -> u32 {
+    let mut csr: u32 = 0;
+    // SAFETY: stmxcsr stores MXCSR through a valid pointer to a local u32.
+    unsafe { std::arch::asm!("stmxcsr [{}]", in(reg) &mut csr as *mut u32, options(nostack, preserves_flags)) };
+    csr
+}
+
 /// Whether the calling thread flushes denormals (FTZ and DAZ both set), for tests and reports.
 pub fn flushes_denormals() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
-        let mut csr: u32 = 0;
-        // SAFETY: as in `set_flush_denormals`, a read of MXCSR into a local.
-        unsafe { std::arch::asm!("stmxcsr [{}]", in(reg) &mut csr as *mut u32, options(nostack, preserves_flags)) };
-        csr & 0x8040 == 0x8040
+        read_mxcsr() & 0x8040 == 0x8040
     }
     #[cfg(not(target_arch = "x86_64"))]
     {

@@ -263,15 +263,11 @@ pub fn run(a: CollectArgs, quiet: bool) -> Result<()> {
     let (mut curve, mut last): (Vec<EvalPoint>, Option<SacMetrics>) = (Vec::new(), None);
     let mut updates = 0u64;
     let mut start = 0u64;
-    let flags = serde_json::json!({"env": a.env, "seed": a.seed, "steps": a.steps, "warmup": a.warmup, "batch": a.batch, "hidden": a.hidden, "lr": a.lr, "gamma": a.gamma, "eval_every": a.eval_every, "eval_episodes": a.eval_episodes, "phase_steps": a.phase_steps, "checkpoint_every": a.checkpoint_every, "threads": a.threads, "output_kind": format!("{:?}", pbrl_store::StoreKind::for_output(&a.output))});
+    let mut flags = serde_json::json!({"env": a.env, "seed": a.seed, "steps": a.steps, "warmup": a.warmup, "batch": a.batch, "hidden": a.hidden, "lr": a.lr, "gamma": a.gamma, "eval_every": a.eval_every, "eval_episodes": a.eval_episodes, "phase_steps": a.phase_steps, "checkpoint_every": a.checkpoint_every, "threads": a.threads, "output_kind": format!("{:?}", pbrl_store::StoreKind::for_output(&a.output))});
     // only when on, so that checkpoints made before the flag existed still resume
-    let flags = if a.flush_denormals {
-        let mut f = flags;
-        f["flush_denormals"] = true.into();
-        f
-    } else {
-        flags
-    };
+    if a.flush_denormals {
+        flags["flush_denormals"] = true.into();
+    }
     let mut reset_seed = rng.next_u64() >> 1;
     if a.resume {
         let bad = |m: String| anyhow::anyhow!("{}: corrupt checkpoint ({m})", ckpt.display());
