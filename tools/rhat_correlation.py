@@ -83,10 +83,11 @@ def main():
     r_hat, reward, episode = np.concatenate(r_hat), np.concatenate(reward), np.concatenate(episode)
     _, ep = np.unique(episode, return_inverse=True)
     step = np.arange(len(ep)) - np.r_[0, np.flatnonzero(np.diff(ep)) + 1].repeat(np.bincount(ep))
-    seg = np.unique(np.stack([ep, step // a.segment], 1), axis=0, return_inverse=True)[1].reshape(-1)
+    seg = ep * (step.max() // a.segment + 1) + step // a.segment
+    used = np.bincount(seg) > 0  # ids of segments that exist (episodes differ in length)
     rows = [
         ("step", r_hat, reward),
-        (f"segment of {a.segment}", np.bincount(seg, r_hat), np.bincount(seg, reward)),
+        (f"segment of {a.segment}", np.bincount(seg, r_hat)[used], np.bincount(seg, reward)[used]),
         ("episode", np.bincount(ep, r_hat), np.bincount(ep, reward)),
     ]
     print(f"{a.model} on {a.store}: {len(reward)} transitions, {ep.max() + 1} episodes")
