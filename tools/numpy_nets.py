@@ -1,8 +1,38 @@
 """The numpy pieces of the agent references (tools/pvo_reference.py, tools/agent_reference.py):
 ReLU MLPs in float64 with hand-written backward passes, and Adam's first step.
 
-Layers are named as pbrl-learn's Mlp names them (`l{i}.weight` [out, in], `l{i}.bias`)."""
+Layers are named as pbrl-learn's Mlp names them (`l{i}.weight` [out, in], `l{i}.bias`).
+Also the readers of what pbrl writes (tools/rhat_correlation.py, tools/toy_reach.py): a
+safetensors parser and the sub-network of one prefix."""
+import json
+import struct
+from pathlib import Path
+
 import numpy as np
+
+SAFETENSORS_DTYPES = {"F32": "<f4", "F64": "<f8"}
+
+
+def load_safetensors(path):
+    """The tensors of a safetensors file (8-byte little-endian header length, a JSON header of
+    dtype/shape/data_offsets per name, then the data), read with numpy alone."""
+    blob = Path(path).read_bytes()
+    if len(blob) < 8:
+        raise ValueError(f"{path}: too short for a safetensors file")
+    n = struct.unpack("<Q", blob[:8])[0]
+    header = json.loads(blob[8:8 + n])
+    out = {}
+    for name, v in header.items():
+        if name == "__metadata__":
+            continue
+        start, end = v["data_offsets"]
+        out[name] = np.frombuffer(blob[8 + n + start:8 + n + end], SAFETENSORS_DTYPES[v["dtype"]]).reshape(v["shape"])
+    return out
+
+
+def sub_network(weights, prefix):
+    """The layers named `PREFIX.l{i}.*`, renamed `l{i}.*` for forward()."""
+    return {k[len(prefix) + 1:]: v for k, v in weights.items() if k.startswith(prefix + ".")}
 
 
 def f32(a):

@@ -4,7 +4,7 @@
     tools/.venv/bin/python tools/rhat_correlation.py MODEL.safetensors STORE [--segment 25]
 
 Reads the reward model (`pbrl train reward`: NAME.safetensors with NAME.json beside it) with
-its own safetensors parser and runs its ensemble in numpy: each member is
+numpy_nets' safetensors parser and runs its ensemble in numpy: each member is
 x -> relu(W0 x + b0) -> ... -> W_last x + b_last -> tanh on x = concat((obs - obs_mean) /
 (obs_std + obs_std_eps), action), and r-hat is the members' mean. Then it prints the Pearson
 and Spearman correlations of r-hat with the store's `reward` column per step, per segment of
@@ -16,7 +16,6 @@ very large stores).
 import argparse
 import glob
 import json
-import struct
 import sys
 from pathlib import Path
 
@@ -24,36 +23,13 @@ import numpy as np
 import pyarrow.parquet as pq
 from scipy.stats import pearsonr, spearmanr
 
-
-def load_safetensors(path):
-    blob = Path(path).read_bytes()
-    if len(blob) < 8:
-        raise ValueError(f"{path}: too short for a safetensors file")
-    n = struct.unpack("<Q", blob[:8])[0]
-    header = json.loads(blob[8 : 8 + n])
-    dtypes = {"F32": np.float32, "F64": np.float64}
-    out = {}
-    for name, v in header.items():
-        if name == "__metadata__":
-            continue
-        start, end = v["data_offsets"]
-        out[name] = np.frombuffer(blob[8 + n + start : 8 + n + end], dtype=dtypes[v["dtype"]]).reshape(v["shape"])
-    return out
+from numpy_nets import forward, load_safetensors, sub_network
 
 
 def reward_hat(weights, meta, obs, action):
     x = np.concatenate([(obs - np.asarray(meta["obs_mean"])) / (np.asarray(meta["obs_std"]) + meta["obs_std_eps"]), action], 1)
     members = sorted({k.split(".")[0] for k in weights})
-    outs = []
-    for m in members:
-        layers = sorted({k.split(".")[1] for k in weights if k.startswith(m + ".")}, key=lambda l: int(l.lstrip("l")))
-        h = x
-        for i, layer in enumerate(layers):
-            h = h @ weights[f"{m}.{layer}.weight"].T + weights[f"{m}.{layer}.bias"]
-            if i < len(layers) - 1:
-                h = np.maximum(h, 0)
-        outs.append(np.tanh(h[:, 0]))
-    return np.mean(outs, 0)
+    return np.mean([np.tanh(forward(sub_network(weights, m), x)[0][:, 0]) for m in members], 0)
 
 
 def main():

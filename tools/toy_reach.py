@@ -14,10 +14,11 @@ weights actions by their value can recover the expert.
 import argparse
 import json
 import pickle
-import struct
 import sys
 
 import numpy as np
+
+from numpy_nets import forward, load_safetensors, sub_network
 
 T, GOAL, STEP = 40, 0.6, 0.1
 
@@ -63,19 +64,12 @@ def data(out, episodes, seed):
 
 def load_policy(run):
     spec = json.load(open(f"{run}/policy.json"))
-    raw = open(f"{run}/policy.safetensors", "rb").read()
-    n = struct.unpack("<Q", raw[:8])[0]
-    hdr = json.loads(raw[8:8 + n])
-    W = {k: np.frombuffer(raw[8 + n + v["data_offsets"][0]:8 + n + v["data_offsets"][1]], "<f4").reshape(v["shape"]) for k, v in hdr.items() if k != "__metadata__"}
+    mean = sub_network(load_safetensors(f"{run}/policy.safetensors"), "mean")
     mu, sd = np.array(spec["obs_mean"]), np.array(spec["obs_std"]) + spec["obs_std_eps"]
 
     def pi(s):
         h = ((np.array([s, 1.0]) - mu) / sd).astype(np.float32)
-        for i in range(len(spec["hidden"]) + 1):
-            h = h @ W[f"mean.l{i}.weight"].T + W[f"mean.l{i}.bias"]
-            if i < len(spec["hidden"]):
-                h = np.maximum(h, 0)
-        return float(np.tanh(h[0]))
+        return float(np.tanh(forward(mean, h)[0][0]))
     return pi
 
 
