@@ -370,6 +370,12 @@ fn every_agent_learns_a_task_with_a_known_optimum_and_beats_behaviour_cloning() 
     eprintln!("toy reach: optimal {optimal:.2}, PVO {pvo:.2}, BC {bc:.2}");
     assert!(pvo >= 0.9 * optimal, "PVO {pvo:.2} below 90 % of the optimum {optimal:.2}");
     assert!(pvo - bc >= 0.5 * (optimal - bc), "PVO {pvo:.2} not clearly above BC {bc:.2} (optimum {optimal:.2})");
+    // The upper bound: IQL on the store's own (true) reward, no reward model.
+    let run = d.join("iql-true");
+    ok("pbrl", &[&"train", &"iql", &"--store", &s, &"--true-reward", &"-o", &run, &"--steps", &"3000", &"--hidden", &"64,64", &"--threads", &"1", &"-q"]);
+    let iql_true: f64 = py(&[&"eval", &run]).parse().unwrap();
+    eprintln!("toy reach: IQL on the true reward {iql_true:.2}");
+    assert!(iql_true >= 0.9 * optimal, "IQL on the true reward {iql_true:.2} below 90 % of the optimum {optimal:.2}");
     // The other agents on the same data and reward. XQL's AWR policy recovers the expert as
     // PVO's does; TD3+BC's deterministic actor is pulled towards the data's mean action by
     // its squared BC term (70 % of the data is uniform noise), so it is held to beating BC
@@ -450,6 +456,31 @@ fn iql_runs_through_the_same_pipeline() {
     assert!(c["agent"].get("pairs").is_none(), "IQL samples no segment pairs: {}", c["agent"]);
     assert_eq!(std::fs::read_to_string(run.join("metrics.jsonl")).unwrap().lines().count(), 2);
     assert!(run.join("policy.safetensors").exists());
+    // On the store's true reward instead: the scaling config.json records is that of the
+    // store's reward column, recomputed here from the store by check_store.py's reader.
+    let true_run = dir.path().join("iql-true");
+    ok("pbrl", &[&"train", &"iql", &"--store", &s, &"--true-reward", &"-o", &true_run, &"--steps", &"30", &"--log-every", &"30", &"--hidden", &"32,32", &"--threads", &"1", &"-q"]);
+    let c: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(true_run.join("config.json")).unwrap()).unwrap();
+    assert!(c["run"]["reward_model"].as_str().unwrap().contains("true reward"), "{}", c["run"]);
+    let code = "import sys, json, numpy as np\nsys.path.insert(0, 'tools')\nfrom check_store import read_store\n_, _, eps = read_store(sys.argv[1])\nr = np.concatenate([e['reward'] for e in eps]).astype(np.float64)\nprint(json.dumps([r.min(), r.max(), r.mean(), r.std()]))";
+    let o = Command::new(python()).current_dir(root()).arg("-c").arg(code).arg(&s).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let want: Vec<f64> = serde_json::from_slice(&o.stdout).unwrap();
+    let got = &c["reward_hat_scaling"];
+    for (k, w) in ["min", "max", "mean", "std"].iter().zip(&want) {
+        let g = got[k].as_f64().unwrap();
+        assert!((g - w).abs() <= 1e-5 * w.abs().max(1.0), "{k}: {g} recorded, the store's rewards give {w}");
+    }
+    assert!(want[1] > want[0], "a store with a constant reward tests nothing: {want:?}");
+    // Exactly one of --reward and --true-reward.
+    for extra in [vec![], vec!["--reward", rm.to_str().unwrap(), "--true-reward"]] {
+        let mut args: Vec<&dyn AsRef<std::ffi::OsStr>> = vec![&"train", &"iql", &"--store", &s, &"-o", &"/nonexistent/never-written"];
+        args.extend(extra.iter().map(|x| x as &dyn AsRef<std::ffi::OsStr>));
+        let o = self::run("pbrl", &args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{err}");
+        assert!(err.contains("--reward") || err.contains("--true-reward"), "{err}");
+    }
 }
 
 fn eval_report(policy: &std::ffi::OsStr, episodes: &str) -> serde_json::Value {
@@ -905,9 +936,10 @@ fn new_agents_resume_exactly_refuse_bad_flags_and_run_in_a_plan() {
     let plan = dir.path().join("plan.toml");
     // PVO with a learned transition model as a variant: the runner trains the dataset's model
     // (after the dataset, before the run) and passes it.
-    std::fs::write(&plan, TINY_PLAN.replace(r#"algorithms = ["iql", "pvo"]"#, r#"algorithms = ["xql", "td3bc-va", "pac", "pvo-model"]"#).replace("seeds = [0, 1]", "seeds = [0]").replace("train_args = ", "dynamics_args = [\"--hidden\", \"8\", \"--epochs\", \"1\", \"--ensemble\", \"2\"]\ntrain_args = ")
+    std::fs::write(&plan, TINY_PLAN.replace(r#"algorithms = ["iql", "pvo"]"#, r#"algorithms = ["xql", "td3bc-va", "pac", "pvo-model", "iql-true"]"#).replace("seeds = [0, 1]", "seeds = [0]").replace("train_args = ", "dynamics_args = [\"--hidden\", \"8\", \"--epochs\", \"1\", \"--ensemble\", \"2\"]\ntrain_args = ")
         + "\n[[variant]]\nname = \"td3bc-va\"\nalgorithm = \"td3bc\"\nargs = [\"--va\", \"--segment-len\", \"10\"]\n"
-        + "\n[[variant]]\nname = \"pvo-model\"\nalgorithm = \"pvo\"\ntransition_model = true\nargs = [\"--model-samples\", \"2\"]\n").unwrap();
+        + "\n[[variant]]\nname = \"pvo-model\"\nalgorithm = \"pvo\"\ntransition_model = true\nargs = [\"--model-samples\", \"2\"]\n"
+        + "\n[[variant]]\nname = \"iql-true\"\nalgorithm = \"iql\"\nargs = [\"--true-reward\"]\n").unwrap();
     let out = dir.path().join("grid");
     let o = ok("pbrl", &[&"experiment", &plan, &"-o", &out, &"--list-jobs", &"--json"]);
     let jobs: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
@@ -917,7 +949,10 @@ fn new_agents_resume_exactly_refuse_bad_flags_and_run_in_a_plan() {
     assert_eq!(job("run:drawer-open-L40-pac-s0")["deps"].as_array().unwrap().len(), 2);
     ok("pbrl", &[&"experiment", &plan, &"-o", &out, &"-q"]);
     let csv = std::fs::read_to_string(out.join("results.csv")).unwrap();
-    assert_eq!(csv.lines().count(), 5, "{csv}");
+    assert_eq!(csv.lines().count(), 6, "{csv}");
+    // The true-reward variant ran without a reward model.
+    let c: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("runs/drawer-open-L40-iql-true-s0/config.json")).unwrap()).unwrap();
+    assert!(c["run"]["reward_model"].as_str().unwrap().contains("true reward"), "{}", c["run"]);
     let model = out.join("dynamics").join("drawer-open-s0.safetensors");
     let mcfg: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(model.with_extension("json")).unwrap()).unwrap();
     assert_eq!(mcfg["config"]["ensemble"], 2, "{mcfg}");

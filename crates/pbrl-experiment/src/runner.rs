@@ -476,7 +476,12 @@ fn train_run(plan: &Plan, layout: &Layout, tools: &Tools, j: &RunJob, what: &str
     let resumed = dir.join("checkpoint.json").exists();
     let (store, reward) = (layout.store(plan, j.reward.dataset), layout.reward(plan, &j.reward));
     let mut cmd = Command::new(&tools.pbrl);
-    cmd.args(["train", j.algorithm.algorithm.name(), "--store"]).arg(&store).arg("--reward").arg(&reward);
+    cmd.args(["train", j.algorithm.algorithm.name(), "--store"]).arg(&store);
+    // A variant on the true reward (`args = ["--true-reward"]`, the upper bound beside the
+    // preference-based cells) takes no reward model.
+    if !j.algorithm.args.iter().any(|a| a == "--true-reward") {
+        cmd.arg("--reward").arg(&reward);
+    }
     cmd.args(["--steps", &plan.steps.to_string(), "--seed", &j.reward.seed.to_string(), "--threads", &plan.threads().to_string()]);
     cmd.args(["--eval", &d.env, "--eval-every", &plan.eval_every.to_string(), "--eval-episodes", &plan.eval_episodes.to_string()]);
     cmd.args(["--checkpoint-every", &plan.eval_every.to_string(), "--log-every", &plan.eval_every.min(1000).to_string(), "-q"]);

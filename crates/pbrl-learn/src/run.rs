@@ -28,6 +28,33 @@ pub enum RewardScale {
     Standard,
 }
 
+/// Where the per-step reward that an agent learns from comes from.
+#[derive(Clone, Copy)]
+pub enum RewardSource<'a> {
+    /// r̂, the mean of a reward ensemble learnt from preferences (the setting of the paper).
+    Model(&'a RewardEnsemble),
+    /// The store's own `reward` column: the ground truth that the preference labels stand
+    /// in for. A run on it is the upper bound of the preference-based runs (LiRE's tables
+    /// report IQL with it), and it tells a reward model that misleads an agent from an agent
+    /// that cannot learn from the data.
+    Store,
+}
+
+impl RewardSource<'_> {
+    /// The reward of every step of `ep`, as a `[len]` tensor (on the model's device).
+    fn per_step(&self, ep: &Episode, obs_dim: usize, action_dim: usize) -> Tensor {
+        let len = ep.len() as i64;
+        match self {
+            RewardSource::Model(m) => m.reward(&Tensor::from_slice(&ep.obs).view([len, obs_dim as i64]), &Tensor::from_slice(&ep.action).view([len, action_dim as i64])),
+            RewardSource::Store => Tensor::from_slice(&ep.reward),
+        }
+    }
+
+}
+
+/// What config.json records as `run.reward_model` for a run on [`RewardSource::Store`].
+pub const TRUE_REWARD_LABEL: &str = "true reward (the store's reward column)";
+
 /// Options of a run.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct RunOptions {
@@ -46,7 +73,8 @@ pub struct RunOptions {
     /// Continue from the run directory's last checkpoint.
     #[serde(skip)]
     pub resume: bool,
-    /// The reward model's path, recorded so that config.json says how to rerun.
+    /// The reward model's path (or that the run used the store's true reward), recorded so
+    /// that config.json says how to rerun.
     pub reward_model: String,
     /// Evaluate the policy every this many steps (0: never), through the `evaluate`
     /// callback of [`train`].
@@ -283,11 +311,11 @@ impl StreamingReplay {
         self.sampler = SegmentSampler::new(self.resident.iter().map(|e| e.len() as u32), self.segment_len, StartMode::Uniform);
     }
 
-    /// Opens the store a second time for the loader, measures r̂'s range, mean and
-    /// standard deviation over the whole store (one streaming pass), then fills the buffer
-    /// up to the budget with r̂ scaled as `scale` says.
+    /// Opens the store a second time for the loader, measures the reward's (r̂'s or the
+    /// store's own) range, mean and standard deviation over the whole store (one streaming
+    /// pass), then fills the buffer up to the budget with it scaled as `scale` says.
     #[allow(clippy::too_many_arguments)]
-    pub fn start(store_path: &Path, store: &StoreReader, reward: &RewardEnsemble, scale: RewardScale, budget_bytes: u64, segment_len: u32, seed: u64, resume: Option<&ReplayState>) -> Result<Self> {
+    pub fn start(store_path: &Path, store: &StoreReader, reward: RewardSource<'_>, scale: RewardScale, budget_bytes: u64, segment_len: u32, seed: u64, resume: Option<&ReplayState>) -> Result<Self> {
         let m = store.manifest();
         let (od, ad) = (m.obs_dim, m.action_dim);
         let n = store.index().len();
@@ -300,7 +328,7 @@ impl StreamingReplay {
         for (pos, ep) in store.episodes()?.enumerate() {
             let ep = ep?;
             let len = ep.len() as i64;
-            let r = reward.reward(&Tensor::from_slice(&ep.obs).view([len, od as i64]), &Tensor::from_slice(&ep.action).view([len, ad as i64]));
+            let r = reward.per_step(&ep, od, ad);
             cache.append(pos, ep.episode_id, &Vec::<f32>::try_from(r.to_device(Device::Cpu).contiguous().view([-1]))?)?;
             lo = lo.min(r.min().double_value(&[]));
             hi = hi.max(r.max().double_value(&[]));
@@ -583,13 +611,13 @@ fn pair_tensors(b: &PairBatch, od: usize, ad: usize, device: Device) -> SegmentP
 }
 
 /// Trains the agent that `make_agent(obs_dim, action_dim)` builds (after seeding libtorch
-/// with the run's seed) on `store` with rewards from `reward`, writing `config.json`,
+/// with the run's seed) on `store` with the rewards `reward` gives, writing `config.json`,
 /// `metrics.jsonl`, checkpoints, `policy.safetensors` and `policy.json` into `out_dir`.
 #[allow(clippy::too_many_arguments)]
 pub fn train<A: Agent>(
     store_path: &Path,
     store: &StoreReader,
-    reward: &RewardEnsemble,
+    reward: RewardSource<'_>,
     make_agent: impl FnOnce(usize, usize) -> tch::Result<A>,
     opts: &RunOptions,
     out_dir: &Path,
@@ -602,8 +630,10 @@ pub fn train<A: Agent>(
     tch::manual_seed(opts.seed as i64);
     let mut agent = make_agent(od, ad)?;
     let shape = agent.batch_shape();
-    if (reward.obs_dim, reward.action_dim) != (m.obs_dim, m.action_dim) {
-        return Err(Error::Invalid(format!("reward model is for obs/action {}/{}, the store has {}/{}", reward.obs_dim, reward.action_dim, m.obs_dim, m.action_dim)));
+    if let RewardSource::Model(r) = reward {
+        if (r.obs_dim, r.action_dim) != (m.obs_dim, m.action_dim) {
+            return Err(Error::Invalid(format!("reward model is for obs/action {}/{}, the store has {}/{}", r.obs_dim, r.action_dim, m.obs_dim, m.action_dim)));
+        }
     }
     if shape.pairs > 0 && !store.index().iter().any(|e| e.length >= shape.segment_len) {
         return Err(Error::Invalid(format!("no episode holds a segment of {} steps", shape.segment_len)));
@@ -637,7 +667,7 @@ pub fn train<A: Agent>(
         let mut c = config.clone();
         let kind = match opts.reward_scale {
             RewardScale::MinMax => "min-max to [0, 1] over the dataset",
-            RewardScale::Raw => "none (the ensemble mean as it is)",
+            RewardScale::Raw => "none (as it is)",
             RewardScale::Standard => "standardised over the dataset",
         };
         c["reward_hat_scaling"] = serde_json::json!({ "kind": kind, "min": lo, "max": hi, "mean": replay.r_mean, "std": replay.r_std, "shift": replay.shift, "divisor": replay.divisor });

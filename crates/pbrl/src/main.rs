@@ -182,6 +182,11 @@ const PLAN_HELP: &str = r#"A plan (every key but the [[dataset]] tables, labels,
   algorithm = "pvo"                 # flags from dynamics_args) into OUT_DIR/dynamics/
   transition_model = true
 
+  [[variant]]                       # the upper bound: IQL on the store's true reward
+  name = "iql-true-reward"          # (no reward model; its label count is only a name)
+  algorithm = "iql"
+  args = ["--true-reward"]
+
 Reward models are shared by the algorithms of the same dataset, label count and seed."#;
 
 fn experiment(a: ExperimentArgs, quiet: bool) -> Result<()> {
@@ -543,8 +548,13 @@ struct TrainArgs {
     #[arg(long)]
     store: PathBuf,
     /// Reward model from `pbrl train reward` (NAME.safetensors with NAME.json beside it).
-    #[arg(long)]
-    reward: PathBuf,
+    #[arg(long, required_unless_present = "true_reward")]
+    reward: Option<PathBuf>,
+    /// Learn from the store's own reward column instead of a reward model: the ground truth
+    /// that preference labels stand in for, so the run is the preference-based runs' upper
+    /// bound (scaled by --reward-scale like r̂).
+    #[arg(long, conflicts_with = "reward")]
+    true_reward: bool,
     /// Run directory (config.json, metrics.jsonl, policy.safetensors, policy.json).
     #[arg(short, long)]
     output: PathBuf,
@@ -900,14 +910,18 @@ fn train_agent<A: pbrl_learn::agent::Agent>(a: TrainArgs, quiet: bool, name: &st
     }
     let device = a.compute.apply()?;
     let reader = StoreReader::open(&a.store).with_context(|| format!("failed to open store '{}'", a.store.display()))?;
-    let reward = RewardEnsemble::load(&a.reward, device).with_context(|| format!("failed to load reward model '{}'", a.reward.display()))?;
+    let model = match &a.reward {
+        Some(p) => Some(RewardEnsemble::load(p, device).with_context(|| format!("failed to load reward model '{}'", p.display()))?),
+        None => None,
+    };
+    let reward = model.as_ref().map_or(pbrl_learn::run::RewardSource::Store, pbrl_learn::run::RewardSource::Model);
     let memory_bytes = pbrl_learn::run::parse_size(&a.memory).context("--memory")?;
     let reward_scale = match a.reward_scale {
         RewardScaleArg::MinMax => pbrl_learn::run::RewardScale::MinMax,
         RewardScaleArg::Raw => pbrl_learn::run::RewardScale::Raw,
         RewardScaleArg::Standard => pbrl_learn::run::RewardScale::Standard,
     };
-    let opts = pbrl_learn::run::RunOptions { steps: a.steps, seed: a.seed, log_every: a.log_every, memory_bytes, refresh_every: a.refresh_every, checkpoint_every: a.checkpoint_every, resume: a.resume, reward_model: a.reward.display().to_string(), eval_every: if a.eval.is_some() { a.eval_every } else { 0 }, reward_scale, flush_denormals: a.compute.flush_denormals };
+    let opts = pbrl_learn::run::RunOptions { steps: a.steps, seed: a.seed, log_every: a.log_every, memory_bytes, refresh_every: a.refresh_every, checkpoint_every: a.checkpoint_every, resume: a.resume, reward_model: a.reward.as_ref().map_or_else(|| pbrl_learn::run::TRUE_REWARD_LABEL.to_string(), |p| p.display().to_string()), eval_every: if a.eval.is_some() { a.eval_every } else { 0 }, reward_scale, flush_denormals: a.compute.flush_denormals };
     let loc = match &a.eval {
         Some(_) => Some(pbrl_sim::bridge::BridgeLocation::find()?),
         None => None,
@@ -927,7 +941,7 @@ fn train_agent<A: pbrl_learn::agent::Agent>(a: TrainArgs, quiet: bool, name: &st
         ProgressStyle::with_template(&format!("{{spinner}} {} [{{bar:30}}] {{pos}}/{{len}} steps ({{per_sec}}, {{eta}}) {{msg}}", name.to_lowercase())).expect("template").progress_chars("=> "),
     );
     bar.set_draw_target(if quiet || a.json { ProgressDrawTarget::hidden() } else { ProgressDrawTarget::stderr_with_hz(5) });
-    let r = pbrl_learn::run::train(&a.store, &reader, &reward, |od, ad| make(od, ad, device), &opts, &a.output, device, &mut |step, m| {
+    let r = pbrl_learn::run::train(&a.store, &reader, reward, |od, ad| make(od, ad, device), &opts, &a.output, device, &mut |step, m| {
         if step % 50 == 0 {
             bar.set_message(A::progress(m));
         }
