@@ -1,0 +1,101 @@
+#!/usr/bin/env python3
+"""What an IQL-style agent's critics say about a store, recomputed outside pbrl.
+
+    tools/.venv/bin/python tools/advantage_check.py RUN_DIR STORE [--beta 10] [--gamma 0.99]
+
+Reads the run's last checkpoint (`checkpoint-*.safetensors`: the twin target Q `q_target.*`
+and V `v.*` of `pbrl train iql|pvo`) and the observation normalisation in its policy.json,
+runs the critics in numpy on every transition of STORE, and prints:
+- how Q(s, a) (the minimum over the twin target) tracks the discounted return-to-go of the
+  store's TRUE reward, G_t = sum_k gamma^k r_{t+k} (Pearson and Spearman; steps whose horizon
+  is cut by the episode's end, within 3/(1 - gamma) of it, are left out);
+- how the advantage A = Q - V ranks against the Monte-Carlo advantage G_t - V(s);
+- per `source` (e.g. the SAC phases of a medium-replay buffer): the mean advantage, the share
+  of the AWR weight min(exp(beta A), 100) that the policy's loss puts on it against its share
+  of the transitions, and how many of its weights sit at the cap.
+Use it to tell critics that rank the data's actions badly from a policy update that misuses
+good critics. Reads the store (Parquet or MCAP, check_store.py's reader) in memory: for checks, not for very large
+stores.
+"""
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+from scipy.stats import pearsonr, spearmanr
+
+from check_store import read_store
+from numpy_nets import forward, load_safetensors
+
+EXP_ADV_MAX = 100.0
+
+
+def twin(weights, prefix, x):
+    """The batched twin MLP (`PREFIX.w{i}` [2, in, out], `PREFIX.b{i}` [2, 1, out], ReLU
+    between layers) on x [N, in]: [2, N]."""
+    n = len([k for k in weights if k.startswith(prefix + ".w")])
+    h = np.broadcast_to(x, (2,) + x.shape)
+    for i in range(n):
+        h = h @ weights[f"{prefix}.w{i}"] + weights[f"{prefix}.b{i}"]
+        if i < n - 1:
+            h = np.maximum(h, 0)
+    return h[..., 0]
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 2)[2], formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("run", help="run directory of pbrl train iql|pvo with a checkpoint")
+    ap.add_argument("store", help="the Parquet store it was trained on")
+    ap.add_argument("--beta", type=float, default=None, help="AWR inverse temperature (default: the run's config.json)")
+    ap.add_argument("--gamma", type=float, default=0.99)
+    a = ap.parse_args()
+    run = Path(a.run)
+    ckpts = sorted(run.glob("checkpoint-*.safetensors"))
+    if not ckpts:
+        sys.exit(f"error: {run}: no checkpoint-*.safetensors")
+    try:
+        w = {k: v.astype(np.float64) for k, v in load_safetensors(ckpts[-1]).items() if k.split(".")[0] in ("q_target", "v")}
+        spec = json.loads((run / "policy.json").read_text())
+        cfg = json.loads((run / "config.json").read_text())
+    except (OSError, ValueError, KeyError) as e:
+        sys.exit(f"error: {run}: cannot read the run ({e})")
+    beta = a.beta if a.beta is not None else cfg["agent"]["beta"]
+    if not (Path(a.store) / "manifest.json").exists():
+        sys.exit(f"error: {a.store}: not a store (no manifest.json)")
+    _, _, eps = read_store(a.store)
+    obs = np.concatenate([e["obs"] for e in eps]).astype(np.float64)
+    act = np.concatenate([e["action"] for e in eps]).astype(np.float64)
+    rew = np.concatenate([e["reward"] for e in eps]).astype(np.float64)
+    ep = np.concatenate([np.full(len(e["reward"]), e["episode_id"]) for e in eps])
+    src = np.concatenate([np.full(len(e["reward"]), e["source"]) for e in eps])
+    x = (obs - np.asarray(spec["obs_mean"])) / (np.asarray(spec["obs_std"]) + spec["obs_std_eps"])
+    q = np.concatenate([twin(w, "q_target", np.concatenate([x[i:i + 65536], act[i:i + 65536]], 1)).min(0) for i in range(0, len(x), 65536)])
+    v = np.concatenate([forward({k[2:]: val for k, val in w.items() if k.startswith("v.")}, x[i:i + 65536])[0][:, 0] for i in range(0, len(x), 65536)])
+    adv = q - v
+    # discounted return-to-go of the true reward, per episode, and which steps see far enough
+    g = np.zeros_like(rew)
+    keep = np.zeros(len(rew), bool)
+    cut = int(3 / (1 - a.gamma))
+    starts = np.flatnonzero(np.r_[True, ep[1:] != ep[:-1]])
+    ends = np.r_[starts[1:], len(ep)]
+    for s, e in zip(starts, ends):
+        acc = 0.0
+        for i in range(e - 1, s - 1, -1):
+            acc = rew[i] + a.gamma * acc
+            g[i] = acc
+        keep[s:max(s, e - cut)] = True
+    wts = np.minimum(np.exp(beta * adv), EXP_ADV_MAX)
+    print(f"{run} (step {json.loads((run / 'checkpoint.json').read_text())['step']}, beta {beta:g}) on {a.store}: {len(rew)} transitions, {len(starts)} episodes")
+    print(f"  Q: mean {q.mean():.2f}  std {q.std():.2f};  V: mean {v.mean():.2f};  A: mean {adv.mean():.3f}  std {adv.std():.3f}")
+    print(f"  Q vs true G_t        pearson {pearsonr(q[keep], g[keep])[0]:.3f}  spearman {spearmanr(q[keep], g[keep])[0]:.3f}  (n = {keep.sum()})")
+    print(f"  A vs G_t - V (MC)    pearson {pearsonr(adv[keep], (g - v)[keep])[0]:.3f}  spearman {spearmanr(adv[keep], (g - v)[keep])[0]:.3f}")
+    print(f"  AWR weights: {100 * np.mean(wts >= EXP_ADV_MAX):.1f} % at the cap {EXP_ADV_MAX:g}")
+    print(f"  {'source':<18} {'share of steps':>14} {'share of weight':>15} {'mean A':>8} {'std A':>7} {'at cap':>7} {'mean true r':>11}")
+    for name in sorted(set(src)):
+        m = src == name
+        print(f"  {name:<18} {100 * m.mean():13.1f}% {100 * wts[m].sum() / wts.sum():14.1f}% {adv[m].mean():8.3f} {adv[m].std():7.3f} {100 * np.mean(wts[m] >= EXP_ADV_MAX):6.1f}% {rew[m].mean():11.3f}")
+
+
+if __name__ == "__main__":
+    main()
