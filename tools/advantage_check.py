@@ -26,7 +26,7 @@ import numpy as np
 from scipy.stats import pearsonr, spearmanr
 
 from check_store import read_store
-from numpy_nets import forward, load_safetensors
+from numpy_nets import forward, load_safetensors, sub_network
 
 EXP_ADV_MAX = 100.0
 
@@ -46,7 +46,7 @@ def twin(weights, prefix, x):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 2)[2], formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("run", help="run directory of pbrl train iql|pvo with a checkpoint")
-    ap.add_argument("store", help="the Parquet store it was trained on")
+    ap.add_argument("store", help="the store it was trained on (Parquet or MCAP)")
     ap.add_argument("--beta", type=float, default=None, help="AWR inverse temperature (default: the run's config.json)")
     ap.add_argument("--gamma", type=float, default=0.99)
     a = ap.parse_args()
@@ -71,7 +71,8 @@ def main():
     src = np.concatenate([np.full(len(e["reward"]), e["source"]) for e in eps])
     x = (obs - np.asarray(spec["obs_mean"])) / (np.asarray(spec["obs_std"]) + spec["obs_std_eps"])
     q = np.concatenate([twin(w, "q_target", np.concatenate([x[i:i + 65536], act[i:i + 65536]], 1)).min(0) for i in range(0, len(x), 65536)])
-    v = np.concatenate([forward({k[2:]: val for k, val in w.items() if k.startswith("v.")}, x[i:i + 65536])[0][:, 0] for i in range(0, len(x), 65536)])
+    v_net = sub_network(w, "v")
+    v = np.concatenate([forward(v_net, x[i:i + 65536])[0][:, 0] for i in range(0, len(x), 65536)])
     adv = q - v
     # discounted return-to-go of the true reward, per episode, and which steps see far enough
     g = np.zeros_like(rew)
