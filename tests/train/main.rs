@@ -939,7 +939,7 @@ fn new_agents_resume_exactly_refuse_bad_flags_and_run_in_a_plan() {
     std::fs::write(&plan, TINY_PLAN.replace(r#"algorithms = ["iql", "pvo"]"#, r#"algorithms = ["xql", "td3bc-va", "pac", "pvo-model", "iql-true"]"#).replace("seeds = [0, 1]", "seeds = [0]").replace("train_args = ", "dynamics_args = [\"--hidden\", \"8\", \"--epochs\", \"1\", \"--ensemble\", \"2\"]\ntrain_args = ")
         + "\n[[variant]]\nname = \"td3bc-va\"\nalgorithm = \"td3bc\"\nargs = [\"--va\", \"--segment-len\", \"10\"]\n"
         + "\n[[variant]]\nname = \"pvo-model\"\nalgorithm = \"pvo\"\ntransition_model = true\nargs = [\"--model-samples\", \"2\"]\n"
-        + "\n[[variant]]\nname = \"iql-true\"\nalgorithm = \"iql\"\nargs = [\"--true-reward\"]\n").unwrap();
+        + "\n[[variant]]\nname = \"iql-true\"\nalgorithm = \"iql\"\ntrue_reward = true\n").unwrap();
     let out = dir.path().join("grid");
     let o = ok("pbrl", &[&"experiment", &plan, &"-o", &out, &"--list-jobs", &"--json"]);
     let jobs: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
@@ -947,6 +947,8 @@ fn new_agents_resume_exactly_refuse_bad_flags_and_run_in_a_plan() {
     assert_eq!(job("dynamics:drawer-open-s0")["deps"], serde_json::json!(["dataset:drawer-open"]));
     assert_eq!(job("run:drawer-open-L40-pvo-model-s0")["deps"], serde_json::json!(["dataset:drawer-open", "reward:drawer-open-L40-s0", "dynamics:drawer-open-s0"]));
     assert_eq!(job("run:drawer-open-L40-pac-s0")["deps"].as_array().unwrap().len(), 2);
+    // The true-reward variant waits for its dataset only.
+    assert_eq!(job("run:drawer-open-L40-iql-true-s0")["deps"], serde_json::json!(["dataset:drawer-open"]));
     ok("pbrl", &[&"experiment", &plan, &"-o", &out, &"-q"]);
     let csv = std::fs::read_to_string(out.join("results.csv")).unwrap();
     assert_eq!(csv.lines().count(), 6, "{csv}");

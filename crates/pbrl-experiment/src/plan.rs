@@ -77,6 +77,11 @@ pub struct Variant {
     /// it as `--transition-model`.
     #[serde(default)]
     pub transition_model: bool,
+    /// The upper bound beside the preference-based cells: the run trains on the store's own
+    /// `reward` column (`pbrl train ALGORITHM --true-reward`) and takes no reward model, so a
+    /// plan whose every run is such a variant samples no pairs and trains no reward model.
+    #[serde(default)]
+    pub true_reward: bool,
 }
 
 /// An entry of `algorithms`, resolved: a plain algorithm or a `[[variant]]` of one.
@@ -89,6 +94,8 @@ pub struct AlgorithmSpec {
     pub args: Vec<String>,
     /// Whether its runs take a learned transition model ([`Variant::transition_model`]).
     pub transition_model: bool,
+    /// Whether its runs train on the store's true reward ([`Variant::true_reward`]).
+    pub true_reward: bool,
 }
 
 impl AlgorithmSpec {
@@ -256,13 +263,19 @@ pub struct DynamicsJob {
 /// One training run.
 #[derive(Debug, Clone, PartialEq, Eq, Hash)]
 pub struct RunJob {
-    /// Its reward model.
+    /// Its dataset, label count and seed: the reward model it takes, unless its algorithm
+    /// trains on the true reward ([`RunJob::reward_model`]), whose label count is only a name.
     pub reward: RewardJob,
     /// Algorithm.
     pub algorithm: AlgorithmSpec,
 }
 
 impl RunJob {
+    /// The reward model it takes: none for a [`Variant::true_reward`] run.
+    pub fn reward_model(&self) -> Option<&RewardJob> {
+        (!self.algorithm.true_reward).then_some(&self.reward)
+    }
+
     /// The transition model it takes, if its algorithm has one.
     pub fn dynamics(&self) -> Option<DynamicsJob> {
         self.algorithm.transition_model.then(|| DynamicsJob { dataset: self.reward.dataset, seed: self.reward.seed })
@@ -303,16 +316,24 @@ impl Plan {
         if let Some(v) = self.variants.iter().find(|v| v.transition_model && v.algorithm != Algorithm::Pvo) {
             return Err(format!("variant '{}': transition_model is for pvo only", v.name));
         }
-        let spec = |name: &str, algorithm: Algorithm, own: &[String], transition_model: bool| {
+        // One way to say it, so that the runner knows which runs need no reward model.
+        let reward_flags = ["--true-reward", "--reward"];
+        if let Some((v, flag)) = self.variants.iter().find_map(|v| v.args.iter().find(|a| reward_flags.iter().any(|f| a.as_str() == *f || a.starts_with(&format!("{f}=")))).map(|f| (v, f))) {
+            return Err(format!("variant '{}': args may not hold {flag} (the runner passes the reward: write true_reward = true for the store's own reward)", v.name));
+        }
+        if let Some((k, _)) = self.algorithm_args.iter().map(|(k, v)| (k.as_str(), v)).chain([("train_args", &self.train_args)]).find(|(_, args)| args.iter().any(|a| reward_flags.iter().any(|f| a.as_str() == *f || a.starts_with(&format!("{f}="))))) {
+            return Err(format!("{k}: may not hold --reward or --true-reward (the runner passes the reward: a variant with true_reward = true trains on the store's own)"));
+        }
+        let spec = |name: &str, algorithm: Algorithm, own: &[String], transition_model: bool, true_reward: bool| {
             let mut args = self.algorithm_args.get(algorithm.name()).cloned().unwrap_or_default();
             args.extend_from_slice(own);
-            AlgorithmSpec { name: name.to_string(), algorithm, args, transition_model }
+            AlgorithmSpec { name: name.to_string(), algorithm, args, transition_model, true_reward }
         };
         self.algorithm_names
             .iter()
             .map(|n| match (Algorithm::parse(n), self.variants.iter().find(|v| &v.name == n)) {
-                (Some(a), _) => Ok(spec(n, a, &[], false)),
-                (None, Some(v)) => Ok(spec(n, v.algorithm, &v.args, v.transition_model)),
+                (Some(a), _) => Ok(spec(n, a, &[], false, false)),
+                (None, Some(v)) => Ok(spec(n, v.algorithm, &v.args, v.transition_model, v.true_reward)),
                 (None, None) => Err(format!("algorithm '{n}' is neither an algorithm ({}) nor a [[variant]] name", Algorithm::names())),
             })
             .collect()

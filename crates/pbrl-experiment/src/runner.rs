@@ -221,7 +221,7 @@ impl Job {
             Job::Dataset(_) => vec![],
             Job::Reward(r) => vec![Job::Dataset(r.dataset)],
             Job::Dynamics(d) => vec![Job::Dataset(d.dataset)],
-            Job::Run(j) => [Job::Dataset(j.reward.dataset), Job::Reward(j.reward.clone())].into_iter().chain(j.dynamics().map(Job::Dynamics)).collect(),
+            Job::Run(j) => std::iter::once(Job::Dataset(j.reward.dataset)).chain(j.reward_model().cloned().map(Job::Reward)).chain(j.dynamics().map(Job::Dynamics)).collect(),
         }
     }
 
@@ -281,7 +281,7 @@ pub fn needed_jobs(plan: &Plan, layout: &Layout) -> Vec<Job> {
     all_jobs(plan)
         .filter(|job| match job {
             Job::Dataset(i) => pending.iter().any(|j| j.reward.dataset == *i),
-            Job::Reward(r) => pending.iter().any(|j| &j.reward == r),
+            Job::Reward(r) => pending.iter().any(|j| j.reward_model() == Some(r)),
             Job::Dynamics(d) => pending.iter().any(|j| j.dynamics().as_ref() == Some(d)),
             Job::Run(r) => pending.contains(r),
         })
@@ -477,11 +477,10 @@ fn train_run(plan: &Plan, layout: &Layout, tools: &Tools, j: &RunJob, what: &str
     let (store, reward) = (layout.store(plan, j.reward.dataset), layout.reward(plan, &j.reward));
     let mut cmd = Command::new(&tools.pbrl);
     cmd.args(["train", j.algorithm.algorithm.name(), "--store"]).arg(&store);
-    // A variant on the true reward (`args = ["--true-reward"]`, the upper bound beside the
-    // preference-based cells) takes no reward model.
-    if !j.algorithm.args.iter().any(|a| a == "--true-reward") {
-        cmd.arg("--reward").arg(&reward);
-    }
+    match j.reward_model() {
+        Some(_) => cmd.arg("--reward").arg(&reward),
+        None => cmd.arg("--true-reward"),
+    };
     cmd.args(["--steps", &plan.steps.to_string(), "--seed", &j.reward.seed.to_string(), "--threads", &plan.threads().to_string()]);
     cmd.args(["--eval", &d.env, "--eval-every", &plan.eval_every.to_string(), "--eval-episodes", &plan.eval_episodes.to_string()]);
     cmd.args(["--checkpoint-every", &plan.eval_every.to_string(), "--log-every", &plan.eval_every.min(1000).to_string(), "-q"]);
@@ -505,8 +504,7 @@ fn train_run(plan: &Plan, layout: &Layout, tools: &Tools, j: &RunJob, what: &str
     };
     let curve = read_curve(&dir)?;
     let last = curve.last().cloned().ok_or_else(|| Error::Run(format!("{what}: no evaluation in {}", dir.join("metrics.jsonl").display())))?;
-    let reward_json = layout.reward(plan, &j.reward).with_extension("json");
-    let accuracy = std::fs::read_to_string(&reward_json).ok().and_then(|s| serde_json::from_str::<serde_json::Value>(&s).ok()).and_then(|v| v["report"]["heldout_accuracy"].as_f64());
+    let accuracy = j.reward_model().map(|r| layout.reward(plan, r).with_extension("json")).and_then(|p| std::fs::read_to_string(p).ok()).and_then(|s| serde_json::from_str::<serde_json::Value>(&s).ok()).and_then(|v| v["report"]["heldout_accuracy"].as_f64());
     let result = RunResult {
         dataset: d.name.clone(),
         env: d.env.clone(),
@@ -705,5 +703,27 @@ mod tests {
         let seen = |v: Vec<RunResult>| v.iter().map(|r| (r.seed, r.final_success)).collect::<Vec<_>>();
         assert_eq!(seen(finished_runs(&plan, &layout).unwrap()), [(0, 0.1), (2, 0.3)]);
         assert_eq!(seen(finished_or_archived_runs(&plan, &layout).unwrap()), [(0, 0.1), (1, 0.2), (2, 0.3)]);
+    }
+
+    #[test]
+    fn a_true_reward_variant_needs_no_reward_model_and_the_others_still_do() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("p.toml");
+        let head = "labels = [100]\nseeds = [0, 1]\nsteps = 10\neval_every = 5\n[[dataset]]\nname = \"a\"\nenv = \"dmc:walker-walk\"\nstore = \"s\"\n[[variant]]\nname = \"iql-true\"\nalgorithm = \"iql\"\ntrue_reward = true\n";
+        let layout = Layout { root: dir.path().join("out"), archive: None };
+        let ids = |algorithms: &str| {
+            std::fs::write(&path, format!("algorithms = [{algorithms}]\n{head}")).unwrap();
+            let plan = Plan::load(&path).unwrap();
+            needed_jobs(&plan, &layout).iter().map(|j| j.id(&plan)).collect::<Vec<_>>()
+        };
+        assert_eq!(ids("\"iql-true\""), ["dataset:a", "run:a-L100-iql-true-s0", "run:a-L100-iql-true-s1"]);
+        assert_eq!(ids("\"iql-true\", \"pvo\""), ["dataset:a", "reward:a-L100-s0", "reward:a-L100-s1", "run:a-L100-iql-true-s0", "run:a-L100-iql-true-s1", "run:a-L100-pvo-s0", "run:a-L100-pvo-s1"]);
+        // the flag itself is refused in args: the runner passes the reward
+        for (at, text) in [("variant 'x'", "[[variant]]\nname = \"x\"\nalgorithm = \"iql\"\nargs = [\"--true-reward\"]\n"), ("train_args", "")] {
+            let plan = if text.is_empty() { format!("train_args = [\"--reward=r.safetensors\"]\nalgorithms = [\"iql\"]\n{head}") } else { format!("algorithms = [\"x\"]\n{head}{text}") };
+            std::fs::write(&path, plan).unwrap();
+            let e = Plan::load(&path).unwrap_err().to_string();
+            assert!(e.contains(at) && e.contains("true_reward = true"), "{e}");
+        }
     }
 }

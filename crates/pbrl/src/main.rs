@@ -183,9 +183,9 @@ const PLAN_HELP: &str = r#"A plan (every key but the [[dataset]] tables, labels,
   transition_model = true
 
   [[variant]]                       # the upper bound: IQL on the store's true reward
-  name = "iql-true-reward"          # (no reward model; its label count is only a name)
-  algorithm = "iql"
-  args = ["--true-reward"]
+  name = "iql-true-reward"          # (--true-reward: no reward model is trained for it;
+  algorithm = "iql"                 # its label count is only a name)
+  true_reward = true
 
 Reward models are shared by the algorithms of the same dataset, label count and seed."#;
 
