@@ -40,15 +40,21 @@ done
 # experiment plans (experiments/metaworld-medium-replay*.toml): batch 256 (Haarnoja et al.
 # 2018's; 512 is PEBBLE's and doubles the update) on one torch thread (a SAC buffer depends on
 # its thread count), so a 300k buffer's first 100k steps are the 100k one's.
+# The buffers collected before session 17 (drawer-open, cheetah-run) ran without
+# --flush-denormals and keep their recipe; every later one takes it (about a tenth more steps/s
+# late in a collection, docs/results/medium-replay.md).
 if [ "${SAC:-0}" = 1 ]; then
-  sac() { # name env steps
+  sac() { # name env steps [extra flags]
     local name="$1" env="$2" steps="$3" resume=()
+    shift 3
     [ -f "$out/$name.sac-checkpoint/state.json" ] && resume=(--resume)
     step "$name" target/release/pbrl collect --env "$env" --recipe sac-replay --steps "$steps" --seed 0 \
-      --batch 256 --threads 1 "${resume[@]}"
+      --batch 256 --threads 1 "$@" "${resume[@]}"
   }
   sac drawer-open-medium-replay-100k metaworld:drawer-open-v3 100000
-  for task in drawer-open sweep-into button-press-topdown; do sac "$task-medium-replay-300k" "metaworld:$task-v3" 300000; done
-  for task in dial-turn lever-pull; do sac "$task-medium-replay-900k" "metaworld:$task-v3" 900000; done
-  for task in cheetah-run walker-walk quadruped-walk; do sac "dmc-$task-medium-replay-300k" "dmc:$task" 300000; done
+  sac drawer-open-medium-replay-300k metaworld:drawer-open-v3 300000
+  for task in sweep-into button-press-topdown; do sac "$task-medium-replay-300k" "metaworld:$task-v3" 300000 --flush-denormals; done
+  for task in dial-turn lever-pull; do sac "$task-medium-replay-900k" "metaworld:$task-v3" 900000 --flush-denormals; done
+  sac dmc-cheetah-run-medium-replay-300k dmc:cheetah-run 300000
+  for task in walker-walk quadruped-walk; do sac "dmc-$task-medium-replay-300k" "dmc:$task" 300000 --flush-denormals; done
 fi
