@@ -317,11 +317,11 @@ impl Plan {
             return Err(format!("variant '{}': transition_model is for pvo only", v.name));
         }
         // One way to say it, so that the runner knows which runs need no reward model.
-        let reward_flags = ["--true-reward", "--reward"];
-        if let Some((v, flag)) = self.variants.iter().find_map(|v| v.args.iter().find(|a| reward_flags.iter().any(|f| a.as_str() == *f || a.starts_with(&format!("{f}=")))).map(|f| (v, f))) {
+        let is_reward_flag = |a: &String| ["--true-reward", "--reward"].iter().any(|f| a == f || a.starts_with(&format!("{f}=")));
+        if let Some((v, flag)) = self.variants.iter().find_map(|v| v.args.iter().find(|a| is_reward_flag(a)).map(|f| (v, f))) {
             return Err(format!("variant '{}': args may not hold {flag} (the runner passes the reward: write true_reward = true for the store's own reward)", v.name));
         }
-        if let Some((k, _)) = self.algorithm_args.iter().map(|(k, v)| (k.as_str(), v)).chain([("train_args", &self.train_args)]).find(|(_, args)| args.iter().any(|a| reward_flags.iter().any(|f| a.as_str() == *f || a.starts_with(&format!("{f}="))))) {
+        if let Some((k, _)) = self.algorithm_args.iter().map(|(k, v)| (k.as_str(), v)).chain([("train_args", &self.train_args)]).find(|(_, args)| args.iter().any(is_reward_flag)) {
             return Err(format!("{k}: may not hold --reward or --true-reward (the runner passes the reward: a variant with true_reward = true trains on the store's own)"));
         }
         let spec = |name: &str, algorithm: Algorithm, own: &[String], transition_model: bool, true_reward: bool| {
