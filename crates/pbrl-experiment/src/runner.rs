@@ -474,11 +474,12 @@ fn train_run(plan: &Plan, layout: &Layout, tools: &Tools, j: &RunJob, what: &str
     // A run whose training finished while its runner was stopped: report it as it is.
     let finished = dir.join("policy.json").exists() && read_curve(&dir).ok().and_then(|c| c.last().map(|p| p.step)) == Some(plan.steps as u64);
     let resumed = dir.join("checkpoint.json").exists();
-    let (store, reward) = (layout.store(plan, j.reward.dataset), layout.reward(plan, &j.reward));
+    // The reward model's path, none for a run on the store's true reward.
+    let (store, reward) = (layout.store(plan, j.reward.dataset), j.reward_model().map(|r| layout.reward(plan, r)));
     let mut cmd = Command::new(&tools.pbrl);
     cmd.args(["train", j.algorithm.algorithm.name(), "--store"]).arg(&store);
-    match j.reward_model() {
-        Some(_) => cmd.arg("--reward").arg(&reward),
+    match &reward {
+        Some(path) => cmd.arg("--reward").arg(path),
         None => cmd.arg("--true-reward"),
     };
     cmd.args(["--steps", &plan.steps.to_string(), "--seed", &j.reward.seed.to_string(), "--threads", &plan.threads().to_string()]);
@@ -504,7 +505,7 @@ fn train_run(plan: &Plan, layout: &Layout, tools: &Tools, j: &RunJob, what: &str
     };
     let curve = read_curve(&dir)?;
     let last = curve.last().cloned().ok_or_else(|| Error::Run(format!("{what}: no evaluation in {}", dir.join("metrics.jsonl").display())))?;
-    let accuracy = j.reward_model().map(|r| layout.reward(plan, r).with_extension("json")).and_then(|p| std::fs::read_to_string(p).ok()).and_then(|s| serde_json::from_str::<serde_json::Value>(&s).ok()).and_then(|v| v["report"]["heldout_accuracy"].as_f64());
+    let accuracy = reward.and_then(|p| std::fs::read_to_string(p.with_extension("json")).ok()).and_then(|s| serde_json::from_str::<serde_json::Value>(&s).ok()).and_then(|v| v["report"]["heldout_accuracy"].as_f64());
     let result = RunResult {
         dataset: d.name.clone(),
         env: d.env.clone(),
@@ -719,8 +720,9 @@ mod tests {
         assert_eq!(ids("\"iql-true\""), ["dataset:a", "run:a-L100-iql-true-s0", "run:a-L100-iql-true-s1"]);
         assert_eq!(ids("\"iql-true\", \"pvo\""), ["dataset:a", "reward:a-L100-s0", "reward:a-L100-s1", "run:a-L100-iql-true-s0", "run:a-L100-iql-true-s1", "run:a-L100-pvo-s0", "run:a-L100-pvo-s1"]);
         // the flag itself is refused in args: the runner passes the reward
-        for (at, text) in [("variant 'x'", "[[variant]]\nname = \"x\"\nalgorithm = \"iql\"\nargs = [\"--true-reward\"]\n"), ("train_args", "")] {
-            let plan = if text.is_empty() { format!("train_args = [\"--reward=r.safetensors\"]\nalgorithms = [\"iql\"]\n{head}") } else { format!("algorithms = [\"x\"]\n{head}{text}") };
+        let in_variant = format!("algorithms = [\"x\"]\n{head}[[variant]]\nname = \"x\"\nalgorithm = \"iql\"\nargs = [\"--true-reward\"]\n");
+        let in_train_args = format!("train_args = [\"--reward=r.safetensors\"]\nalgorithms = [\"iql\"]\n{head}");
+        for (at, plan) in [("variant 'x'", in_variant), ("train_args", in_train_args)] {
             std::fs::write(&path, plan).unwrap();
             let e = Plan::load(&path).unwrap_err().to_string();
             assert!(e.contains(at) && e.contains("true_reward = true"), "{e}");
