@@ -640,4 +640,25 @@ collect = { recipe = "random" }
             assert!(e.contains(msg) && e.contains("p.toml"), "{msg}: {e}");
         }
     }
+
+    #[test]
+    fn every_committed_plan_loads_and_names_the_runs_its_archive_holds() {
+        // experiments/*.toml are what docs/results/ cite; a plan that no longer loads (a
+        // renamed key, a variant dropped from the list) would make their commands fail
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../experiments");
+        let mut plans: Vec<_> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()).filter(|p| p.extension().is_some_and(|e| e == "toml")).collect();
+        plans.sort();
+        assert!(plans.len() >= 5, "{plans:?}");
+        for path in plans {
+            let plan = Plan::load(&path).unwrap_or_else(|e| panic!("{e}"));
+            let names: std::collections::HashSet<String> = plan.run_jobs().iter().map(|j| Layout::run_name(&plan, j)).collect();
+            assert!(!names.is_empty(), "{}: no runs", path.display());
+            // every run archived beside the plan is one the plan still makes
+            let archive = dir.join("../docs/results").join(path.file_stem().unwrap()).join("runs");
+            for run in std::fs::read_dir(&archive).into_iter().flatten() {
+                let run = run.unwrap().file_name().into_string().unwrap();
+                assert!(run.ends_with("-stopped") || names.contains(&run), "{}: archived run {run} is not in the plan", path.display());
+            }
+        }
+    }
 }
