@@ -657,7 +657,7 @@ collect = { recipe = "random" }
             let archive = dir.join("../docs/results").join(path.file_stem().unwrap()).join("runs");
             for run in std::fs::read_dir(&archive).into_iter().flatten() {
                 let run = run.unwrap().file_name().into_string().unwrap();
-                assert!(run.ends_with("-stopped") || names.contains(&run), "{}: archived run {run} is not in the plan", path.display());
+                assert!(names.contains(&run), "{}: archived run {run} is not in the plan", path.display());
             }
         }
     }
