@@ -651,11 +651,14 @@ collect = { recipe = "random" }
         assert!(plans.len() >= 5, "{plans:?}");
         for path in plans {
             let plan = Plan::load(&path).unwrap_or_else(|e| panic!("{e}"));
-            let names: std::collections::HashSet<String> = plan.run_jobs().iter().map(|j| Layout::run_name(&plan, j)).collect();
-            assert!(!names.is_empty(), "{}: no runs", path.display());
-            // every run archived beside the plan is one the plan still makes
-            let archive = dir.join("../docs/results").join(path.file_stem().unwrap()).join("runs");
-            for run in std::fs::read_dir(&archive).into_iter().flatten() {
+            let jobs = plan.run_jobs();
+            assert!(!jobs.is_empty(), "{}: no runs", path.display());
+            let names: std::collections::HashSet<String> = jobs.iter().map(|j| Layout::run_name(&plan, j)).collect();
+            // every run archived beside the plan (docs/results/<plan>, as the docs' commands
+            // pass --archive) is one the plan still makes
+            let layout = Layout { root: PathBuf::new(), archive: Some(dir.join("../docs/results").join(path.file_stem().unwrap())) };
+            let archived = layout.archived_run_dir(&plan, &jobs[0]).unwrap();
+            for run in std::fs::read_dir(archived.parent().unwrap()).into_iter().flatten() {
                 let run = run.unwrap().file_name().into_string().unwrap();
                 assert!(names.contains(&run), "{}: archived run {run} is not in the plan", path.display());
             }
