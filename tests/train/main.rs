@@ -817,6 +817,20 @@ print(json.dumps([r.min(), r.max(), r.mean(), r.std()]))
     let png = dir.path().join("health.png");
     ok("pbrl", &[&"report", &a, &iql, &"-o", &png]);
     assert_eq!(&std::fs::read(&png).unwrap()[1..4], b"PNG");
+    // the summary's value range, recomputed from the IQL run's own config.json: r̂ as it is
+    // (raw), so every value lies in [min(r_min, 0), max(r_max, 0)] / (1 − γ)
+    let o = run("pbrl", &[&"report", &iql, &"-o", &png, &"--json"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let h: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let (c, h) = (icfg(&iql), &h["runs"][0]);
+    let (r_min, r_max, gamma) = (c["reward_hat_scaling"]["min"].as_f64().unwrap(), c["reward_hat_scaling"]["max"].as_f64().unwrap(), c["agent"]["gamma"].as_f64().unwrap());
+    let want = [r_min.min(0.0) / (1.0 - gamma), r_max.max(0.0) / (1.0 - gamma)];
+    for (k, w) in want.iter().enumerate() {
+        let got = h["value_bounds"][k].as_f64().unwrap();
+        assert!((got - w).abs() < 1e-9 * w.abs().max(1.0), "bound {k}: {got} vs {w}: {h}");
+    }
+    let q = m["q_mean"].as_f64().unwrap();
+    assert_eq!((h["q_mean_range"][0].as_f64(), h["q_left_bounds_at"].as_f64()), (Some(q), None), "20 steps of IQL stay in range: {h}");
     let o = run("pbrl", &[&"report", &dir.path().join("nope"), &"-o", &png]);
     assert_eq!(o.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&o.stderr).contains("nope"));

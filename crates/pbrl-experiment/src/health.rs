@@ -3,6 +3,8 @@
 //! function drifting (issue 10): the Q loss, the Q and V levels and spreads, the advantage
 //! spread, the share of AWR weights at the cap, the value alignment residual left free by
 //! Eq. 6, and the policy's log standard deviation. One line per run, one panel per quantity.
+//! Where the run's `config.json` gives its discount and r̂'s scaling, the summary also says
+//! whether the critic's level left the range that any value of that reward lies in.
 use crate::plot::{font, COLOURS};
 use crate::{Error, Result};
 use plotters::prelude::*;
@@ -35,7 +37,29 @@ pub struct RunSeries {
     pub label: String,
     /// One series per entry of [`PANELS`].
     pub series: Vec<Vec<(f64, f64)>>,
+    /// The range every discounted value of the run's per-step reward lies in (see
+    /// [`value_bounds`]), when its `config.json` says.
+    pub value_bounds: Option<(f64, f64)>,
 }
+
+/// The range `[min(r_lo, 0), max(r_hi, 0)] / (1 − γ)` that every discounted value of a reward
+/// in `[r_lo, r_hi]` lies in (the 0 for the value after a termination), from a run's
+/// `config.json`: γ from `agent.gamma`, `[r_lo, r_hi]` from `reward_hat_scaling` (the raw
+/// ensemble range mapped by the run's own shift and divisor: `[0, 1]` for min-max). `None`
+/// for a run without both (e.g. one trained on the store's own reward).
+pub fn value_bounds(config: &serde_json::Value) -> Option<(f64, f64)> {
+    let gamma = config["agent"]["gamma"].as_f64().filter(|g| (0.0..1.0).contains(g))?;
+    let s = &config["reward_hat_scaling"];
+    let [lo, hi, shift, divisor] = ["min", "max", "shift", "divisor"].map(|k| s[k].as_f64());
+    let (lo, hi, shift, divisor) = (lo?, hi?, shift?, divisor.filter(|d| *d > 0.0)?);
+    let (r_lo, r_hi) = ((lo - shift) / divisor, (hi - shift) / divisor);
+    Some((r_lo.min(0.0) / (1.0 - gamma), r_hi.max(0.0) / (1.0 - gamma)))
+}
+
+/// How far outside [`value_bounds`] the mean target Q may go before the summary says the
+/// critic left them, as a fraction of their width: a fresh network's outputs sit near 0,
+/// on or just past the lower bound of a [0, 1] reward.
+pub const VALUE_BOUNDS_SLACK: f64 = 0.1;
 
 /// Reads `RUN_DIR/metrics.jsonl`; lines without a panel's key are skipped for that panel,
 /// as are non-finite values.
@@ -60,7 +84,13 @@ pub fn read_run(dir: &Path) -> Result<RunSeries> {
         return Err(Error::Run(format!("{}: no metrics lines", path.display())));
     }
     let label = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| dir.display().to_string());
-    Ok(RunSeries { label, series })
+    let cpath = dir.join("config.json");
+    let value_bounds = match std::fs::read_to_string(&cpath) {
+        Ok(text) => value_bounds(&serde_json::from_str(&text).map_err(|e| Error::Run(format!("{}: {e}", cpath.display())))?),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
+        Err(e) => return Err(Error::Io(cpath, e)),
+    };
+    Ok(RunSeries { label, series, value_bounds })
 }
 
 /// What a run's curves say about its stability (issue 10's criteria).
@@ -88,6 +118,13 @@ pub struct Health {
     pub final_q_loss_per_q_var: Option<f64>,
     /// std(Q − V) / std(target Q) at the last logged step.
     pub final_adv_std_per_q_std: Option<f64>,
+    /// [`value_bounds`] of the run, `[lo, hi]`.
+    pub value_bounds: Option<[f64; 2]>,
+    /// The lowest and highest mean target Q logged.
+    pub q_mean_range: Option<[f64; 2]>,
+    /// The first step whose mean target Q lies outside `value_bounds` by more than
+    /// [`VALUE_BOUNDS_SLACK`] of their width: the critic diverged there.
+    pub q_left_bounds_at: Option<f64>,
 }
 
 fn panel<'a>(r: &'a RunSeries, key: &str) -> &'a [(f64, f64)] {
@@ -113,6 +150,12 @@ pub fn health(r: &RunSeries) -> Health {
         final_adv_std: last("adv_std"),
         final_q_loss_per_q_var: last("q_loss_per_q_var"),
         final_adv_std_per_q_std: last("adv_std_per_q_std"),
+        value_bounds: r.value_bounds.map(|(lo, hi)| [lo, hi]),
+        q_mean_range: panel(r, "q_mean").iter().map(|p| [p.1, p.1]).reduce(|a, b| [a[0].min(b[0]), a[1].max(b[1])]),
+        q_left_bounds_at: r.value_bounds.and_then(|(lo, hi)| {
+            let slack = VALUE_BOUNDS_SLACK * (hi - lo);
+            panel(r, "q_mean").iter().find(|p| p.1 < lo - slack || p.1 > hi + slack).map(|p| p.0)
+        }),
     }
 }
 
@@ -191,14 +234,44 @@ mod tests {
         assert_eq!(panel("weight_capped"), &vec![(1000.0, 0.25)]);
         let h = health(&r);
         assert_eq!((h.final_success, h.best_success, h.q_loss_at_10k, h.final_q_loss, h.steps), (Some(0.8), Some(0.8), None, Some(8.0), 3000.0));
-        let long = RunSeries { label: "l".into(), series: PANELS.iter().map(|p| if p.0 == "q_loss" { vec![(5e3, 9.0), (1e4, 4.0), (2e4, 9.0), (3e4, 6.0)] } else { Vec::new() }).collect() };
+        let long = RunSeries { label: "l".into(), value_bounds: None, series: PANELS.iter().map(|p| if p.0 == "q_loss" { vec![(5e3, 9.0), (1e4, 4.0), (2e4, 9.0), (3e4, 6.0)] } else { Vec::new() }).collect() };
         assert_eq!((health(&long).q_loss_at_10k, health(&long).q_loss_max_ratio_after_10k), (Some(4.0), Some(2.25)));
         if font().is_ok() {
             let png = draw(&[r.clone(), RunSeries { label: "other".into(), ..r }], "t", &dir.path().join("h.png")).unwrap();
             let bytes = std::fs::read(png).unwrap();
             assert_eq!(&bytes[1..4], b"PNG");
         }
+        assert_eq!((h.value_bounds, h.q_left_bounds_at, h.q_mean_range), (None, None, Some([1.5, 2.5])), "no config.json: no bounds");
+        std::fs::write(run.join("config.json"), "{").unwrap();
+        assert!(read_run(&run).unwrap_err().to_string().contains("config.json"));
         std::fs::write(run.join("metrics.jsonl"), "not json\n").unwrap();
         assert!(read_run(&run).unwrap_err().to_string().contains("metrics.jsonl:1"));
+    }
+
+    #[test]
+    fn a_critic_outside_the_range_of_its_rewards_values_is_flagged_where_it_leaves_it() {
+        // min-max: r̂ ∈ [(−0.9 + 0.9) / 1.6, (0.7 + 0.9) / 1.6] = [0, 1]; γ 0.99 → [0, 100]
+        let minmax = serde_json::json!({ "agent": { "gamma": 0.99 }, "reward_hat_scaling": { "min": -0.9, "max": 0.7, "shift": -0.9, "divisor": 1.6 } });
+        let (lo, hi) = value_bounds(&minmax).unwrap();
+        assert!((lo - 0.0).abs() < 1e-9 && (hi - 100.0).abs() < 1e-9, "{lo} {hi}");
+        // as it is, r ∈ [−0.5, 0.8], γ 0.9 → [−5, 8]; all positive, r ∈ [2, 3] → [0, 30]
+        let raw = serde_json::json!({ "agent": { "gamma": 0.9 }, "reward_hat_scaling": { "min": -0.5, "max": 0.8, "shift": 0.0, "divisor": 1.0 } });
+        let (lo, hi) = value_bounds(&raw).unwrap();
+        assert!((lo + 5.0).abs() < 1e-9 && (hi - 8.0).abs() < 1e-9, "{lo} {hi}");
+        let positive = serde_json::json!({ "agent": { "gamma": 0.9 }, "reward_hat_scaling": { "min": 2.0, "max": 3.0, "shift": 0.0, "divisor": 1.0 } });
+        let (lo, hi) = value_bounds(&positive).unwrap();
+        assert!(lo == 0.0 && (hi - 30.0).abs() < 1e-9, "{lo} {hi}");
+        for bad in [serde_json::json!({ "agent": { "gamma": 0.99 } }), serde_json::json!({ "agent": { "gamma": 1.0 }, "reward_hat_scaling": minmax["reward_hat_scaling"] }), serde_json::json!({ "agent": {}, "reward_hat_scaling": minmax["reward_hat_scaling"] })] {
+            assert_eq!(value_bounds(&bad), None, "{bad}");
+        }
+        // [0, 100] with 10 % slack: −0.3 and 109 are inside, −10.5 is not
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join("config.json"), minmax.to_string()).unwrap();
+        let lines: Vec<String> = [(1000, -0.3), (2000, 109.0), (3000, -2.7), (4000, -10.5), (5000, -669.0)].iter().map(|(s, q)| format!(r#"{{"step": {s}, "q_mean": {q}}}"#)).collect();
+        std::fs::write(dir.path().join("metrics.jsonl"), lines.join("\n")).unwrap();
+        let h = health(&read_run(dir.path()).unwrap());
+        assert_eq!((h.value_bounds.map(|b| b.map(f64::round)), h.q_mean_range, h.q_left_bounds_at), (Some([0.0, 100.0]), Some([-669.0, 109.0]), Some(4000.0)));
+        std::fs::write(dir.path().join("metrics.jsonl"), lines[..3].join("\n")).unwrap();
+        assert_eq!(health(&read_run(dir.path()).unwrap()).q_left_bounds_at, None);
     }
 }

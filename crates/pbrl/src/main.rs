@@ -52,7 +52,10 @@ enum Command {
     Collect(collect_sac::CollectArgs),
     /// Draw runs' health as one PNG: evaluation success beside the Q loss, Q/V levels and
     /// spreads, advantage spread, capped AWR weights, value alignment residual and policy
-    /// log std, read from each RUN_DIR/metrics.jsonl.
+    /// log std, read from each RUN_DIR/metrics.jsonl; and print a summary per run, with
+    /// "Q left": the step at which the mean target Q left the range [min(r, 0), max(r, 0)] /
+    /// (1 − γ) that every value of the run's scaled r̂ lies in (from RUN_DIR/config.json; by
+    /// more than 10 % of its width), i.e. where the critic diverged.
     Report(ReportArgs),
 }
 
@@ -86,11 +89,30 @@ fn report(a: ReportArgs) -> Result<()> {
         return Ok(());
     }
     let f = |v: Option<f64>, prec: usize| v.map(|x| format!("{x:.prec$}")).unwrap_or_else(|| "-".into());
-    outln!("{:<40} {:>7} {:>6} {:>6} {:>10} {:>9} {:>10} {:>7} {:>7} {:>9} {:>9}", "run", "steps", "final", "best", "loss@10k", "max/10k", "loss@end", "capped", "adv std", "loss/varQ", "adv/stdQ");
+    // "Q left": the step at which the mean target Q left the range every value of the run's
+    // reward lies in (health::value_bounds), "-" if it never did, blank without a config
+    let left = |h: &pbrl_experiment::health::Health| match (h.value_bounds, h.q_left_bounds_at) {
+        (None, _) => String::new(),
+        (Some(_), None) => "-".into(),
+        (Some(_), Some(step)) => format!("{step:.0}"),
+    };
+    outln!("{:<40} {:>7} {:>6} {:>6} {:>10} {:>9} {:>10} {:>7} {:>7} {:>9} {:>9} {:>17} {:>7}", "run", "steps", "final", "best", "loss@10k", "max/10k", "loss@end", "capped", "adv std", "loss/varQ", "adv/stdQ", "Q mean min..max", "Q left");
     for h in &health {
         outln!(
-            "{:<40} {:>7} {:>6} {:>6} {:>10} {:>9} {:>10} {:>7} {:>7} {:>9} {:>9}",
-            h.run, h.steps, f(h.final_success, 2), f(h.best_success, 2), f(h.q_loss_at_10k, 3), f(h.q_loss_max_ratio_after_10k, 2), f(h.final_q_loss, 3), f(h.final_weight_capped, 3), f(h.final_adv_std, 3), f(h.final_q_loss_per_q_var, 4), f(h.final_adv_std_per_q_std, 4)
+            "{:<40} {:>7} {:>6} {:>6} {:>10} {:>9} {:>10} {:>7} {:>7} {:>9} {:>9} {:>17} {:>7}",
+            h.run,
+            h.steps,
+            f(h.final_success, 2),
+            f(h.best_success, 2),
+            f(h.q_loss_at_10k, 3),
+            f(h.q_loss_max_ratio_after_10k, 2),
+            f(h.final_q_loss, 3),
+            f(h.final_weight_capped, 3),
+            f(h.final_adv_std, 3),
+            f(h.final_q_loss_per_q_var, 4),
+            f(h.final_adv_std_per_q_std, 4),
+            h.q_mean_range.map(|[lo, hi]| format!("{lo:.1}..{hi:.1}")).unwrap_or_else(|| "-".into()),
+            left(h)
         );
     }
     eprintln!("wrote {} ({} runs)", path.display(), runs.len());
