@@ -178,6 +178,7 @@ pub fn markdown(plan: &Plan, runs: &[RunResult]) -> String {
     s.push_str("\n## Drop from the best evaluation to the final one\n\n");
     let _ = writeln!(s, "Mean best minus mean final over the seeds found, in points of success rate (return for DMControl). A drop of more than {COLLAPSE_POINTS} points on a success-scored dataset is marked **collapse** (issue 10's definition: a cell collapses when its mean final success is not within {COLLAPSE_POINTS} points of its mean best evaluation).\n");
     s.push_str(&drop_table(plan, runs));
+    s.push_str(&diverged_critics(runs));
     s.push_str("\n## Mean return at the final evaluation\n\n");
     s.push_str(&table(plan, runs, Score::FinalReturn));
     let rows = iqm_rows(plan, runs);
@@ -188,6 +189,28 @@ pub fn markdown(plan: &Plan, runs: &[RunResult]) -> String {
         for r in &rows {
             let _ = writeln!(s, "| {} | {:.1} | [{:.1}, {:.1}] | {} |", r.label, r.ci.point, r.ci.lo, r.ci.hi, r.runs);
         }
+    }
+    s
+}
+
+/// The section listing the runs whose critic left the range every value of its reward lies
+/// in ([`crate::health::value_bounds`]); empty when none did.
+fn diverged_critics(runs: &[RunResult]) -> String {
+    let left: Vec<_> = runs.iter().filter_map(|r| r.critic.and_then(|c| c.left_at.map(|step| (r, c, step)))).collect();
+    if left.is_empty() {
+        return String::new();
+    }
+    let mut s = String::from("\n## Critics that diverged\n\n");
+    let _ = writeln!(
+        s,
+        "Runs whose mean target Q left the range [min(r̂, 0), max(r̂, 0)] / (1 − γ) that every value of their scaled reward lies in, by more than {:.0} % of its width (`pbrl report RUN_DIR` draws their curves): {} of {} runs.\n",
+        crate::health::VALUE_BOUNDS_SLACK * 100.0,
+        left.len(),
+        runs.len()
+    );
+    s.push_str("| Dataset | Labels | Algorithm | Seed | Left the range at step | Mean target Q, min … max | Range |\n|---|---|---|---|---|---|---|\n");
+    for (r, c, step) in left {
+        let _ = writeln!(s, "| {} | {} | {} | {} | {step:.0} | {:.1} … {:.1} | [{:.0}, {:.0}] |", r.dataset, r.labels, r.algorithm, r.seed, c.q_mean_range[0], c.q_mean_range[1], c.bounds[0], c.bounds[1]);
     }
     s
 }

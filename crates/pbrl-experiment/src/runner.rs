@@ -69,6 +69,11 @@ pub struct RunResult {
     pub resumed: bool,
     /// Every evaluation, in step order.
     pub curve: Vec<EvalPoint>,
+    /// The critic's level against the range every value of the run's reward lies in, read
+    /// from the run directory's `metrics.jsonl` and `config.json` whenever the result is
+    /// (so archived runs have it too); not part of `result.json`.
+    #[serde(skip)]
+    pub critic: Option<crate::health::CriticLevel>,
 }
 
 /// Evaluations logged in a run's `metrics.jsonl`.
@@ -521,10 +526,15 @@ fn train_run(plan: &Plan, layout: &Layout, tools: &Tools, j: &RunJob, what: &str
         wall_seconds: wall,
         resumed,
         curve,
+        critic: crate::health::critic_level(&dir),
     };
     write_atomic(&dir.join("result.json"), serde_json::to_string_pretty(&result).expect("serialisable"))?;
     archive_run(plan, layout, j)?;
-    log(&format!("done    {what}: final success {:.2}, best {:.2}, return {:.1} ({wall:.0} s)", result.final_success, result.best_success, result.final_return));
+    let diverged = match result.critic.and_then(|c| c.left_at.map(|step| (step, c))) {
+        Some((step, c)) => format!("; its critic left the range of its reward's values [{:.0}, {:.0}] at step {step:.0}", c.bounds[0], c.bounds[1]),
+        None => String::new(),
+    };
+    log(&format!("done    {what}: final success {:.2}, best {:.2}, return {:.1} ({wall:.0} s){diverged}", result.final_success, result.best_success, result.final_return));
     Ok(true)
 }
 
@@ -594,9 +604,12 @@ pub fn finished_or_archived_runs(plan: &Plan, layout: &Layout) -> Result<Vec<Run
 fn finished_in(plan: &Plan, dirs: impl Fn(&RunJob) -> Vec<PathBuf>) -> Result<Vec<RunResult>> {
     let mut v = Vec::new();
     for j in plan.run_jobs() {
-        if let Some(p) = dirs(&j).into_iter().map(|d| d.join("result.json")).find(|p| p.exists()) {
+        if let Some(d) = dirs(&j).into_iter().find(|d| d.join("result.json").exists()) {
+            let p = d.join("result.json");
             let text = std::fs::read_to_string(&p).map_err(|e| Error::Io(p.clone(), e))?;
-            v.push(serde_json::from_str(&text).map_err(|e| Error::Run(format!("{}: {e}", p.display())))?);
+            let mut r: RunResult = serde_json::from_str(&text).map_err(|e| Error::Run(format!("{}: {e}", p.display())))?;
+            r.critic = crate::health::critic_level(&d);
+            v.push(r);
         }
     }
     Ok(v)
@@ -691,7 +704,7 @@ mod tests {
         let layout = Layout { root: dir.path().join("out"), archive: Some(dir.path().join("archive")) };
         let jobs = plan.run_jobs();
         let write = |run_dir: PathBuf, seed: u64, final_success: f64| {
-            let r = RunResult { dataset: "a".into(), env: "dmc:walker-walk".into(), labels: 100, algorithm: "iql".into(), seed, steps: 10, final_success, best_success: final_success, final_return: 1.0, best_return: 1.0, reward_heldout_accuracy: None, wall_seconds: 1.0, resumed: false, curve: vec![] };
+            let r = RunResult { dataset: "a".into(), env: "dmc:walker-walk".into(), labels: 100, algorithm: "iql".into(), seed, steps: 10, final_success, best_success: final_success, final_return: 1.0, best_return: 1.0, reward_heldout_accuracy: None, wall_seconds: 1.0, resumed: false, curve: vec![], critic: None };
             std::fs::create_dir_all(&run_dir).unwrap();
             std::fs::write(run_dir.join("result.json"), serde_json::to_string(&r).unwrap()).unwrap();
         };
@@ -704,6 +717,24 @@ mod tests {
         let seen = |v: Vec<RunResult>| v.iter().map(|r| (r.seed, r.final_success)).collect::<Vec<_>>();
         assert_eq!(seen(finished_runs(&plan, &layout).unwrap()), [(0, 0.1), (2, 0.3)]);
         assert_eq!(seen(finished_or_archived_runs(&plan, &layout).unwrap()), [(0, 0.1), (1, 0.2), (2, 0.3)]);
+        // the critic's level is read from the run directory each result came from: seed 1's
+        // archived run logs a mean target Q that leaves [0, 100] (r̂ min-max to [0, 1], γ 0.99)
+        // at 4000, seed 0's stays in it, seed 2's output copy has no config (no bounds)
+        let config = r#"{"agent": {"gamma": 0.99}, "reward_hat_scaling": {"min": -0.5, "max": 0.5, "shift": -0.5, "divisor": 1.0}}"#;
+        for (d, q) in [(layout.archived_run_dir(&plan, &jobs[1]).unwrap(), [-0.2, 40.0, -30.0]), (layout.run_dir(&plan, &jobs[0]), [-0.2, 40.0, 95.0]), (layout.run_dir(&plan, &jobs[2]), [-0.2, 40.0, -30.0])] {
+            let lines: Vec<String> = q.iter().enumerate().map(|(i, q)| format!(r#"{{"step": {}, "q_mean": {q}}}"#, 2000 * (i + 1))).collect();
+            std::fs::write(d.join("metrics.jsonl"), lines.join("\n")).unwrap();
+            if d != layout.run_dir(&plan, &jobs[2]) {
+                std::fs::write(d.join("config.json"), config).unwrap();
+            }
+        }
+        let runs = finished_or_archived_runs(&plan, &layout).unwrap();
+        let left: Vec<_> = runs.iter().map(|r| r.critic.map(|c| (c.bounds.map(f64::round), c.left_at))).collect();
+        assert_eq!(left, [Some(([0.0, 100.0], None)), Some(([0.0, 100.0], Some(6000.0))), None]);
+        let md = crate::report::markdown(&plan, &runs);
+        let section = md.split("## Critics that diverged").nth(1).unwrap_or_else(|| panic!("no divergence section:\n{md}"));
+        assert!(section.contains("1 of 3 runs") && section.contains("| a | 100 | iql | 1 | 6000 | -30.0 … 40.0 | [0, 100] |"), "{section}");
+        assert!(!crate::report::markdown(&plan, &runs[..1]).contains("Critics that diverged"));
     }
 
     #[test]
