@@ -719,7 +719,7 @@ mod tests {
         assert_eq!(seen(finished_or_archived_runs(&plan, &layout).unwrap()), [(0, 0.1), (1, 0.2), (2, 0.3)]);
         // the critic's level is read from the run directory each result came from: seed 1's
         // archived run logs a mean target Q that leaves [0, 100] (r̂ min-max to [0, 1], γ 0.99)
-        // at 4000, seed 0's stays in it, seed 2's output copy has no config (no bounds)
+        // at 6000, seed 0's stays in it, seed 2's output copy has no config (no bounds)
         let config = r#"{"agent": {"gamma": 0.99}, "reward_hat_scaling": {"min": -0.5, "max": 0.5, "shift": -0.5, "divisor": 1.0}}"#;
         for (d, q) in [(layout.archived_run_dir(&plan, &jobs[1]).unwrap(), [-0.2, 40.0, -30.0]), (layout.run_dir(&plan, &jobs[0]), [-0.2, 40.0, 95.0]), (layout.run_dir(&plan, &jobs[2]), [-0.2, 40.0, -30.0])] {
             let lines: Vec<String> = q.iter().enumerate().map(|(i, q)| format!(r#"{{"step": {}, "q_mean": {q}}}"#, 2000 * (i + 1))).collect();
