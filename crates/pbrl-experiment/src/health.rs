@@ -159,23 +159,10 @@ pub fn health(r: &RunSeries) -> Health {
     }
 }
 
-/// A run's critic level against [`value_bounds`], as an experiment report lists it.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct CriticLevel {
-    /// [`value_bounds`], `[lo, hi]`.
-    pub bounds: [f64; 2],
-    /// The lowest and highest mean target Q logged.
-    pub q_mean_range: [f64; 2],
-    /// [`Health::q_left_bounds_at`].
-    pub left_at: Option<f64>,
-}
-
-/// The [`CriticLevel`] of the run in `dir`, when its `metrics.jsonl` logs `q_mean` and its
-/// `config.json` gives [`value_bounds`]; `None` otherwise, unreadable files included (it is a
+/// The [`Health`] of the run in `dir`; `None` when its files cannot be read (it is a
 /// diagnostic: a report is not refused for want of it).
-pub fn critic_level(dir: &Path) -> Option<CriticLevel> {
-    let h = health(&read_run(dir).ok()?);
-    Some(CriticLevel { bounds: h.value_bounds?, q_mean_range: h.q_mean_range?, left_at: h.q_left_bounds_at })
+pub fn run_health(dir: &Path) -> Option<Health> {
+    read_run(dir).ok().map(|r| health(&r))
 }
 
 /// Draws the panels of `runs` into `path` (PNG, written under a temporary name and renamed).
@@ -290,11 +277,11 @@ mod tests {
         std::fs::write(dir.path().join("metrics.jsonl"), lines.join("\n")).unwrap();
         let h = health(&read_run(dir.path()).unwrap());
         assert_eq!((h.value_bounds.map(|b| b.map(f64::round)), h.q_mean_range, h.q_left_bounds_at), (Some([0.0, 100.0]), Some([-669.0, 109.0]), Some(4000.0)));
-        assert_eq!(critic_level(dir.path()).map(|c| (c.q_mean_range, c.left_at)), Some(([-669.0, 109.0], Some(4000.0))));
+        assert_eq!(run_health(dir.path()).map(|h| (h.q_mean_range, h.q_left_bounds_at)), Some((Some([-669.0, 109.0]), Some(4000.0))));
         std::fs::write(dir.path().join("metrics.jsonl"), lines[..3].join("\n")).unwrap();
         assert_eq!(health(&read_run(dir.path()).unwrap()).q_left_bounds_at, None);
-        assert_eq!(critic_level(dir.path()).map(|c| c.left_at), Some(None));
+        assert_eq!(run_health(dir.path()).map(|h| h.q_left_bounds_at), Some(None));
         std::fs::remove_file(dir.path().join("config.json")).unwrap();
-        assert_eq!(critic_level(dir.path()), None, "no config: no bounds");
+        assert_eq!(run_health(dir.path()).and_then(|h| h.value_bounds), None, "no config: no bounds");
     }
 }

@@ -196,7 +196,7 @@ pub fn markdown(plan: &Plan, runs: &[RunResult]) -> String {
 /// The section listing the runs whose critic left the range every value of its reward lies
 /// in ([`crate::health::value_bounds`]); empty when none did.
 fn diverged_critics(runs: &[RunResult]) -> String {
-    let left: Vec<_> = runs.iter().filter_map(|r| r.critic.and_then(|c| c.left_at.map(|step| (r, c, step)))).collect();
+    let left: Vec<_> = runs.iter().filter_map(|r| r.health.as_ref().and_then(|h| Some((r, h.q_left_bounds_at?, h.value_bounds?, h.q_mean_range?)))).collect();
     if left.is_empty() {
         return String::new();
     }
@@ -209,8 +209,8 @@ fn diverged_critics(runs: &[RunResult]) -> String {
         runs.len()
     );
     s.push_str("| Dataset | Labels | Algorithm | Seed | Left the range at step | Mean target Q, min … max | Range |\n|---|---|---|---|---|---|---|\n");
-    for (r, c, step) in left {
-        let _ = writeln!(s, "| {} | {} | {} | {} | {step:.0} | {:.1} … {:.1} | [{:.0}, {:.0}] |", r.dataset, r.labels, r.algorithm, r.seed, c.q_mean_range[0], c.q_mean_range[1], c.bounds[0], c.bounds[1]);
+    for (r, step, [lo, hi], [q_lo, q_hi]) in left {
+        let _ = writeln!(s, "| {} | {} | {} | {} | {step:.0} | {q_lo:.1} … {q_hi:.1} | [{lo:.0}, {hi:.0}] |", r.dataset, r.labels, r.algorithm, r.seed);
     }
     s
 }

@@ -69,11 +69,11 @@ pub struct RunResult {
     pub resumed: bool,
     /// Every evaluation, in step order.
     pub curve: Vec<EvalPoint>,
-    /// The critic's level against the range every value of the run's reward lies in, read
-    /// from the run directory's `metrics.jsonl` and `config.json` whenever the result is
-    /// (so archived runs have it too); not part of `result.json`.
+    /// The run's health summary (among it, where its critic left the range every value of
+    /// its reward lies in), read from the run directory's `metrics.jsonl` and `config.json`
+    /// whenever the result is (so archived runs have it too); not part of `result.json`.
     #[serde(skip)]
-    pub critic: Option<crate::health::CriticLevel>,
+    pub health: Option<crate::health::Health>,
 }
 
 /// Evaluations logged in a run's `metrics.jsonl`.
@@ -526,12 +526,12 @@ fn train_run(plan: &Plan, layout: &Layout, tools: &Tools, j: &RunJob, what: &str
         wall_seconds: wall,
         resumed,
         curve,
-        critic: crate::health::critic_level(&dir),
+        health: crate::health::run_health(&dir),
     };
     write_atomic(&dir.join("result.json"), serde_json::to_string_pretty(&result).expect("serialisable"))?;
     archive_run(plan, layout, j)?;
-    let diverged = match result.critic.and_then(|c| c.left_at.map(|step| (step, c))) {
-        Some((step, c)) => format!("; its critic left the range of its reward's values [{:.0}, {:.0}] at step {step:.0}", c.bounds[0], c.bounds[1]),
+    let diverged = match result.health.as_ref().and_then(|h| Some((h.q_left_bounds_at?, h.value_bounds?))) {
+        Some((step, [lo, hi])) => format!("; its critic left the range of its reward's values [{lo:.0}, {hi:.0}] at step {step:.0}"),
         None => String::new(),
     };
     log(&format!("done    {what}: final success {:.2}, best {:.2}, return {:.1} ({wall:.0} s){diverged}", result.final_success, result.best_success, result.final_return));
@@ -608,7 +608,7 @@ fn finished_in(plan: &Plan, dirs: impl Fn(&RunJob) -> Vec<PathBuf>) -> Result<Ve
             let p = d.join("result.json");
             let text = std::fs::read_to_string(&p).map_err(|e| Error::Io(p.clone(), e))?;
             let mut r: RunResult = serde_json::from_str(&text).map_err(|e| Error::Run(format!("{}: {e}", p.display())))?;
-            r.critic = crate::health::critic_level(&d);
+            r.health = crate::health::run_health(&d);
             v.push(r);
         }
     }
@@ -704,7 +704,7 @@ mod tests {
         let layout = Layout { root: dir.path().join("out"), archive: Some(dir.path().join("archive")) };
         let jobs = plan.run_jobs();
         let write = |run_dir: PathBuf, seed: u64, final_success: f64| {
-            let r = RunResult { dataset: "a".into(), env: "dmc:walker-walk".into(), labels: 100, algorithm: "iql".into(), seed, steps: 10, final_success, best_success: final_success, final_return: 1.0, best_return: 1.0, reward_heldout_accuracy: None, wall_seconds: 1.0, resumed: false, curve: vec![], critic: None };
+            let r = RunResult { dataset: "a".into(), env: "dmc:walker-walk".into(), labels: 100, algorithm: "iql".into(), seed, steps: 10, final_success, best_success: final_success, final_return: 1.0, best_return: 1.0, reward_heldout_accuracy: None, wall_seconds: 1.0, resumed: false, curve: vec![], health: None };
             std::fs::create_dir_all(&run_dir).unwrap();
             std::fs::write(run_dir.join("result.json"), serde_json::to_string(&r).unwrap()).unwrap();
         };
@@ -729,7 +729,7 @@ mod tests {
             }
         }
         let runs = finished_or_archived_runs(&plan, &layout).unwrap();
-        let left: Vec<_> = runs.iter().map(|r| r.critic.map(|c| (c.bounds.map(f64::round), c.left_at))).collect();
+        let left: Vec<_> = runs.iter().map(|r| r.health.as_ref().and_then(|h| h.value_bounds.map(|b| (b.map(f64::round), h.q_left_bounds_at)))).collect();
         assert_eq!(left, [Some(([0.0, 100.0], None)), Some(([0.0, 100.0], Some(6000.0))), None]);
         let md = crate::report::markdown(&plan, &runs);
         let section = md.split("## Critics that diverged").nth(1).unwrap_or_else(|| panic!("no divergence section:\n{md}"));
