@@ -176,11 +176,21 @@ def td3bc(va, seed):
             "after": {"q": twin_json(q1, q2), "q_target": twin_json(qt1, qt2), "pi": pi_json(mu), "pi_target": pi_json(mut)}}
 
 
-def appo(squared, seed):
+def appo(squared, seed, bound=None):
     """APPO (l1) or PAC (squared): critics by lam * mean[Q(s, a_pi) - Q(s, a)] + alignment of
     sum_l [Q(s_l, a_l) - g (1 - d) V(s_l+1)] / L on pairs; V towards min Q'(s, a_pi); the SAC actor
-    through critic J with the given noise; log alpha; Polyak targets."""
+    through critic J with the given noise; log alpha; Polyak targets. With bound = (lo, hi) each
+    critic (online and target) is lo + (hi - lo) * sigmoid(its network's output)."""
     rng = np.random.default_rng(seed)
+
+    def qf(qi, x):
+        """Q(x), the network's cache and dQ/d(output)."""
+        y, c = forward(qi, x, SLOPE)
+        if bound is None:
+            return y, c, np.ones_like(y)
+        sg = 1 / (1 + np.exp(-y))
+        return bound[0] + (bound[1] - bound[0]) * sg, c, (bound[1] - bound[0]) * sg * (1 - sg)
+
     LAM, ALPHA0, J, SLOPE = 0.5, 0.2, 1, 0.01
     dims_q, dims_v, dims_pi = [OD + AD] + H + [1], [OD] + H + [1], [OD] + H + [AD]
     q = [nets.init(rng, dims_q), nets.init(rng, dims_q)]
@@ -202,21 +212,21 @@ def appo(squared, seed):
     xp = np.concatenate([b["ps"], b["pa"]], -1).reshape(-1, OD + AD)
     q_loss, cons_sum, align_sum, new_q = 0.0, 0.0, 0.0, []
     for qi in q:
-        (y_pi, c_pi), (y_a, c_a), (y_p, c_p) = forward(qi, xs_pi, SLOPE), forward(qi, xs_a, SLOPE), forward(qi, xp, SLOPE)
+        (y_pi, c_pi, k_pi), (y_a, c_a, k_a), (y_p, c_p, k_p) = qf(qi, xs_pi), qf(qi, xs_a), qf(qi, xp)
         cons = np.mean(y_pi[:, 0] - y_a[:, 0])
         r = (y_p.reshape(P, 2, L) - v_next).sum(-1)
         d = (r[:, 0] - r[:, 1] - drh) / L  # per step: the alignment normalised by the segment length
         align = np.mean(d ** 2) if squared else np.mean(np.abs(d))
         dd = (2 * d / P if squared else np.sign(d) / P) / L
         dq = np.zeros((P, 2, L)); dq[:, 0, :] = dd[:, None]; dq[:, 1, :] = -dd[:, None]
-        g = nets.add(nets.add(backward(qi, c_pi, np.full((B, 1), LAM / B)), backward(qi, c_a, np.full((B, 1), -LAM / B))), backward(qi, c_p, dq.reshape(-1, 1)))
+        g = nets.add(nets.add(backward(qi, c_pi, k_pi * LAM / B), backward(qi, c_a, k_a * -LAM / B)), backward(qi, c_p, k_p * dq.reshape(-1, 1)))
         new_q.append(adam1(qi, g))
         q_loss += LAM * cons + align
         cons_sum += cons
         align_sum += align
     q = new_q
     # V towards the (initial) target critics' min at the policy's action
-    target = np.minimum(forward(qt[0], xs_pi, SLOPE)[0], forward(qt[1], xs_pi, SLOPE)[0])[:, 0]
+    target = np.minimum(qf(qt[0], xs_pi)[0], qf(qt[1], xs_pi)[0])[:, 0]
     vv, vc = forward(v, s, SLOPE)
     v_loss = np.mean((vv[:, 0] - target) ** 2)
     v = adam1(v, backward(v, vc, (2 * (vv[:, 0] - target) / B)[:, None]))
@@ -227,9 +237,9 @@ def appo(squared, seed):
     act = np.tanh(u)
     log_n = (-0.5 * eps ** 2 - log_std - 0.5 * np.log(2 * np.pi)).sum(-1)
     log_pi = log_n - np.log(1 - act ** 2 + 1e-6).sum(-1)
-    yq, cq = forward(q[J], np.concatenate([s, act], 1), SLOPE)
+    yq, cq, kq = qf(q[J], np.concatenate([s, act], 1))
     pi_loss = np.mean(alpha * log_pi - yq[:, 0])
-    _, dx = backward(q[J], cq, np.full((B, 1), -1.0 / B), want_input=True)
+    _, dx = backward(q[J], cq, kq * -1.0 / B, want_input=True)
     d_act = dx[:, OD:] + (alpha / B) * 2 * act / (1 - act ** 2 + 1e-6)
     d_u = d_act * (1 - act ** 2)
     g_log_std = (d_u * sig * eps).sum(0) - alpha  # -log sigma in log_n, B terms of alpha / B
@@ -241,7 +251,7 @@ def appo(squared, seed):
     log_alpha = log_alpha - LR * g_alpha / (abs(g_alpha) + EPS)
     qt = [polyak(qt[i], q[i]) for i in range(2)]
     return {"obs_dim": OD, "action_dim": AD, "hidden": H, "batch": B, "pairs": P, "segment_len": L, "squared": squared,
-            "gamma": GAMMA, "lambda": LAM, "alpha_init": ALPHA0, "critic": J, "lr": LR, "target_tau": TAU_T, "adam_eps": EPS,
+            "gamma": GAMMA, "lambda": LAM, "alpha_init": ALPHA0, "critic": J, "lr": LR, "target_tau": TAU_T, "adam_eps": EPS, "q_bounds": bound,
             **batch_json(b), "noise": eps.ravel().tolist(), "init": init,
             "losses": {"q": q_loss, "conservatism": cons_sum, "alignment": align_sum, "v": v_loss, "pi": pi_loss, "alpha_loss": alpha_loss},
             "after": {"q": {f"q{i + 1}.{k}": x for i in range(2) for k, x in nets.lst(q[i]).items()},
@@ -251,8 +261,9 @@ def appo(squared, seed):
 
 
 for name, make in [("xql", xql), ("td3bc", td3bc), ("appo", appo)]:
-    # xql, td3bc: the TD and the value alignment critic; appo: APPO (l1) and PAC (squared)
-    cases = {"td": make(False, 21), "va": make(True, 22)} if name != "appo" else {"appo": make(False, 23), "pac": make(True, 24)}
+    # xql, td3bc: the TD and the value alignment critic; appo: APPO (l1) and PAC (squared), each also with bounded critics
+    cases = {"td": make(False, 21), "va": make(True, 22)} if name != "appo" else {
+        "appo": make(False, 23), "pac": make(True, 24), "appo-bounded": make(False, 25, (-0.5, 2.0)), "pac-bounded": make(True, 26, (-0.5, 2.0))}
     path = ROOT / "fixtures" / "learn" / f"{name}_step.json"
     path.write_text(json.dumps(cases))
     print(f"wrote {path}: " + "; ".join(f"{k}: " + " ".join(f"{n} {v:.6f}" for n, v in c["losses"].items()) for k, c in cases.items()))

@@ -864,6 +864,10 @@ fn new_agents_resume_exactly_refuse_bad_flags_and_run_in_a_plan() {
                 f.push(dynamics.clone().into_os_string());
             } else if agent == "appo" || agent == "pac" {
                 f.extend(["--pairs", "4", "--segment-len", "10"].iter().map(|x| x.into()));
+                if agent == "appo" {
+                    // APPO with bounded critics, PAC without: both resume exactly
+                    f.extend(["--q-bounds", "0,100"].iter().map(|x| x.into()));
+                }
             } else if va {
                 f.extend(["--va", "--pairs", "4", "--segment-len", "10"].iter().map(|x| x.into()));
             }
@@ -887,6 +891,7 @@ fn new_agents_resume_exactly_refuse_bad_flags_and_run_in_a_plan() {
             assert_eq!(c["agent"]["transition_model"]["samples"], 2, "{c}");
         } else if agent == "appo" || agent == "pac" {
             assert_eq!((c["algorithm"].as_str(), c["agent"]["alignment"].as_str()), (Some(agent), Some(if agent == "pac" { "squared" } else { "l1" })), "{c}");
+            assert_eq!(c["agent"]["q_bounds"], if agent == "appo" { serde_json::json!([0.0, 100.0]) } else { serde_json::Value::Null }, "{c}");
         } else {
             assert_eq!((c["algorithm"].as_str(), c["agent"]["va"].as_bool()), (Some(agent), Some(va)), "{name}");
         }
@@ -900,6 +905,9 @@ fn new_agents_resume_exactly_refuse_bad_flags_and_run_in_a_plan() {
                 assert!(m["lambda"].as_f64().is_some_and(|l| l > 0.0) && m["bc_loss"].as_f64().is_some(), "{name}: {m}");
             } else if agent == "appo" || agent == "pac" {
                 assert!(m["alpha"].as_f64().is_some_and(|a| a > 0.0) && m["conservatism"].as_f64().is_some_and(f64::is_finite), "{name}: {m}");
+                if agent == "appo" {
+                    assert!(m["q_mean"].as_f64().is_some_and(|q| (0.0..=100.0).contains(&q)), "{name}: a bounded critic's target Q outside 0..100: {m}");
+                }
             } else {
                 assert!(m["v_loss"].as_f64().is_some_and(f64::is_finite), "{name}: {m}");
             }
@@ -919,6 +927,12 @@ fn new_agents_resume_exactly_refuse_bad_flags_and_run_in_a_plan() {
         assert_ne!(o.status.code(), Some(0), "{e}");
         assert!(e.contains(want), "{e}");
         assert!(!dir.path().join(extra.last().unwrap()).exists(), "nothing left behind: {e}");
+    }
+    for (bounds, want) in [("5,1", "--q-bounds must be two finite numbers LO,HI with LO < HI"), ("0,inf", "--q-bounds must be two finite numbers"), ("0", "--q-bounds"), ("0,1,2", "--q-bounds")] {
+        let out = dir.path().join("x5");
+        let o = run("pbrl", &[&"train", &"pac", &"--store", &s, &"--reward", &rm, &"--q-bounds", &bounds, &"-o", &out, &"-q"]);
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(o.status.code() != Some(0) && e.contains(want) && !out.exists(), "--q-bounds {bounds}: {e}");
     }
     let o = run("pbrl", &[&"train", &"xql", &"--store", &s, &"--reward", &rm, &"--temperature", &"0", &"-o", &dir.path().join("x4"), &"-q"]);
     assert!(String::from_utf8_lossy(&o.stderr).contains("--temperature must be a positive number"));

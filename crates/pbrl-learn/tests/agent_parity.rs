@@ -107,12 +107,13 @@ fn appo_and_pac_steps_match_the_numpy_reference() {
     use pbrl_learn::agents::appo::{Alignment, Appo, AppoConfig};
     tch::set_num_threads(1);
     let all = cases("appo");
-    for case in ["appo", "pac"] {
+    for case in ["appo", "pac", "appo-bounded", "pac-bounded"] {
         let f = &all[case];
         let g = |k: &str| f[k].as_f64().unwrap();
         let (od, ad, b, p, l, hidden) = dims(f);
         let alignment = if f["squared"].as_bool().unwrap() { Alignment::Squared } else { Alignment::L1 };
-        let cfg = AppoConfig { alignment, gamma: g("gamma"), lambda: g("lambda"), lr: g("lr"), pi_lr: g("lr"), alpha_init: g("alpha_init"), target_tau: g("target_tau"), hidden, batch: b as usize, pairs: p as usize, segment_len: l as u32, adam_eps: g("adam_eps"), noise_seed: 0 };
+        let cfg = AppoConfig { alignment, gamma: g("gamma"), lambda: g("lambda"), lr: g("lr"), pi_lr: g("lr"), alpha_init: g("alpha_init"), target_tau: g("target_tau"), hidden, batch: b as usize, pairs: p as usize, segment_len: l as u32, adam_eps: g("adam_eps"), noise_seed: 0, q_bounds: f["q_bounds"].as_array().map(|b| (b[0].as_f64().unwrap(), b[1].as_f64().unwrap())) };
+        assert_eq!(cfg.q_bounds.is_some(), case.ends_with("-bounded"), "{case}: the fixture's bounds");
         let mut agent = Appo::new(od as usize, ad as usize, cfg, Device::Cpu).unwrap();
         set(&agent.q_vs, &f["init"]["q"]);
         set(&agent.q_target_vs, &f["init"]["q"]);

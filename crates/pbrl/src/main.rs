@@ -411,6 +411,13 @@ struct AppoArgs {
     /// Initial entropy temperature alpha (then learned towards entropy −dim(A)).
     #[arg(long, default_value_t = 0.2)]
     alpha_init: f64,
+    /// Bounded critics LO,HI: each Q is LO + (HI − LO)·sigmoid(network output), so no Q can
+    /// leave the range of the reward's values. For min-max-scaled r̂ ([0, 1], the default
+    /// --reward-scale) that range is 0,1/(1 − γ), i.e. 0,100 at γ 0.99. Off by default (the
+    /// papers' unbounded critics; on the medium-replay drawer-open buffer their mean Q fell
+    /// to −76 … −20 527, docs/results/va-ablation.md).
+    #[arg(long, value_name = "LO,HI", value_delimiter = ',')]
+    q_bounds: Option<Vec<f64>>,
     #[command(flatten)]
     pairs: PairArgs,
 }
@@ -420,6 +427,11 @@ fn train_appo(a: AppoArgs, quiet: bool, alignment: pbrl_learn::agents::appo::Ali
     if !(a.alpha_init > 0.0 && a.alpha_init.is_finite()) || !(a.lambda >= 0.0 && a.lambda.is_finite()) {
         bail!("--alpha-init must be positive and --lambda non-negative");
     }
+    let q_bounds = match a.q_bounds.as_deref() {
+        None => None,
+        Some(&[lo, hi]) if lo.is_finite() && hi.is_finite() && lo < hi => Some((lo, hi)),
+        Some(b) => bail!("--q-bounds must be two finite numbers LO,HI with LO < HI (got {b:?})"),
+    };
     let c = &a.common;
     let cfg = pbrl_learn::agents::appo::AppoConfig {
         alignment,
@@ -435,6 +447,7 @@ fn train_appo(a: AppoArgs, quiet: bool, alignment: pbrl_learn::agents::appo::Ali
         segment_len: a.pairs.segment_len,
         adam_eps: 1e-8,
         noise_seed: c.seed,
+        q_bounds,
     };
     let name = match alignment {
         pbrl_learn::agents::appo::Alignment::L1 => "APPO",

@@ -33,6 +33,11 @@
 //! the same policy-versus-data gap over a trajectory). All noise is a pure function of
 //! `(seed, step)`, so `--resume` continues exactly.
 //!
+//! **Bounded critics** (`q_bounds`, off by default): APPO's analysis assumes a bounded function
+//! class, and its practical critics are unbounded; on the medium-replay drawer-open buffer both
+//! agents' mean Q left the range of the reward's values ([0, 100]) on every seed
+//! (docs/results/va-ablation.md). With `(lo, hi)`, every Q is `lo + (hi − lo) σ(f(s, a))`.
+//!
 //! Trained through libtorch's autograd (the other agents are differentiated by hand); the
 //! gradients are copied into the checkpointed [`Adam`]s' buffers.
 use crate::adam::{Adam, FlatVars};
@@ -81,12 +86,18 @@ pub struct AppoConfig {
     pub adam_eps: f64,
     /// Seed of the policy noise and the critic draws.
     pub noise_seed: u64,
+    /// Bounded critics: with `(lo, hi)` each Q (online and target) is
+    /// `lo + (hi − lo) · sigmoid(network output)`, so that no Q can leave the range that the
+    /// reward's values lie in (`[0, 1] / (1 − γ)` for min-max-scaled r̂). `None`: the network's
+    /// output itself, unbounded (APPO's and PAC's defaults).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub q_bounds: Option<(f64, f64)>,
 }
 
 impl AppoConfig {
     /// APPO's defaults (PAC: the same with [`Alignment::Squared`]).
     pub fn appo() -> Self {
-        AppoConfig { alignment: Alignment::L1, gamma: 0.99, lambda: 0.03, lr: 3e-4, pi_lr: 3e-5, alpha_init: 0.2, target_tau: 0.001, hidden: vec![256, 256, 256], batch: 256, pairs: 16, segment_len: 25, adam_eps: 1e-8, noise_seed: 0 }
+        AppoConfig { alignment: Alignment::L1, gamma: 0.99, lambda: 0.03, lr: 3e-4, pi_lr: 3e-5, alpha_init: 0.2, target_tau: 0.001, hidden: vec![256, 256, 256], batch: 256, pairs: 16, segment_len: 25, adam_eps: 1e-8, noise_seed: 0, q_bounds: None }
     }
 }
 
@@ -203,8 +214,13 @@ impl Appo {
         (a, log_n - log_det)
     }
 
-    fn q_of(net: &nn::Sequential, obs: &Tensor, action: &Tensor) -> Tensor {
-        net.forward(&Tensor::cat(&[obs, action], -1)).squeeze_dim(-1)
+    /// `Q(s, a)` of one critic network, through the bound of [`AppoConfig::q_bounds`].
+    fn q_of(&self, net: &nn::Sequential, obs: &Tensor, action: &Tensor) -> Tensor {
+        let y = net.forward(&Tensor::cat(&[obs, action], -1)).squeeze_dim(-1);
+        match self.cfg.q_bounds {
+            Some((lo, hi)) => y.sigmoid() * (hi - lo) + lo,
+            None => y,
+        }
     }
 
     /// One step with the draws of [`Appo::draws`].
@@ -226,8 +242,8 @@ impl Appo {
         let dr_h = r_h.select(-1, 0) - r_h.select(-1, 1);
         let mut q_loss = Tensor::zeros([], (Kind::Float, t.obs.device()));
         for q in &self.q {
-            let cons = (Self::q_of(q, &t.obs, &a_pi) - Self::q_of(q, &t.obs, &t.action)).mean(Kind::Float);
-            let r = (Self::q_of(q, &p.obs, &p.action) - &v_next).sum_dim_intlist(-1, false, Kind::Float); // [P, 2]
+            let cons = (self.q_of(q, &t.obs, &a_pi) - self.q_of(q, &t.obs, &t.action)).mean(Kind::Float);
+            let r = (self.q_of(q, &p.obs, &p.action) - &v_next).sum_dim_intlist(-1, false, Kind::Float); // [P, 2]
             let d = (r.select(-1, 0) - r.select(-1, 1) - &dr_h) / cfg.segment_len as f64;
             let align = match cfg.alignment {
                 Alignment::L1 => d.abs().mean(Kind::Float),
@@ -240,7 +256,7 @@ impl Appo {
         m.q_loss = q_loss.double_value(&[]);
         step(&mut self.opts[0], &self.q_vs, &q_loss);
         // V towards the min target critic at the policy's action
-        let target = tch::no_grad(|| Self::q_of(&self.q_target[0], &t.obs, &a_pi).minimum(&Self::q_of(&self.q_target[1], &t.obs, &a_pi)));
+        let target = tch::no_grad(|| self.q_of(&self.q_target[0], &t.obs, &a_pi).minimum(&self.q_of(&self.q_target[1], &t.obs, &a_pi)));
         let v = self.v.forward(&t.obs).squeeze_dim(-1);
         let v_loss = (&v - &target).square().mean(Kind::Float);
         (m.v_loss, m.q_mean, m.v_mean) = (v_loss.double_value(&[]), target.mean(Kind::Float).double_value(&[]), v.mean(Kind::Float).double_value(&[]));
@@ -248,7 +264,7 @@ impl Appo {
         // actor (SAC), then α
         let alpha = self.log_alpha.exp().detach();
         let (a, log_pi) = self.sample(&t.obs, eps);
-        let pi_loss = (&log_pi * &alpha - Self::q_of(&self.q[j], &t.obs, &a)).mean(Kind::Float);
+        let pi_loss = (&log_pi * &alpha - self.q_of(&self.q[j], &t.obs, &a)).mean(Kind::Float);
         m.pi_loss = pi_loss.double_value(&[]);
         m.entropy = -log_pi.mean(Kind::Float).double_value(&[]);
         step(&mut self.opts[2], &self.pi_vs, &pi_loss);
