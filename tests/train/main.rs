@@ -681,6 +681,28 @@ fn experiment_runs_a_tiny_plan_resumes_after_a_kill_and_reports_mean_and_std() {
     let before: serde_json::Value = serde_json::from_str(&before).unwrap();
     assert_eq!(after["curve"], before["curve"]);
     assert!(lost.join("metrics.jsonl").is_file() && lost.join("config.json").is_file());
+
+    // Published numbers beside ours: the same plan with a [[reference]], reported from the
+    // archive alone; ours recomputed here from results.csv.
+    let with_reference = dir.path().join("reference.toml");
+    std::fs::write(&with_reference, format!("{TINY_PLAN}\n[[reference]]\nsource = \"a table, 5 seeds\"\nlabels = 40\ncells.drawer-open = {{ pvo = [50.0, 10.0] }}\n")).unwrap();
+    let reported = dir.path().join("reported");
+    ok("pbrl", &[&"experiment", &with_reference, &"-o", &reported, &"--archive", &archive, &"--report-only", &"-q"]);
+    let xs: Vec<f64> = all.iter().filter(|r| r[col("algorithm")] == "pvo").map(|r| 100.0 * r[col("final_success")].parse::<f64>().unwrap()).collect();
+    let (m, sd) = ((xs[0] + xs[1]) / 2.0, (xs[0] - xs[1]).abs() / 2.0);
+    let md = std::fs::read_to_string(reported.join("results.md")).unwrap();
+    let section = md.split("## Beside the published numbers").nth(1).unwrap_or_else(|| panic!("no reference section:\n{md}"));
+    let row = format!("| drawer-open | PVO (40) | {m:.1} ± {sd:.1} | 50.00 ± 10.00 | {:+.1} | {:+.1} |", m - 50.0, (m - 50.0) / 10.0);
+    assert!(section.lines().any(|l| l == row), "{row} not in\n{section}");
+    // read back by Python's csv module (the source's comma is quoted)
+    let read = "import csv, sys; rows = list(csv.DictReader(open(sys.argv[1]))); print(len(rows), *[rows[0][k] for k in ('source', 'dataset', 'labels', 'algorithm', 'reference_mean', 'reference_std', 'ours_mean', 'ours_seeds')], sep='|')";
+    let o = Command::new(python()).args(["-c", read]).arg(reported.join("reference.csv")).output().unwrap();
+    let fields: Vec<String> = String::from_utf8_lossy(&o.stdout).trim().split('|').map(String::from).collect();
+    assert_eq!(fields[..7], ["1", "a table, 5 seeds", "drawer-open", "40", "pvo", "50", "10"], "{o:?}");
+    assert!((fields[7].parse::<f64>().unwrap() - m).abs() < 1e-9 && fields[8] == "2", "{fields:?}");
+    // the plan without it: the stale table goes
+    ok("pbrl", &[&"experiment", &plan, &"-o", &reported, &"--archive", &archive, &"--report-only", &"-q"]);
+    assert!(!reported.join("reference.csv").exists() && !std::fs::read_to_string(reported.join("results.md")).unwrap().contains("Beside the published"));
 }
 
 #[test]
@@ -694,6 +716,7 @@ fn experiment_rejects_bad_plans_in_one_line() {
         (TINY_PLAN.replace("recipe = \"medium-expert\"", "recipe = \"sac-replay\""), "takes steps, not episodes"),
         (TINY_PLAN.replace("recipe = \"medium-expert\", episodes = 6", "recipe = \"sac-replay\""), "needs steps"),
         (TINY_PLAN.replace("episodes = 6", "steps = 6"), "steps is for collect recipe 'sac-replay' only"),
+        (format!("{TINY_PLAN}[[reference]]\nsource = \"t\"\nlabels = 40\ncells.drawer-opne = {{ pvo = [50.0, 1.0] }}\n"), "[[reference]] 't': 'drawer-opne' is not a dataset of the plan"),
     ] {
         let p = dir.path().join("p.toml");
         std::fs::write(&p, plan).unwrap();

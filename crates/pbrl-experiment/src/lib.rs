@@ -2,7 +2,8 @@
 //! seeds, taken from collection (or existing stores) through preference pairs, reward models,
 //! training and evaluation, by driving the `pbrl-data` and `pbrl` binaries (each stage
 //! atomic, so the grid resumes where it was stopped), then reported as `results.csv`,
-//! `curves.csv`, `results.md` and `plots/DATASET.png`. With an archive (`--archive DIR`)
+//! `curves.csv`, `results.md`, `plots/DATASET.png` and, beside published numbers given as
+//! `[[reference]]` tables, `reference.csv`. With an archive (`--archive DIR`)
 //! every finished run is also copied there, small enough to commit, and runs found there
 //! are not run again.
 //!
@@ -21,6 +22,11 @@
 //! name = "drawer-open"
 //! env = "metaworld:drawer-open-v3"
 //! collect = { recipe = "medium-expert", episodes = 600, seed = 0 }   # or: store = "path"
+//!
+//! [[reference]]          # published [mean, std] set beside the final scores
+//! source = "the paper's Table 4 (250k steps, 5 seeds)"
+//! labels = 1000
+//! cells.drawer-open = { iql = [100.0, 0.0], pvo = [96.0, 8.0] }
 //! ```
 pub mod aggregate;
 pub mod health;
@@ -64,6 +70,8 @@ pub struct Report {
     pub markdown: PathBuf,
     /// The PNG plots.
     pub plots: Vec<PathBuf>,
+    /// `reference.csv`, when the plan has `[[reference]]` tables.
+    pub reference: Option<PathBuf>,
 }
 
 /// Writes `bytes` under `PATH.tmp`, then renames it to `path`: never a half-written file.
@@ -93,7 +101,18 @@ fn write_report_into(plan: &plan::Plan, runs: &[runner::RunResult], dir: &Path) 
     write_atomic(&csv, report::csv(runs))?;
     write_atomic(&dir.join("curves.csv"), report::curves_csv(runs))?;
     write_atomic(&markdown, report::markdown(plan, runs))?;
+    let reference = dir.join("reference.csv");
+    let reference = if plan.references.is_empty() {
+        // a plan whose references were removed leaves no stale table behind
+        match std::fs::remove_file(&reference) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(Error::Io(reference, e)),
+            _ => None,
+        }
+    } else {
+        write_atomic(&reference, report::reference_csv(&report::reference_rows(plan, runs)))?;
+        Some(reference)
+    };
     let mut plots = plot::draw_all(plan, runs, &dir.join("plots"))?;
     plots.extend(plot::draw_iqm(plan, runs, &dir.join("plots"))?);
-    Ok(Report { runs: runs.len(), planned: plan.run_jobs().len(), csv, markdown, plots })
+    Ok(Report { runs: runs.len(), planned: plan.run_jobs().len(), csv, markdown, plots, reference })
 }

@@ -2,6 +2,7 @@
 use crate::{Error, Result};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
+use std::collections::BTreeMap;
 
 /// An offline PbRL algorithm the trainer offers (a `pbrl train` subcommand).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Deserialize)]
@@ -207,13 +208,40 @@ pub struct Plan {
     /// `train_args`, before a variant's own), e.g. `iql = ["--actor-lr-schedule", "constant"]`
     /// to pin a default that changed since the plan ran.
     #[serde(default)]
-    pub algorithm_args: std::collections::BTreeMap<String, Vec<String>>,
+    pub algorithm_args: BTreeMap<String, Vec<String>>,
     /// Extra flags for `pbrl-data pairs`.
     #[serde(default)]
     pub pairs_args: Vec<String>,
     /// Extra flags for `pbrl train dynamics` (the variants with `transition_model = true`).
     #[serde(default)]
     pub dynamics_args: Vec<String>,
+    /// Published scores the report sets beside the plan's own (`[[reference]]` tables).
+    #[serde(default, rename = "reference")]
+    pub references: Vec<Reference>,
+}
+
+/// One `[[reference]]`: published final scores (e.g. a table of the paper) that
+/// `results.md` and `reference.csv` set beside the plan's cells of the same dataset, label
+/// count and algorithm.
+///
+/// ```toml
+/// [[reference]]
+/// source = "the paper's Table 3 (250k steps, 5 seeds)"
+/// labels = 1000
+/// cells.drawer-open = { iql = [99.52, 0.64], pvo = [100.0, 0.0] }
+/// cells.sweep-into = { iql = [24.00, 5.97], pvo = [27.84, 4.36] }
+/// ```
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Reference {
+    /// Where the numbers come from (a heading of the report).
+    pub source: String,
+    /// The label count they were measured with: one of the plan's `labels`.
+    pub labels: usize,
+    /// Dataset (of the plan) → algorithm (of the plan's `algorithms`, a variant's name
+    /// included) → `[mean, standard deviation]`, in the report's unit: success in %
+    /// (Meta-World), return (DMControl).
+    pub cells: BTreeMap<String, BTreeMap<String, [f64; 2]>>,
 }
 
 mod defaults {
@@ -379,6 +407,39 @@ impl Plan {
         }
         if self.steps % self.eval_every != 0 {
             return Err(format!("steps ({}) must be a multiple of eval_every ({}) so that the final policy is evaluated", self.steps, self.eval_every));
+        }
+        self.validate_references()?;
+        Ok(())
+    }
+
+    fn validate_references(&self) -> std::result::Result<(), String> {
+        for (i, r) in self.references.iter().enumerate() {
+            let at = format!("[[reference]] '{}'", r.source);
+            if r.source.trim().is_empty() {
+                return Err(format!("[[reference]] number {}: source must name where its numbers come from", i + 1));
+            }
+            if self.references[..i].iter().any(|q| q.source == r.source) {
+                return Err(format!("{at} appears twice"));
+            }
+            if !self.labels.contains(&r.labels) {
+                return Err(format!("{at}: labels {} is not one of the plan's labels {:?}", r.labels, self.labels));
+            }
+            if r.cells.is_empty() {
+                return Err(format!("{at}: no cells (cells.DATASET = {{ ALGORITHM = [MEAN, STD] }})"));
+            }
+            for (dataset, cells) in &r.cells {
+                if !self.datasets.iter().any(|d| &d.name == dataset) {
+                    return Err(format!("{at}: '{dataset}' is not a dataset of the plan"));
+                }
+                for (algorithm, &[mean, std]) in cells {
+                    if !self.algorithm_names.contains(algorithm) {
+                        return Err(format!("{at}: {dataset}: '{algorithm}' is not an algorithm of the plan"));
+                    }
+                    if !mean.is_finite() || !std.is_finite() || std < 0.0 {
+                        return Err(format!("{at}: {dataset}: {algorithm}: [{mean}, {std}] is not [MEAN, STD] with a finite mean and a standard deviation of at least 0"));
+                    }
+                }
+            }
         }
         Ok(())
     }
@@ -639,6 +700,40 @@ collect = { recipe = "random" }
             let e = Plan::load(&path).unwrap_err().to_string();
             assert!(e.contains(msg) && e.contains("p.toml"), "{msg}: {e}");
         }
+    }
+
+    const REFERENCE: &str = "[[reference]]\nsource = \"Table 3, 5 seeds\"\nlabels = 1000\ncells.a = { iql = [24.0, 5.97], pvo = [27.84, 4.36] }\ncells.b = { pvo = [500.48, 41.6] }\n";
+
+    #[test]
+    fn references_name_cells_of_the_plan_and_bad_ones_are_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("p.toml");
+        std::fs::write(&path, format!("{PLAN}{REFERENCE}")).unwrap();
+        let plan = Plan::load(&path).unwrap();
+        let r = &plan.references[0];
+        assert_eq!((r.source.as_str(), r.labels, r.cells["a"]["pvo"], r.cells["b"]["pvo"]), ("Table 3, 5 seeds", 1000, [27.84, 4.36], [500.48, 41.6]));
+        std::fs::write(&path, PLAN).unwrap();
+        assert!(Plan::load(&path).unwrap().references.is_empty());
+        for (from, to, msg) in [
+            ("labels = 1000", "labels = 250", "labels 250 is not one of the plan's labels [500, 1000]"),
+            ("cells.b = {", "cells.c = {", "'c' is not a dataset of the plan"),
+            ("pvo = [500.48", "xql = [500.48", "b: 'xql' is not an algorithm of the plan"),
+            ("[24.0, 5.97]", "[24.0, -1.0]", "a: iql: [24, -1] is not [MEAN, STD]"),
+            ("[24.0, 5.97]", "[nan, 1.0]", "is not [MEAN, STD]"),
+            ("[24.0, 5.97]", "[24.0]", "p.toml"),
+            ("source = \"Table 3, 5 seeds\"", "source = \" \"", "[[reference]] number 1: source must name"),
+            ("cells.a = { iql = [24.0, 5.97], pvo = [27.84, 4.36] }\ncells.b = { pvo = [500.48, 41.6] }", "cells = {}", "no cells"),
+            ("labels = 1000\n", "labels = 1000\nlabel = 3\n", "unknown field `label`"),
+        ] {
+            let text = format!("{PLAN}{}", REFERENCE.replace(from, to));
+            assert_ne!(text, format!("{PLAN}{REFERENCE}"), "{from}");
+            std::fs::write(&path, text).unwrap();
+            let e = Plan::load(&path).unwrap_err().to_string();
+            assert!(e.contains(msg) && e.contains("p.toml"), "{msg}: {e}");
+        }
+        std::fs::write(&path, format!("{PLAN}{REFERENCE}{REFERENCE}")).unwrap();
+        let e = Plan::load(&path).unwrap_err().to_string();
+        assert!(e.contains("[[reference]] 'Table 3, 5 seeds' appears twice"), "{e}");
     }
 
     #[test]

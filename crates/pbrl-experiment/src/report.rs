@@ -173,6 +173,7 @@ pub fn markdown(plan: &Plan, runs: &[RunResult]) -> String {
     let _ = writeln!(s, "Cells: mean ± standard deviation (population, ddof 0) over seeds {:?} of the success rate in % (Meta-World) or the return (DMControl); columns are algorithm (label count).\n", plan.seeds);
     s.push_str("## Final evaluation (after the last step)\n\n");
     s.push_str(&table(plan, runs, Score::Final));
+    s.push_str(&reference_tables(plan, runs));
     s.push_str("\n## Best evaluation during training\n\n");
     s.push_str(&table(plan, runs, Score::Best));
     s.push_str("\n## Drop from the best evaluation to the final one\n\n");
@@ -245,4 +246,175 @@ pub fn iqm_rows(plan: &Plan, runs: &[RunResult]) -> Vec<IqmRow> {
         }
     }
     rows
+}
+
+/// One published cell (of a `[[reference]]`) and the plan's own final score beside it.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct ReferenceRow {
+    /// The reference's `source`.
+    pub source: String,
+    /// Dataset.
+    pub dataset: String,
+    /// Label count.
+    pub labels: usize,
+    /// The plan's algorithm name.
+    pub algorithm: String,
+    /// The published mean and standard deviation (success in % or return).
+    pub reference: [f64; 2],
+    /// Ours: mean and standard deviation (ddof 0) of the final score over the seeds found,
+    /// and their count; `None` while no run of the cell has finished.
+    pub ours: Option<(f64, f64, usize)>,
+}
+
+/// The columns of `reference.csv`.
+pub const REFERENCE_HEADER: &str = "source,dataset,labels,algorithm,reference_mean,reference_std,ours_mean,ours_std,ours_seeds";
+
+/// Every `[[reference]]` cell with the plan's final score beside it: references in plan
+/// order, then datasets and algorithms in plan order.
+pub fn reference_rows(plan: &Plan, runs: &[RunResult]) -> Vec<ReferenceRow> {
+    let stats = cell_stats(plan, runs, Score::Final);
+    let mut rows = Vec::new();
+    for r in &plan.references {
+        for d in &plan.datasets {
+            for a in &plan.algorithm_names {
+                if let Some(&reference) = r.cells.get(&d.name).and_then(|c| c.get(a)) {
+                    let ours = stats.get(&(d.name.clone(), r.labels as u64, a.clone())).copied();
+                    rows.push(ReferenceRow { source: r.source.clone(), dataset: d.name.clone(), labels: r.labels, algorithm: a.clone(), reference, ours });
+                }
+            }
+        }
+    }
+    rows
+}
+
+/// `reference.csv`: [`reference_rows`], the cells without a finished run with empty `ours_`
+/// fields.
+pub fn reference_csv(rows: &[ReferenceRow]) -> String {
+    let quoted = |x: &str| if x.contains([',', '"', '\n']) { format!("\"{}\"", x.replace('"', "\"\"")) } else { x.to_string() };
+    let mut s = String::from(REFERENCE_HEADER);
+    s.push('\n');
+    for r in rows {
+        let ours = r.ours.map(|(m, sd, n)| format!("{m},{sd},{n}")).unwrap_or_else(|| ",,".into());
+        let _ = writeln!(s, "{},{},{},{},{},{},{ours}", quoted(&r.source), r.dataset, r.labels, r.algorithm, r.reference[0], r.reference[1]);
+    }
+    s
+}
+
+/// The sections setting the final scores beside the plan's `[[reference]]` numbers, one
+/// table per reference, with each algorithm's average over the datasets both sides have;
+/// empty when the plan has no reference.
+fn reference_tables(plan: &Plan, runs: &[RunResult]) -> String {
+    let rows = reference_rows(plan, runs);
+    if rows.is_empty() {
+        return String::new();
+    }
+    let display = |name: &str| plan.algorithms.iter().find(|a| a.name() == name).map_or(name, |a| a.display()).to_string();
+    let mut s = String::from("\n## Beside the published numbers\n\n");
+    s.push_str("The final scores above beside published ones for the same dataset, label count and algorithm (the plan's `[[reference]]` tables). The difference is ours minus theirs, also in units of their standard deviation. Their budget and data may differ from ours: the source says how they were made.\n");
+    for r in &plan.references {
+        let _ = writeln!(s, "\n### {}\n", r.source);
+        s.push_str("| Dataset | Algorithm (labels) | Ours | Theirs | Ours − theirs | In their std |\n|---|---|---|---|---|---|\n");
+        let mine: Vec<&ReferenceRow> = rows.iter().filter(|x| x.source == r.source).collect();
+        for x in &mine {
+            let [m, sd] = x.reference;
+            let (ours, diff, in_std) = match x.ours {
+                Some((o, o_sd, n)) => {
+                    let seeds = if n < plan.seeds.len() { format!(" ({n}/{})", plan.seeds.len()) } else { String::new() };
+                    let in_std = if sd > 0.0 { format!("{:+.1}", (o - m) / sd) } else { "–".into() };
+                    (format!("{o:.1} ± {o_sd:.1}{seeds}"), format!("{:+.1}", o - m), in_std)
+                }
+                None => ("–".into(), "–".into(), "–".into()),
+            };
+            let _ = writeln!(s, "| {} | {} ({}) | {ours} | {m:.2} ± {sd:.2} | {diff} | {in_std} |", x.dataset, display(&x.algorithm), x.labels);
+        }
+        // averages as the paper's tables give them, never mixing success rates with returns
+        for (success, kind) in [(true, "success-scored"), (false, "return-scored")] {
+            for a in &plan.algorithm_names {
+                let both: Vec<(f64, f64)> = mine.iter().filter(|x| &x.algorithm == a && plan.datasets.iter().any(|d| d.name == x.dataset && scores_success(&d.env) == success)).filter_map(|x| x.ours.map(|(o, _, _)| (o, x.reference[0]))).collect();
+                if both.len() >= 2 {
+                    let n = both.len() as f64;
+                    let (o, m) = (both.iter().map(|p| p.0).sum::<f64>() / n, both.iter().map(|p| p.1).sum::<f64>() / n);
+                    let _ = writeln!(s, "| average of {} {kind} datasets | {} ({}) | {o:.1} | {m:.2} | {:+.1} | |", both.len(), display(a), r.labels, o - m);
+                }
+            }
+        }
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn published_numbers_are_set_beside_the_final_scores_of_the_same_cells() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("p.toml");
+        let plan = "labels = [1000]\nalgorithms = [\"iql\", \"pvo\"]\nseeds = [0, 1, 2]\nsteps = 10\neval_every = 5\n\
+            [[dataset]]\nname = \"a\"\nenv = \"metaworld:sweep-into-v3\"\nstore = \"s\"\n\
+            [[dataset]]\nname = \"b\"\nenv = \"dmc:cheetah-run\"\nstore = \"s\"\n\
+            [[dataset]]\nname = \"c\"\nenv = \"metaworld:drawer-open-v3\"\nstore = \"s\"\n\
+            [[reference]]\nsource = \"Table 3, 5 seeds\"\nlabels = 1000\n\
+            cells.a = { iql = [24.0, 5.97], pvo = [27.84, 4.36] }\ncells.b = { iql = [357.88, 17.46], pvo = [500.48, 41.6] }\ncells.c = { pvo = [100.0, 0.0] }\n";
+        std::fs::write(&path, plan).unwrap();
+        let plan = Plan::load(&path).unwrap();
+        let run = |dataset: &str, algorithm: &str, seed: u64, success: f64, ret: f64| RunResult {
+            dataset: dataset.into(),
+            env: plan.datasets.iter().find(|d| d.name == dataset).unwrap().env.clone(),
+            labels: 1000,
+            algorithm: algorithm.into(),
+            seed,
+            steps: 10,
+            final_success: success,
+            best_success: success,
+            final_return: ret,
+            best_return: ret,
+            reward_heldout_accuracy: None,
+            wall_seconds: 1.0,
+            resumed: false,
+            curve: vec![],
+            health: None,
+        };
+        let runs = [
+            run("a", "iql", 0, 0.72, 1.0),
+            run("a", "iql", 1, 0.72, 1.0),
+            run("a", "pvo", 0, 0.68, 1.0),
+            run("a", "pvo", 1, 0.96, 1.0),
+            run("a", "pvo", 2, 0.82, 1.0),
+            run("b", "pvo", 0, 0.0, 400.0),
+            run("b", "pvo", 1, 0.0, 500.0),
+            run("c", "pvo", 0, 1.0, 1.0),
+            run("c", "pvo", 1, 1.0, 1.0),
+            run("c", "pvo", 2, 1.0, 1.0),
+        ];
+        let md = markdown(&plan, &runs);
+        let section = md.split("## Beside the published numbers").nth(1).unwrap_or_else(|| panic!("no reference section:\n{md}"));
+        // by hand: a/pvo 68, 96, 82 → mean 82, std √((14² + 14² + 0)/3) = 11.43; 82 − 27.84 =
+        // 54.16 = 12.42 of their 4.36; a/iql 72 − 24 = 48 = 8.04 × 5.97; b/pvo 450 ± 50 over 2
+        // seeds, 450 − 500.48 = −50.48 = −1.21 × 41.6; pvo's success-scored average (82 +
+        // 100)/2 = 91 against (27.84 + 100)/2 = 63.92
+        for line in [
+            "### Table 3, 5 seeds",
+            "| a | IQL (1000) | 72.0 ± 0.0 (2/3) | 24.00 ± 5.97 | +48.0 | +8.0 |",
+            "| a | PVO (1000) | 82.0 ± 11.4 | 27.84 ± 4.36 | +54.2 | +12.4 |",
+            "| b | IQL (1000) | – | 357.88 ± 17.46 | – | – |",
+            "| b | PVO (1000) | 450.0 ± 50.0 (2/3) | 500.48 ± 41.60 | -50.5 | -1.2 |",
+            "| c | PVO (1000) | 100.0 ± 0.0 | 100.00 ± 0.00 | +0.0 | – |",
+            "| average of 2 success-scored datasets | PVO (1000) | 91.0 | 63.92 | +27.1 | |",
+        ] {
+            assert!(section.lines().any(|l| l == line), "missing {line:?} in\n{section}");
+        }
+        // one dataset only: no average; returns never averaged with success rates
+        assert!(!section.contains("average of 2 success-scored datasets | IQL") && !section.contains("return-scored"), "{section}");
+        let csv = reference_csv(&reference_rows(&plan, &runs));
+        let lines: Vec<&str> = csv.lines().collect();
+        assert_eq!(lines[0], REFERENCE_HEADER);
+        assert_eq!(lines.len(), 1 + 5);
+        assert!(lines.contains(&"\"Table 3, 5 seeds\",b,1000,iql,357.88,17.46,,,"), "{csv}");
+        assert!(lines.contains(&"\"Table 3, 5 seeds\",b,1000,pvo,500.48,41.6,450,50,2"), "{csv}");
+        // no [[reference]]: no section
+        let mut bare = plan.clone();
+        bare.references.clear();
+        assert!(!markdown(&bare, &runs).contains("Beside the published numbers"));
+    }
 }

@@ -126,8 +126,8 @@ struct ExperimentArgs {
     /// The plan (TOML; see experiments/ for examples). Relative store paths are relative to it; a store may be in a bucket (store = "s3://BUCKET/PATH").
     plan: PathBuf,
     /// Output directory: datasets/, prefs/, reward/, runs/, results.csv, curves.csv,
-    /// results.md, plots/. Running again continues: finished stages are skipped, interrupted
-    /// runs resumed.
+    /// results.md, plots/ (and reference.csv for a plan with [[reference]] tables). Running
+    /// again continues: finished stages are skipped, interrupted runs resumed.
     #[arg(short, long)]
     output: PathBuf,
     /// Keep a durable copy of the results in DIR (e.g. under docs/, committed): each finished
@@ -208,6 +208,11 @@ const PLAN_HELP: &str = r#"A plan (every key but the [[dataset]] tables, labels,
   name = "iql-true-reward"          # (--true-reward: no reward model is trained for it;
   algorithm = "iql"                 # its label count is only a name)
   true_reward = true
+
+  [[reference]]                     # published final scores, [mean, std], set beside ours in
+  source = "the paper's Table 4"    # results.md ("Beside the published numbers": the
+  labels = 1000                     # difference, also in their std) and reference.csv
+  cells.drawer-open = { iql = [100.0, 0.0], pvo = [96.0, 8.0] }
 
 Reward models are shared by the algorithms of the same dataset, label count and seed."#;
 
