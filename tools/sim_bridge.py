@@ -18,6 +18,10 @@ Response: u8 status (0 ok, 1 error), u32 n, n payload bytes (an error's payload 
                acting on the current (full-precision) observation
   op 5 QUIT    -> exits
 
+Actions are in [-1, 1]. A DMControl task whose action spec has another range (quadruped:
+[-1, 1.1] and [-0.8, 0.8] joints) gets each action mapped onto it, lo + (a + 1) (hi - lo) / 2,
+as dmc2gym does; tasks bounded by [-1, 1] get the action unchanged.
+
 Meta-World success = info["success"]; DMControl has no success (always 0), its flattened
 observation is the time step's observation dict in its own key order, a time-limit end is
 "truncated" and an end with discount 0 "terminated".
@@ -38,6 +42,7 @@ class Bridge:
     def __init__(self):
         self.env = None
         self.dmc = None
+        self.dmc_range = None
         self.obs = None
         self.policies = {}
 
@@ -77,8 +82,12 @@ class Bridge:
             raise ValueError(f"unknown DeepMind Control task '{name}' (expected DOMAIN-TASK, e.g. cheetah-run)")
         self.dmc = suite.load(domain, task, task_kwargs={"random": seed})
         spec = self.dmc.action_spec()
-        if not (np.all(spec.minimum == -1.0) and np.all(spec.maximum == 1.0)):
-            raise ValueError(f"{name}: actions are not bounded by [-1, 1]")
+        lo, hi = np.broadcast_to(spec.minimum, spec.shape).astype(np.float64), np.broadcast_to(spec.maximum, spec.shape).astype(np.float64)
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo < hi)):
+            raise ValueError(f"{name}: its actions have no finite range ({spec.minimum} .. {spec.maximum})")
+        # the agents act in [-1, 1]; another range (quadruped: [-1, 1.1], [-0.8, 0.8]) is
+        # reached by the affine map dmc2gym uses, and [-1, 1] itself is left untouched
+        self.dmc_range = None if (np.all(lo == -1.0) and np.all(hi == 1.0)) else (lo, hi)
         ts = self.dmc.reset()
         self.policy_map = {}
         return {
@@ -116,7 +125,11 @@ class Bridge:
         import numpy as np
 
         if self.dmc is not None:
-            ts = self.dmc.step(np.asarray(action, dtype=np.float64))
+            action = np.asarray(action, dtype=np.float64)
+            if self.dmc_range is not None:
+                lo, hi = self.dmc_range
+                action = lo + (action + 1.0) * 0.5 * (hi - lo)
+            ts = self.dmc.step(action)
             self.obs = self.flat(ts.observation)
             end = ts.last()
             terminated = bool(end and ts.discount == 0.0)

@@ -1738,3 +1738,40 @@ fn stores_and_preferences_in_an_s3_bucket_train_as_the_local_copies_do() {
     assert_eq!(o.status.code(), Some(1), "{e}");
     assert!(e.contains("s3://pbrl-test/stores/drawer") && !e.contains("panicked"), "{e}");
 }
+
+/// DMControl tasks whose action spec is not [-1, 1] (quadruped: [-1, 1.1] and [-0.8, 0.8]
+/// joints) take the agents' actions in [-1, 1] and map them onto the spec as dmc2gym does:
+/// three steps through the bridge give dm_control's own observations and rewards for the
+/// mapped actions (recomputed here by dm_control directly), not those of the raw ones.
+#[test]
+fn dmc_actions_in_minus_one_one_are_mapped_onto_a_wider_action_spec() {
+    let loc = pbrl_sim::bridge::BridgeLocation::find().unwrap();
+    let mut bridge = pbrl_sim::bridge::Bridge::spawn(&loc, "dmc:quadruped-walk", 0).unwrap();
+    let actions: Vec<Vec<f32>> = (0..3).map(|t| (0..12).map(|i| ((i * 7 + t * 3) as f32).sin()).collect()).collect();
+    bridge.reset(5, false).unwrap();
+    let ours: Vec<(Vec<f32>, f32)> = actions.iter().map(|a| bridge.step(a).map(|s| (s.obs, s.reward)).unwrap()).collect();
+    let script = r#"
+import json, sys
+import numpy as np
+from dm_control import suite
+actions = np.array(json.loads(sys.argv[1]), dtype=np.float32).astype(np.float64)
+out = {}
+for mapped in (True, False):
+    env = suite.load("quadruped", "walk", task_kwargs={"random": 5})
+    env.reset()
+    spec = env.action_spec()
+    steps = []
+    for a in actions:
+        ts = env.step(spec.minimum + (a + 1.0) * 0.5 * (spec.maximum - spec.minimum) if mapped else a)
+        obs = np.concatenate([np.asarray(v, dtype=np.float64).ravel() for v in ts.observation.values()])
+        steps.append([obs.astype(np.float32).tolist(), float(np.float32(ts.reward))])
+    out["mapped" if mapped else "raw"] = steps
+print(json.dumps(out))
+"#;
+    let o = Command::new(python()).env("MUJOCO_GL", "disable").args(["-c", script, &serde_json::to_string(&actions).unwrap()]).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let want: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let steps = |key: &str| -> Vec<(Vec<f32>, f32)> { want[key].as_array().unwrap().iter().map(|s| (s[0].as_array().unwrap().iter().map(|x| x.as_f64().unwrap() as f32).collect(), s[1].as_f64().unwrap() as f32)).collect() };
+    assert_eq!(ours, steps("mapped"), "the bridge's steps are dm_control's for the mapped actions");
+    assert_ne!(ours, steps("raw"), "the raw actions give other steps, so the check can tell");
+}
