@@ -75,9 +75,11 @@ fn cell_stats(plan: &Plan, runs: &[RunResult], what: Score) -> CellStats {
 /// A table cell: mean ± std of the final (or best) score over the seeds found, in percent
 /// for success rates; `n/m` appended when seeds are missing.
 fn cell(plan: &Plan, stats: &CellStats, dataset: &str, labels: usize, algorithm: &str) -> String {
-    let Some(&(m, s, n)) = stats.get(&(dataset.to_string(), labels as u64, algorithm.to_string())) else {
-        return "–".into();
-    };
+    stats.get(&(dataset.to_string(), labels as u64, algorithm.to_string())).map_or_else(|| "–".into(), |&stats| mean_std(plan, stats))
+}
+
+/// `mean ± std`, with `(n/m)` when seeds are missing.
+fn mean_std(plan: &Plan, (m, s, n): (f64, f64, usize)) -> String {
     let mut c = format!("{m:.1} ± {s:.1}");
     if n < plan.seeds.len() {
         let _ = write!(c, " ({n}/{})", plan.seeds.len());
@@ -318,10 +320,9 @@ fn reference_tables(plan: &Plan, runs: &[RunResult]) -> String {
         for x in &mine {
             let [m, sd] = x.reference;
             let (ours, diff, in_std) = match x.ours {
-                Some((o, o_sd, n)) => {
-                    let seeds = if n < plan.seeds.len() { format!(" ({n}/{})", plan.seeds.len()) } else { String::new() };
+                Some(ours @ (o, _, _)) => {
                     let in_std = if sd > 0.0 { format!("{:+.1}", (o - m) / sd) } else { "–".into() };
-                    (format!("{o:.1} ± {o_sd:.1}{seeds}"), format!("{:+.1}", o - m), in_std)
+                    (mean_std(plan, ours), format!("{:+.1}", o - m), in_std)
                 }
                 None => ("–".into(), "–".into(), "–".into()),
             };
