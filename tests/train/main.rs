@@ -717,6 +717,9 @@ fn experiment_rejects_bad_plans_in_one_line() {
         (TINY_PLAN.replace("recipe = \"medium-expert\", episodes = 6", "recipe = \"sac-replay\""), "needs steps"),
         (TINY_PLAN.replace("episodes = 6", "steps = 6"), "steps is for collect recipe 'sac-replay' only"),
         (format!("{TINY_PLAN}[[reference]]\nsource = \"t\"\nlabels = 40\ncells.drawer-opne = {{ pvo = [50.0, 1.0] }}\n"), "[[reference]] 't': 'drawer-opne' is not a dataset of the plan"),
+        // a filter of a given store that is not there, before anything runs
+        (format!("{}[[dataset]]\nname = \"early\"\nenv = \"metaworld:drawer-open-v3\"\nfilter = {{ dataset = \"drawer-open\", where = \"success\" }}\n", TINY_PLAN.replace("collect = { recipe = \"medium-expert\", episodes = 6, seed = 0 }", "store = \"nowhere\"")), "dataset 'drawer-open': store"),
+        (format!("{TINY_PLAN}[[dataset]]\nname = \"early\"\nenv = \"metaworld:drawer-open-v3\"\nfilter = {{ dataset = \"drawer\", where = \"success\" }}\n"), "filter dataset 'drawer' is not a dataset of the plan"),
     ] {
         let p = dir.path().join("p.toml");
         std::fs::write(&p, plan).unwrap();
@@ -1251,7 +1254,9 @@ print('ok')
 }
 
 /// A plan whose dataset is a sac-replay collection: the runner makes it with `pbrl collect`
-/// (flags from the plan), then labels, trains and evaluates on it like any other store.
+/// (flags from the plan), then labels, trains and evaluates on it like any other store. A
+/// second dataset filters the collection's first training phase, which is, episode for
+/// episode, the replay buffer of a collection that stopped there.
 #[test]
 fn experiment_collects_a_sac_replay_dataset() {
     let dir = tempfile::tempdir().unwrap();
@@ -1270,11 +1275,20 @@ train_args = ["--hidden", "16,16"]
 [[dataset]]
 name = "cartpole-replay"
 env = "dmc:cartpole-balance"
-collect = { recipe = "sac-replay", steps = 2000, seed = 0, threads = 1, args = ["--warmup", "500", "--hidden", "16,16", "--batch", "32", "--eval-every", "1000", "--eval-episodes", "1"] }
+collect = { recipe = "sac-replay", steps = 2000, seed = 0, threads = 1, args = ["--warmup", "500", "--hidden", "16,16", "--batch", "32", "--eval-every", "1000", "--eval-episodes", "1", "--phase-steps", "1000"] }
+
+[[dataset]]
+name = "cartpole-first-1k"
+env = "dmc:cartpole-balance"
+filter = { dataset = "cartpole-replay", where = "source = 'sac-0-1k'" }
 "#;
     let p = dir.path().join("p.toml");
     std::fs::write(&p, plan).unwrap();
     let out = dir.path().join("out");
+    let listed = ok("pbrl", &[&"experiment", &p, &"-o", &out, &"--list-jobs", &"--json"]);
+    let jobs: serde_json::Value = serde_json::from_slice(&listed.stdout).unwrap();
+    let filter_job = jobs.as_array().unwrap().iter().find(|j| j["id"] == "dataset:cartpole-first-1k").cloned().unwrap_or_else(|| panic!("{jobs}"));
+    assert_eq!((&filter_job["deps"], &filter_job["cpus"]), (&serde_json::json!(["dataset:cartpole-replay"]), &serde_json::json!(1)));
     ok("pbrl", &[&"experiment", &p, &"-o", &out, &"-q"]);
     let store = out.join("datasets/cartpole-replay");
     let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(store.join("manifest.json")).unwrap()).unwrap();
@@ -1283,7 +1297,35 @@ collect = { recipe = "sac-replay", steps = 2000, seed = 0, threads = 1, args = [
     // parallel = 1 would give the collection the plan's 2 threads; the dataset pins 1
     assert_eq!(m["sac"]["threads"], 1, "the dataset's collect threads reach the collector");
     let csv = std::fs::read_to_string(out.join("results.csv")).unwrap();
-    assert_eq!(csv.lines().count(), 2, "{csv}");
+    assert_eq!(csv.lines().count(), 3, "{csv}");
+    assert!(csv.contains("cartpole-first-1k"), "{csv}");
+    let early = out.join("datasets/cartpole-first-1k");
+    let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(early.join("manifest.json")).unwrap()).unwrap();
+    assert_eq!((m["transitions"].as_u64(), m["filters"][0]["predicate"].as_str()), (Some(1000), Some("source = 'sac-0-1k'")));
+    // The same recipe stopped at 1000 steps, collected directly: the filtered store holds its
+    // episodes bit for bit.
+    let short = dir.path().join("short");
+    ok("pbrl", &[&"collect", &"--env", &"dmc:cartpole-balance", &"--steps", &"1000", &"--seed", &"0", &"--threads", &"1", &"--warmup", &"500", &"--hidden", &"16,16", &"--batch", &"32", &"--eval-every", &"1000", &"--eval-episodes", &"1", &"--phase-steps", &"1000", &"-q", &"-o", &short]);
+    let code = r#"
+import sys, numpy as np
+sys.path.insert(0, 'tools')
+from check_store import read_store
+(_, _, ea), (_, _, eb) = read_store(sys.argv[1]), read_store(sys.argv[2])
+assert len(ea) == len(eb) == 1, (len(ea), len(eb))
+for x, y in zip(ea, eb):
+    for k in x:
+        same = np.array_equal(x[k], y[k]) if isinstance(x[k], np.ndarray) else x[k] == y[k]
+        assert same, (x['episode_id'], k)
+print('ok')
+"#;
+    let o = Command::new(python()).current_dir(root()).arg("-c").arg(code).arg(&early).arg(&short).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // A slice of the plan without the collection still makes the filtered dataset (collecting
+    // what it filters first), as one job of a scheduler would.
+    let out2 = dir.path().join("out2");
+    ok("pbrl", &[&"experiment", &p, &"-o", &out2, &"--job", &"dataset:cartpole-first-1k", &"-q"]);
+    let m2: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out2.join("datasets/cartpole-first-1k/manifest.json")).unwrap()).unwrap();
+    assert_eq!((m2["transitions"].as_u64(), out2.join("datasets/cartpole-replay/manifest.json").is_file()), (Some(1000), true));
 }
 
 /// A second runner on an output a live runner holds is refused in one line (two runners

@@ -148,8 +148,31 @@ pub struct Dataset {
     pub env: String,
     /// An existing store (relative to the plan file's folder) …
     pub store: Option<PathBuf>,
-    /// … or how to collect one into `OUT_DIR/datasets/NAME`.
+    /// … or how to collect one into `OUT_DIR/datasets/NAME` …
     pub collect: Option<Collect>,
+    /// … or the episodes of another dataset of the plan for which a predicate holds, written
+    /// into `OUT_DIR/datasets/NAME` (`pbrl-data filter`).
+    pub filter: Option<DatasetFilter>,
+}
+
+/// `filter = { dataset = "button-press-topdown", where = "source = 'sac-0-100k'" }`: the
+/// episodes of another `[[dataset]]` for which an SQL predicate over `pbrl-data query`'s
+/// `episodes` table holds. Since a SAC collection steps one environment in order and labels
+/// each episode with the training phase it started in, the first phases of a long
+/// collection are, step for step, the replay buffer of a shorter one (same recipe and seed),
+/// so one collection gives the medium-replay buffers of several budgets.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DatasetFilter {
+    /// The dataset filtered: a `store` or `collect` dataset of the plan, in the same env.
+    pub dataset: String,
+    /// The predicate, as `pbrl-data filter --where` takes it.
+    #[serde(rename = "where")]
+    pub predicate: String,
+    /// That dataset's table (filled by [`Plan::load`], so that a slice of the plan without it
+    /// can still make this one).
+    #[serde(skip)]
+    pub source: Option<Box<Dataset>>,
 }
 
 /// The plan file.
@@ -326,6 +349,12 @@ impl Plan {
                 }
             }
         }
+        let sources: Vec<Dataset> = plan.datasets.clone();
+        for d in &mut plan.datasets {
+            if let Some(f) = &mut d.filter {
+                f.source = sources.iter().find(|s| s.name == f.dataset).cloned().map(Box::new);
+            }
+        }
         Ok(plan)
     }
 
@@ -378,10 +407,24 @@ impl Plan {
             if self.datasets.iter().filter(|e| e.name == d.name).count() > 1 {
                 return Err(format!("dataset '{}' appears twice", d.name));
             }
-            match (&d.store, &d.collect) {
-                (Some(_), Some(_)) => return Err(format!("dataset '{}': give either store or collect, not both", d.name)),
-                (None, None) => return Err(format!("dataset '{}': give a store or a collect recipe", d.name)),
-                _ => {}
+            match [d.store.is_some(), d.collect.is_some(), d.filter.is_some()].iter().filter(|&&x| x).count() {
+                0 => return Err(format!("dataset '{}': give a store, a collect recipe or a filter", d.name)),
+                1 => {}
+                _ => return Err(format!("dataset '{}': give one of store, collect and filter, not several", d.name)),
+            }
+            if let Some(f) = &d.filter {
+                let Some(source) = self.datasets.iter().find(|s| s.name == f.dataset) else {
+                    return Err(format!("dataset '{}': filter dataset '{}' is not a dataset of the plan", d.name, f.dataset));
+                };
+                if source.filter.is_some() {
+                    return Err(format!("dataset '{}': filter dataset '{}' is itself a filter (filter its dataset with both predicates joined by AND)", d.name, f.dataset));
+                }
+                if source.env != d.env {
+                    return Err(format!("dataset '{}': env '{}' is not the env '{}' of the dataset it filters ('{}')", d.name, d.env, source.env, f.dataset));
+                }
+                if f.predicate.trim().is_empty() {
+                    return Err(format!("dataset '{}': filter where is empty", d.name));
+                }
             }
             if let Some(c) = &d.collect {
                 match (c.recipe == SAC_REPLAY, c.steps, c.episodes) {
@@ -530,13 +573,22 @@ pub struct Layout {
 impl Layout {
     /// The store a dataset trains on.
     pub fn store(&self, plan: &Plan, dataset: usize) -> PathBuf {
-        let d = &plan.datasets[dataset];
+        self.store_of(&plan.datasets[dataset])
+    }
+
+    /// The store of a dataset's table (for a filter's source, which a slice may not hold).
+    pub fn store_of(&self, d: &Dataset) -> PathBuf {
         d.store.clone().unwrap_or_else(|| self.root.join("datasets").join(&d.name))
     }
 
     /// Whether dataset `dataset`'s store is there (on disk, or a complete store in a bucket).
     pub fn store_exists(&self, plan: &Plan, dataset: usize) -> bool {
-        let store = self.store(plan, dataset);
+        self.store_of_exists(&plan.datasets[dataset])
+    }
+
+    /// Whether the store of a dataset's table is there.
+    pub fn store_of_exists(&self, d: &Dataset) -> bool {
+        let store = self.store_of(d);
         if pbrl_store::object::is_url(&store) { pbrl_store::StoreKind::detect(&store).is_ok() } else { store.exists() }
     }
 
@@ -693,10 +745,44 @@ collect = { recipe = "random" }
             ("seeds = [0, 1, 2]", "seeds = [0, 1, 1]", "must not repeat"),
             ("name = \"b\"", "name = \"a\"", "appears twice"),
             ("name = \"b\"", "name = \"b/c\"", "must be letters"),
-            ("collect = { recipe = \"random\" }", "", "give a store or a collect recipe"),
+            ("collect = { recipe = \"random\" }", "", "give a store, a collect recipe or a filter"),
+            ("collect = { recipe = \"random\" }", "collect = { recipe = \"random\" }\nstore = \"s\"", "give one of store, collect and filter, not several"),
             ("labels = [500, 1000]", "labels = [0]", "at least 1"),
         ] {
             std::fs::write(&path, PLAN.replace(from, to)).unwrap();
+            let e = Plan::load(&path).unwrap_err().to_string();
+            assert!(e.contains(msg) && e.contains("p.toml"), "{msg}: {e}");
+        }
+    }
+
+    const FILTERED: &str = "[[dataset]]\nname = \"a-early\"\nenv = \"metaworld:drawer-open-v3\"\nfilter = { dataset = \"a\", where = \"source = 'sac-0-100k'\" }\n";
+
+    #[test]
+    fn a_filter_dataset_names_a_dataset_of_the_plan_in_its_env_and_survives_slicing() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("p.toml");
+        std::fs::write(&path, format!("{PLAN}{FILTERED}")).unwrap();
+        let plan = Plan::load(&path).unwrap();
+        let f = plan.datasets[2].filter.as_ref().unwrap();
+        assert_eq!((f.dataset.as_str(), f.predicate.as_str()), ("a", "source = 'sac-0-100k'"));
+        // its source carries the store path resolved beside the plan, also in a slice without it
+        let slice = plan.slice(&["a-early".into()], &[], &[]).unwrap();
+        assert_eq!(slice.datasets.len(), 1);
+        let source = slice.datasets[0].filter.as_ref().unwrap().source.as_ref().unwrap();
+        assert_eq!((source.name.as_str(), source.store.clone()), ("a", Some(dir.path().join("stores/a"))));
+        let layout = Layout { root: dir.path().join("out"), archive: None };
+        assert_eq!(layout.store(&slice, 0), dir.path().join("out/datasets/a-early"));
+        for (from, to, msg) in [
+            ("dataset = \"a\"", "dataset = \"z\"", "dataset 'a-early': filter dataset 'z' is not a dataset of the plan"),
+            ("dataset = \"a\"", "dataset = \"a-early\"", "filter dataset 'a-early' is itself a filter"),
+            ("dataset = \"a\"", "dataset = \"b\"", "env 'metaworld:drawer-open-v3' is not the env 'dmc:walker-walk' of the dataset it filters ('b')"),
+            ("where = \"source = 'sac-0-100k'\"", "where = \" \"", "filter where is empty"),
+            ("where = ", "wher = ", "unknown field `wher`"),
+            ("filter = {", "store = \"x\"\nfilter = {", "not several"),
+        ] {
+            let text = format!("{PLAN}{}", FILTERED.replace(from, to));
+            assert_ne!(text, format!("{PLAN}{FILTERED}"), "{from}");
+            std::fs::write(&path, text).unwrap();
             let e = Plan::load(&path).unwrap_err().to_string();
             assert!(e.contains(msg) && e.contains("p.toml"), "{msg}: {e}");
         }

@@ -5,7 +5,7 @@
 //! killed mid-way has checkpoints and no `result.json`; it is continued with `--resume`.
 //! Only the stages that an unfinished run needs are run: a grid whose runs are all in its
 //! archive ([`Layout::archive`]) collects no dataset and trains no reward model.
-use crate::plan::{DynamicsJob, Layout, Plan, RewardJob, RunJob};
+use crate::plan::{Dataset, DynamicsJob, Layout, Plan, RewardJob, RunJob};
 use crate::{write_atomic, Error, Result};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -221,9 +221,9 @@ impl Job {
     }
 
     /// The jobs whose outputs this one reads.
-    pub fn deps(&self) -> Vec<Job> {
+    pub fn deps(&self, plan: &Plan) -> Vec<Job> {
         match self {
-            Job::Dataset(_) => vec![],
+            Job::Dataset(i) => filter_source(plan, *i).map(Job::Dataset).into_iter().collect(),
             Job::Reward(r) => vec![Job::Dataset(r.dataset)],
             Job::Dynamics(d) => vec![Job::Dataset(d.dataset)],
             Job::Run(j) => std::iter::once(Job::Dataset(j.reward.dataset)).chain(j.reward_model().cloned().map(Job::Reward)).chain(j.dynamics().map(Job::Dynamics)).collect(),
@@ -233,14 +233,7 @@ impl Job {
     /// CPU cores the job keeps busy (a collection runs its own workers).
     pub fn cpus(&self, plan: &Plan) -> usize {
         match self {
-            Job::Dataset(i) => {
-                let collect = plan.datasets[*i].collect.as_ref();
-                match collect.and_then(|c| c.threads) {
-                    Some(n) => n,
-                    None if collect.is_some_and(|c| c.recipe == crate::plan::SAC_REPLAY) => (plan.parallel * plan.threads()).max(1),
-                    None => plan.parallel.max(plan.threads()),
-                }
-            }
+            Job::Dataset(i) => dataset_cpus(plan, &plan.datasets[*i]),
             Job::Reward(_) | Job::Dynamics(_) | Job::Run(_) => plan.threads(),
         }
     }
@@ -253,6 +246,26 @@ impl Job {
             Job::Dynamics(d) => layout.dynamics(plan, d).exists(),
             Job::Run(j) => layout.run_dir(plan, j).join("result.json").exists(),
         }
+    }
+}
+
+/// The index in `plan` of the dataset that dataset `i` filters, if it filters one the plan
+/// (or its slice) holds.
+fn filter_source(plan: &Plan, i: usize) -> Option<usize> {
+    let f = plan.datasets[i].filter.as_ref()?;
+    plan.datasets.iter().position(|d| d.name == f.dataset)
+}
+
+/// CPU cores making a dataset keeps busy: a collection runs its own workers, a filter one.
+fn dataset_cpus(plan: &Plan, d: &Dataset) -> usize {
+    if d.filter.is_some() {
+        return 1;
+    }
+    let collect = d.collect.as_ref();
+    match collect.and_then(|c| c.threads) {
+        Some(n) => n,
+        None if collect.is_some_and(|c| c.recipe == crate::plan::SAC_REPLAY) => (plan.parallel * plan.threads()).max(1),
+        None => plan.parallel.max(plan.threads()),
     }
 }
 
@@ -283,9 +296,11 @@ pub fn all_jobs(plan: &Plan) -> impl Iterator<Item = Job> {
 /// the stages only they need, are left out even when their outputs are gone.
 pub fn needed_jobs(plan: &Plan, layout: &Layout) -> Vec<Job> {
     let pending: Vec<RunJob> = plan.run_jobs().into_iter().filter(|j| !Job::Run(j.clone()).done(plan, layout)).collect();
+    let trained_on = |i: usize| pending.iter().any(|j| j.reward.dataset == i);
     all_jobs(plan)
         .filter(|job| match job {
-            Job::Dataset(i) => pending.iter().any(|j| j.reward.dataset == *i),
+            // a dataset that a needed filter dataset, not there yet, is made from is needed too
+            Job::Dataset(i) => trained_on(*i) || (0..plan.datasets.len()).any(|k| trained_on(k) && !layout.store_exists(plan, k) && filter_source(plan, k) == Some(*i)),
             Job::Reward(r) => pending.iter().any(|j| j.reward_model() == Some(r)),
             Job::Dynamics(d) => pending.iter().any(|j| j.dynamics().as_ref() == Some(d)),
             Job::Run(r) => pending.contains(r),
@@ -295,14 +310,17 @@ pub fn needed_jobs(plan: &Plan, layout: &Layout) -> Vec<Job> {
 
 /// [`needed_jobs`] with their dependencies, for an external scheduler (`tools/ray_experiment.py`).
 pub fn job_graph(plan: &Plan, layout: &Layout) -> Vec<JobInfo> {
-    needed_jobs(plan, layout).iter().map(|j| JobInfo { id: j.id(plan), deps: j.deps().iter().map(|d| d.id(plan)).collect(), cpus: j.cpus(plan), done: j.done(plan, layout) }).collect()
+    needed_jobs(plan, layout).iter().map(|j| JobInfo { id: j.id(plan), deps: j.deps(plan).iter().map(|d| d.id(plan)).collect(), cpus: j.cpus(plan), done: j.done(plan, layout) }).collect()
 }
 
-/// Checks what every job needs before any runs: stores that are not collected must exist.
+/// Checks what every job needs before any runs: stores that are neither collected nor
+/// filtered from another dataset must exist (also the store a filter reads).
 fn check_stores(plan: &Plan, layout: &Layout) -> Result<()> {
-    for (i, d) in plan.datasets.iter().enumerate() {
-        if d.collect.is_none() && !layout.store_exists(plan, i) {
-            return Err(Error::Plan(format!("dataset '{}': store {} does not exist", d.name, layout.store(plan, i).display())));
+    for d in &plan.datasets {
+        let given = |d: &Dataset| d.collect.is_none() && d.filter.is_none() && !layout.store_of_exists(d);
+        let source = d.filter.as_ref().and_then(|f| f.source.as_deref()).filter(|_| !layout.store_of_exists(d));
+        if let Some(missing) = std::iter::once(d).chain(source).find(|d| given(d)) {
+            return Err(Error::Plan(format!("dataset '{}': store {} does not exist", missing.name, layout.store_of(missing).display())));
         }
     }
     Ok(())
@@ -390,18 +408,33 @@ pub fn execute(plan: &Plan, layout: &Layout, tools: &Tools, log: &(dyn Fn(&str) 
         let what = format!("[{}/{total}] train {}", k + 1, Layout::run_name(plan, &j));
         jobs.push((Job::Run(j), what));
     }
-    let deps: Vec<Vec<usize>> = jobs.iter().map(|(j, _)| j.deps().iter().filter_map(|d| jobs.iter().position(|(o, _)| o == d)).collect()).collect();
+    let deps: Vec<Vec<usize>> = jobs.iter().map(|(j, _)| j.deps(plan).iter().filter_map(|d| jobs.iter().position(|(o, _)| o == d)).collect()).collect();
     pool(plan.parallel, &jobs, &deps, &|(job, what): &(Job, String)| count(run_job(plan, layout, tools, job, what, log)))?;
     Ok(Executed { ran: ran.into_inner(), skipped: skipped.into_inner() })
 }
 
-/// Collects dataset `i` unless its store is there; whether it ran.
+/// Collects dataset `i` (or filters it from another) unless its store is there; whether it ran.
 fn collect_dataset(plan: &Plan, layout: &Layout, tools: &Tools, i: usize, log: &(dyn Fn(&str) + Sync)) -> Result<bool> {
-    let d = &plan.datasets[i];
-    let store = layout.store(plan, i);
-    if layout.store_exists(plan, i) {
+    make_dataset(plan, layout, tools, &plan.datasets[i], log)
+}
+
+fn make_dataset(plan: &Plan, layout: &Layout, tools: &Tools, d: &Dataset, log: &(dyn Fn(&str) + Sync)) -> Result<bool> {
+    let store = layout.store_of(d);
+    if layout.store_of_exists(d) {
         log(&format!("skip    dataset {} ({} exists)", d.name, store.display()));
         return Ok(false);
+    }
+    if let Some(f) = &d.filter {
+        let source = f.source.as_deref().ok_or_else(|| Error::Plan(format!("dataset '{}': filter dataset '{}' is not a dataset of the plan", d.name, f.dataset)))?;
+        // the dataset it filters first, if that is not there yet
+        make_dataset(plan, layout, tools, source, log)?;
+        log(&format!("filter  dataset {} from {} where {}", d.name, source.name, f.predicate));
+        let t = Instant::now();
+        let mut cmd = Command::new(&tools.pbrl_data);
+        cmd.arg("filter").arg(layout.store_of(source)).args(["--where", &f.predicate, "-q", "-o"]).arg(&store);
+        run_child(tools, &format!("filter {}", d.name), &mut cmd)?;
+        log(&format!("done    dataset {} in {:.0} s", d.name, t.elapsed().as_secs_f64()));
+        return Ok(true);
     }
     let Some(c) = &d.collect else {
         return Err(Error::Plan(format!("dataset '{}': store {} does not exist", d.name, store.display())));
@@ -413,14 +446,14 @@ fn collect_dataset(plan: &Plan, layout: &Layout, tools: &Tools, i: usize, log: &
         // online SAC: one process, all the threads the plan's jobs would use; resumes
         // from its own checkpoint when a runner was killed during it
         cmd = Command::new(&tools.pbrl);
-        cmd.args(["collect", "--env", &d.env, "--recipe", &c.recipe, "--steps", &c.steps.unwrap_or(0).to_string(), "--seed", &c.seed.to_string(), "--threads", &Job::Dataset(i).cpus(plan).to_string(), "-q", "-o"]).arg(&store);
+        cmd.args(["collect", "--env", &d.env, "--recipe", &c.recipe, "--steps", &c.steps.unwrap_or(0).to_string(), "--seed", &c.seed.to_string(), "--threads", &dataset_cpus(plan, d).to_string(), "-q", "-o"]).arg(&store);
         let name = store.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         if store.with_file_name(format!("{name}.sac-checkpoint")).join("state.json").is_file() {
             cmd.arg("--resume");
         }
     } else {
         cmd = Command::new(&tools.pbrl_data);
-        cmd.args(["collect", "--env", &d.env, "--recipe", &c.recipe, "--seed", &c.seed.to_string(), "--workers", &Job::Dataset(i).cpus(plan).to_string(), "-q", "-o"]).arg(&store);
+        cmd.args(["collect", "--env", &d.env, "--recipe", &c.recipe, "--seed", &c.seed.to_string(), "--workers", &dataset_cpus(plan, d).to_string(), "-q", "-o"]).arg(&store);
         if let Some(n) = c.episodes {
             cmd.args(["--episodes", &n.to_string()]);
         }

@@ -194,6 +194,12 @@ const PLAN_HELP: &str = r#"A plan (every key but the [[dataset]] tables, labels,
   # collect = { recipe = "sac-replay", steps = 300000, seed = 0, args = ["--warmup", "5000"] }
   # (threads = N pins a collection's threads or workers: a SAC buffer depends on them)
 
+  [[dataset]]                       # the episodes of another dataset for which an SQL
+  name = "drawer-open-100k"         # predicate over `pbrl-data query`'s episodes holds
+  env = "metaworld:drawer-open-v3"  # (pbrl-data filter); a SAC collection's first phases
+  filter = { dataset = "drawer-open", where = "source = 'sac-0-100k'" }   # are the replay
+                                    # buffer of a shorter one with its recipe and seed
+
   [[variant]]                       # an algorithm with its own flags, under its own name
   name = "pvo-p64"
   algorithm = "pvo"
