@@ -54,6 +54,10 @@ if [ "${SAC:-0}" = 1 ]; then
   sac drawer-open-medium-replay-100k metaworld:drawer-open-v3 100000
   sac drawer-open-medium-replay-300k metaworld:drawer-open-v3 300000
   for task in sweep-into button-press-topdown; do sac "$task-medium-replay-300k" "metaworld:$task-v3" 300000 --flush-denormals; done
+  # button-press-topdown is "medium" only in its first 100k steps (SAC solves it by 110k), which
+  # are the buffer of a 100k collection with this recipe: filtered, not collected again
+  step button-press-topdown-medium-replay-100k "$bin" filter "$out/button-press-topdown-medium-replay-300k" \
+    --where "source = 'sac-0-100k'"
   for task in dial-turn lever-pull; do sac "$task-medium-replay-900k" "metaworld:$task-v3" 900000 --flush-denormals; done
   sac dmc-cheetah-run-medium-replay-300k dmc:cheetah-run 300000
   for task in walker-walk quadruped-walk; do sac "dmc-$task-medium-replay-300k" "dmc:$task" 300000 --flush-denormals; done
