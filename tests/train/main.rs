@@ -1227,20 +1227,7 @@ fn sac_replay_resumes_after_a_kill_to_the_same_store() {
     assert!(rb.status.success(), "{}", String::from_utf8_lossy(&rb.stderr));
     let (sa, sb): (serde_json::Value, serde_json::Value) = (serde_json::from_slice(&ra.stdout).unwrap(), serde_json::from_slice(&rb.stdout).unwrap());
     assert_eq!((&sa["eval"], &sa["final"], &sa["updates"]), (&sb["eval"], &sb["final"], &sb["updates"]));
-    let code = r#"
-import sys, numpy as np
-sys.path.insert(0, 'tools')
-from check_store import read_store
-(_, _, ea), (_, _, eb) = read_store(sys.argv[1]), read_store(sys.argv[2])
-assert len(ea) == len(eb) == 4, (len(ea), len(eb))
-for x, y in zip(ea, eb):
-    for k in x:
-        same = np.array_equal(x[k], y[k]) if isinstance(x[k], np.ndarray) else x[k] == y[k]
-        assert same, (x['episode_id'], k)
-print('ok')
-"#;
-    let o = Command::new(python()).current_dir(root()).arg("-c").arg(code).arg(&a).arg(&b).output().unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_same_episodes(&a, &b, 4);
     // nothing to resume any more; a damaged checkpoint is named
     let o = Command::new(env!("CARGO_BIN_EXE_pbrl")).current_dir(root()).args(&resume).output().unwrap();
     assert_eq!(o.status.code(), Some(1));
@@ -1251,6 +1238,25 @@ print('ok')
     let e = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(1), "{e}");
     assert!(e.contains("corrupt checkpoint") && e.trim().lines().count() == 1, "{e}");
+}
+
+/// Both stores hold `n` episodes, equal field for field (read by numpy through
+/// tools/check_store.py, not by the store reader under test).
+fn assert_same_episodes(a: &Path, b: &Path, n: usize) {
+    let code = r#"
+import sys, numpy as np
+sys.path.insert(0, 'tools')
+from check_store import read_store
+(_, _, ea), (_, _, eb), n = read_store(sys.argv[1]), read_store(sys.argv[2]), int(sys.argv[3])
+assert len(ea) == len(eb) == n, (len(ea), len(eb), n)
+for x, y in zip(ea, eb):
+    for k in x:
+        same = np.array_equal(x[k], y[k]) if isinstance(x[k], np.ndarray) else x[k] == y[k]
+        assert same, (x['episode_id'], k)
+print('ok')
+"#;
+    let o = Command::new(python()).current_dir(root()).arg("-c").arg(code).arg(a).arg(b).arg(n.to_string()).output().unwrap();
+    assert!(o.status.success(), "{} vs {}: {}", a.display(), b.display(), String::from_utf8_lossy(&o.stderr));
 }
 
 /// A plan whose dataset is a sac-replay collection: the runner makes it with `pbrl collect`
@@ -1306,20 +1312,7 @@ filter = { dataset = "cartpole-replay", where = "source = 'sac-0-1k'" }
     // episodes bit for bit.
     let short = dir.path().join("short");
     ok("pbrl", &[&"collect", &"--env", &"dmc:cartpole-balance", &"--steps", &"1000", &"--seed", &"0", &"--threads", &"1", &"--warmup", &"500", &"--hidden", &"16,16", &"--batch", &"32", &"--eval-every", &"1000", &"--eval-episodes", &"1", &"--phase-steps", &"1000", &"-q", &"-o", &short]);
-    let code = r#"
-import sys, numpy as np
-sys.path.insert(0, 'tools')
-from check_store import read_store
-(_, _, ea), (_, _, eb) = read_store(sys.argv[1]), read_store(sys.argv[2])
-assert len(ea) == len(eb) == 1, (len(ea), len(eb))
-for x, y in zip(ea, eb):
-    for k in x:
-        same = np.array_equal(x[k], y[k]) if isinstance(x[k], np.ndarray) else x[k] == y[k]
-        assert same, (x['episode_id'], k)
-print('ok')
-"#;
-    let o = Command::new(python()).current_dir(root()).arg("-c").arg(code).arg(&early).arg(&short).output().unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_same_episodes(&early, &short, 1);
     // A slice of the plan without the collection still makes the filtered dataset (collecting
     // what it filters first), as one job of a scheduler would.
     let out2 = dir.path().join("out2");

@@ -755,6 +755,18 @@ collect = { recipe = "random" }
         }
     }
 
+    /// Each `(from, to, message)`: PLAN followed by `extra` with `from` replaced by `to` is
+    /// refused in an error that names the file and holds `message`.
+    fn assert_refused(path: &Path, extra: &str, cases: &[(&str, &str, &str)]) {
+        for (from, to, msg) in cases {
+            let text = format!("{PLAN}{}", extra.replace(from, to));
+            assert_ne!(text, format!("{PLAN}{extra}"), "{from}");
+            std::fs::write(path, text).unwrap();
+            let e = Plan::load(path).unwrap_err().to_string();
+            assert!(e.contains(msg) && e.contains("p.toml"), "{msg}: {e}");
+        }
+    }
+
     const FILTERED: &str = "[[dataset]]\nname = \"a-early\"\nenv = \"metaworld:drawer-open-v3\"\nfilter = { dataset = \"a\", where = \"source = 'sac-0-100k'\" }\n";
 
     #[test]
@@ -772,20 +784,15 @@ collect = { recipe = "random" }
         assert_eq!((source.name.as_str(), source.store.clone()), ("a", Some(dir.path().join("stores/a"))));
         let layout = Layout { root: dir.path().join("out"), archive: None };
         assert_eq!(layout.store(&slice, 0), dir.path().join("out/datasets/a-early"));
-        for (from, to, msg) in [
+        let cases = [
             ("dataset = \"a\"", "dataset = \"z\"", "dataset 'a-early': filter dataset 'z' is not a dataset of the plan"),
             ("dataset = \"a\"", "dataset = \"a-early\"", "filter dataset 'a-early' is itself a filter"),
             ("dataset = \"a\"", "dataset = \"b\"", "env 'metaworld:drawer-open-v3' is not the env 'dmc:walker-walk' of the dataset it filters ('b')"),
             ("where = \"source = 'sac-0-100k'\"", "where = \" \"", "filter where is empty"),
             ("where = ", "wher = ", "unknown field `wher`"),
             ("filter = {", "store = \"x\"\nfilter = {", "not several"),
-        ] {
-            let text = format!("{PLAN}{}", FILTERED.replace(from, to));
-            assert_ne!(text, format!("{PLAN}{FILTERED}"), "{from}");
-            std::fs::write(&path, text).unwrap();
-            let e = Plan::load(&path).unwrap_err().to_string();
-            assert!(e.contains(msg) && e.contains("p.toml"), "{msg}: {e}");
-        }
+        ];
+        assert_refused(&path, FILTERED, &cases);
     }
 
     const REFERENCE: &str = "[[reference]]\nsource = \"Table 3, 5 seeds\"\nlabels = 1000\ncells.a = { iql = [24.0, 5.97], pvo = [27.84, 4.36] }\ncells.b = { pvo = [500.48, 41.6] }\n";
@@ -800,7 +807,7 @@ collect = { recipe = "random" }
         assert_eq!((r.source.as_str(), r.labels, r.cells["a"]["pvo"], r.cells["b"]["pvo"]), ("Table 3, 5 seeds", 1000, [27.84, 4.36], [500.48, 41.6]));
         std::fs::write(&path, PLAN).unwrap();
         assert!(Plan::load(&path).unwrap().references.is_empty());
-        for (from, to, msg) in [
+        let cases = [
             ("labels = 1000", "labels = 250", "labels 250 is not one of the plan's labels [500, 1000]"),
             ("cells.b = {", "cells.c = {", "'c' is not a dataset of the plan"),
             ("pvo = [500.48", "xql = [500.48", "b: 'xql' is not an algorithm of the plan"),
@@ -810,13 +817,8 @@ collect = { recipe = "random" }
             ("source = \"Table 3, 5 seeds\"", "source = \" \"", "[[reference]] number 1: source must name"),
             ("cells.a = { iql = [24.0, 5.97], pvo = [27.84, 4.36] }\ncells.b = { pvo = [500.48, 41.6] }", "cells = {}", "no cells"),
             ("labels = 1000\n", "labels = 1000\nlabel = 3\n", "unknown field `label`"),
-        ] {
-            let text = format!("{PLAN}{}", REFERENCE.replace(from, to));
-            assert_ne!(text, format!("{PLAN}{REFERENCE}"), "{from}");
-            std::fs::write(&path, text).unwrap();
-            let e = Plan::load(&path).unwrap_err().to_string();
-            assert!(e.contains(msg) && e.contains("p.toml"), "{msg}: {e}");
-        }
+        ];
+        assert_refused(&path, REFERENCE, &cases);
         std::fs::write(&path, format!("{PLAN}{REFERENCE}{REFERENCE}")).unwrap();
         let e = Plan::load(&path).unwrap_err().to_string();
         assert!(e.contains("[[reference]] 'Table 3, 5 seeds' appears twice"), "{e}");
