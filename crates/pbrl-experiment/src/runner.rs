@@ -355,9 +355,11 @@ fn run_job(plan: &Plan, layout: &Layout, tools: &Tools, job: &Job, what: &str, l
     }
 }
 
-/// Runs `plan` into `layout`: datasets one after the other, then reward models, transition
-/// models and training runs, `plan.parallel` at a time, each as soon as what it reads is
-/// there. `log` gets one line per job.
+/// Runs `plan` into `layout`: datasets, reward models, transition models and training runs,
+/// on `plan.parallel` jobs' worth of cores (a collection takes the cores it runs on: one
+/// SAC collection with `threads = 1` beside another, a scripted one alone), each as soon as
+/// what it reads is there: a dataset's runs start while another dataset is still being
+/// collected. `log` gets one line per job.
 pub fn execute(plan: &Plan, layout: &Layout, tools: &Tools, log: &(dyn Fn(&str) + Sync)) -> Result<Executed> {
     check_stores(plan, layout)?;
     // One runner per output: two would run the same jobs into the same run directories.
@@ -373,19 +375,18 @@ pub fn execute(plan: &Plan, layout: &Layout, tools: &Tools, log: &(dyn Fn(&str) 
     // The stages the unfinished runs need; the rest are skipped even when their output is gone.
     let needed = needed_jobs(plan, layout);
 
-    // Datasets: a collection uses the cores itself (--workers).
+    // Datasets first (a collection runs on the cores `Job::cpus` gives it), then reward
+    // models, transition models and runs, each started as soon as its cores are free and the
+    // jobs it reads are done: a run needs no other dataset and no other seed's transition model.
+    let mut jobs: Vec<(Job, String)> = Vec::new();
     for (i, d) in plan.datasets.iter().enumerate() {
         if !needed.contains(&Job::Dataset(i)) && !layout.store_exists(plan, i) {
             skipped.fetch_add(1, Ordering::Relaxed);
             log(&format!("skip    dataset {} (every run on it is finished)", d.name));
         } else {
-            count(collect_dataset(plan, layout, tools, i, log))?;
+            jobs.push((Job::Dataset(i), format!("dataset {}", d.name)));
         }
     }
-
-    // Reward models, transition models and runs, each started as soon as a worker is free
-    // and the jobs it reads are done: a run needs no other seed's transition model.
-    let mut jobs: Vec<(Job, String)> = Vec::new();
     let (rewards, finished): (Vec<RewardJob>, Vec<RewardJob>) = plan.reward_jobs().into_iter().partition(|r| needed.contains(&Job::Reward(r.clone())));
     for r in finished {
         skipped.fetch_add(1, Ordering::Relaxed);
@@ -409,7 +410,8 @@ pub fn execute(plan: &Plan, layout: &Layout, tools: &Tools, log: &(dyn Fn(&str) 
         jobs.push((Job::Run(j), what));
     }
     let deps: Vec<Vec<usize>> = jobs.iter().map(|(j, _)| j.deps(plan).iter().filter_map(|d| jobs.iter().position(|(o, _)| o == d)).collect()).collect();
-    pool(plan.parallel, &jobs, &deps, &|(job, what): &(Job, String)| count(run_job(plan, layout, tools, job, what, log)))?;
+    let cpus: Vec<usize> = jobs.iter().map(|(j, _)| j.cpus(plan)).collect();
+    pool(plan.parallel * plan.threads(), &jobs, &deps, &cpus, &|(job, what): &(Job, String)| count(run_job(plan, layout, tools, job, what, log)))?;
     Ok(Executed { ran: ran.into_inner(), skipped: skipped.into_inner() })
 }
 
@@ -571,19 +573,25 @@ fn train_run(plan: &Plan, layout: &Layout, tools: &Tools, j: &RunJob, what: &str
     Ok(true)
 }
 
-/// Runs `jobs` on `workers` threads, in order, each as soon as a thread is free and the jobs
-/// it depends on (`deps[i]`, indices of earlier jobs) have finished. After a failure no job
+/// Runs `jobs` on `cores` CPU cores, in order: the next job starts as soon as the jobs it
+/// depends on (`deps[i]`, indices of earlier jobs) have finished and `cpus[i]` cores (at most
+/// `cores`) are free. A job that must wait for cores holds back the ones after it, so that a
+/// job needing every core is not passed over for ever by smaller ones. After a failure no job
 /// starts; the first error is returned once the running ones have ended.
-fn pool<J: Sync>(workers: usize, jobs: &[J], deps: &[Vec<usize>], work: &(dyn Fn(&J) -> Result<()> + Sync)) -> Result<()> {
+fn pool<J: Sync>(cores: usize, jobs: &[J], deps: &[Vec<usize>], cpus: &[usize], work: &(dyn Fn(&J) -> Result<()> + Sync)) -> Result<()> {
     struct State {
         started: Vec<bool>,
         done: Vec<bool>,
+        free: usize,
         error: Option<Error>,
     }
-    let state = Mutex::new(State { started: vec![false; jobs.len()], done: vec![false; jobs.len()], error: None });
+    let cores = cores.max(1);
+    let need = |i: usize| cpus[i].clamp(1, cores);
+    let state = Mutex::new(State { started: vec![false; jobs.len()], done: vec![false; jobs.len()], free: cores, error: None });
     let changed = Condvar::new();
     std::thread::scope(|s| {
-        for _ in 0..workers.max(1) {
+        // every job takes at least one core: `cores` threads are enough
+        for _ in 0..cores.min(jobs.len()) {
             s.spawn(|| {
                 let mut st = state.lock().expect("pool state");
                 loop {
@@ -592,11 +600,13 @@ fn pool<J: Sync>(workers: usize, jobs: &[J], deps: &[Vec<usize>], work: &(dyn Fn
                     }
                     let ready = (0..jobs.len()).find(|&i| !st.started[i] && deps[i].iter().all(|&d| st.done[d]));
                     match ready {
-                        Some(i) => {
+                        Some(i) if need(i) <= st.free => {
                             st.started[i] = true;
+                            st.free -= need(i);
                             drop(st);
                             let r = work(&jobs[i]);
                             st = state.lock().expect("pool state");
+                            st.free += need(i);
                             match r {
                                 Ok(()) => st.done[i] = true,
                                 Err(e) => {
@@ -607,8 +617,8 @@ fn pool<J: Sync>(workers: usize, jobs: &[J], deps: &[Vec<usize>], work: &(dyn Fn
                         }
                         // every job is started (others are running): this thread is done
                         None if st.started.iter().all(|&b| b) => return,
-                        // what is left waits for a running job
-                        None => st = changed.wait(st).expect("pool state"),
+                        // what is left waits for a running job: its end or its cores
+                        _ => st = changed.wait(st).expect("pool state"),
                     }
                 }
             });
@@ -684,7 +694,7 @@ mod tests {
         let deps = vec![vec![], vec![], vec![], vec![], vec![2]];
         let log = Log::default();
         let jobs: Vec<usize> = (0..5).collect();
-        pool(2, &jobs, &deps, &|&i| {
+        pool(2, &jobs, &deps, &[1; 5], &|&i| {
             log.push(format!("start {i}"));
             let ok = match i {
                 2 => log.wait_for("start 3"),
@@ -700,11 +710,47 @@ mod tests {
     }
 
     #[test]
+    fn pool_runs_jobs_side_by_side_only_while_their_cores_fit() {
+        // Two cores. Jobs 0 and 1 stand for one-core SAC collections (they must overlap),
+        // 2 for a run on dataset 0 (it starts while collection 1 still runs), 3 for a
+        // collection that needs both cores (nothing beside it), 4 for a one-core run after it
+        // in order (held back until 3 has its cores, though ready before).
+        let deps = vec![vec![], vec![], vec![0], vec![], vec![]];
+        let cpus = [1, 1, 1, 2, 1];
+        let running = Mutex::new(0usize);
+        let log = Log::default();
+        let jobs: Vec<usize> = (0..5).collect();
+        pool(2, &jobs, &deps, &cpus, &|&i| {
+            let now = {
+                let mut r = running.lock().unwrap();
+                *r += cpus[i];
+                *r
+            };
+            log.push(format!("start {i}"));
+            let ok = now <= 2
+                && match i {
+                    0 => log.wait_for("start 1"),
+                    1 => log.wait_for("start 2"),
+                    4 => log.has("start 3"),
+                    _ => true,
+                };
+            *running.lock().unwrap() -= cpus[i];
+            log.push(format!("end {i}"));
+            if ok { Ok(()) } else { Err(Error::Run(format!("job {i}: {now} cores busy, or it ran out of turn"))) }
+        })
+        .unwrap();
+        let events = log.events.into_inner().unwrap();
+        assert_eq!(events.iter().filter(|e| e.starts_with("end")).count(), 5, "{events:?}");
+        // a job asking for more cores than there are gets them all, rather than never starting
+        pool(1, &jobs[..2], &[vec![], vec![]], &[4, 1], &|_| Ok(())).unwrap();
+    }
+
+    #[test]
     fn pool_starts_nothing_after_a_failure_and_returns_the_error() {
         let log = Log::default();
         let jobs: Vec<usize> = (0..4).collect();
         // one worker: the jobs after the failed one never start
-        let err = pool(1, &jobs, &[vec![], vec![], vec![], vec![]], &|&i| {
+        let err = pool(1, &jobs, &[vec![], vec![], vec![], vec![]], &[1; 4], &|&i| {
             log.push(format!("start {i}"));
             if i == 1 { Err(Error::Run("job 1 failed".into())) } else { Ok(()) }
         })
@@ -713,7 +759,7 @@ mod tests {
         assert_eq!(log.events.lock().unwrap().as_slice(), ["start 0", "start 1"]);
         // two workers: a job whose dependency failed never starts, the other one ends
         let log = Log::default();
-        let err = pool(2, &jobs[..3], &[vec![], vec![0], vec![]], &|&i| {
+        let err = pool(2, &jobs[..3], &[vec![], vec![0], vec![]], &[1; 3], &|&i| {
             log.push(format!("start {i}"));
             match i {
                 0 => {

@@ -192,7 +192,8 @@ const PLAN_HELP: &str = r#"A plan (every key but the [[dataset]] tables, labels,
   collect = { recipe = "medium-expert", episodes = 600, seed = 0 }   # or: store = "path/to/store"
   # or the replay buffer of online SAC (medium-replay; `pbrl collect`, resumed if killed):
   # collect = { recipe = "sac-replay", steps = 300000, seed = 0, args = ["--warmup", "5000"] }
-  # (threads = N pins a collection's threads or workers: a SAC buffer depends on them)
+  # (threads = N pins a collection's threads or workers: a SAC buffer depends on them;
+  #  it also takes N of the runner's cores, so two threads = 1 collections run side by side)
 
   [[dataset]]                       # the episodes of another dataset for which an SQL
   name = "drawer-open-100k"         # predicate over `pbrl-data query`'s episodes holds
