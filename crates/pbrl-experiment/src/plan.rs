@@ -153,6 +153,12 @@ pub struct Dataset {
     /// … or the episodes of another dataset of the plan for which a predicate holds, written
     /// into `OUT_DIR/datasets/NAME` (`pbrl-data filter`).
     pub filter: Option<DatasetFilter>,
+    /// `runs = false`: the dataset is only what another dataset filters (e.g. a long SAC
+    /// buffer whose first phase the plan trains on): made when that one needs it, with no
+    /// reward models or runs of its own and no row in the report. [`Plan::load`] leaves it
+    /// out of [`Plan::datasets`]; the filters carry it, as they do in a slice without it.
+    #[serde(default = "defaults::runs")]
+    pub runs: bool,
 }
 
 /// `filter = { dataset = "button-press-topdown", where = "source = 'sac-0-100k'" }`: the
@@ -289,6 +295,9 @@ mod defaults {
     pub fn parallel() -> usize {
         1
     }
+    pub fn runs() -> bool {
+        true
+    }
 }
 
 /// One labelled preference set and the reward model trained on it.
@@ -355,6 +364,7 @@ impl Plan {
                 f.source = sources.iter().find(|s| s.name == f.dataset).cloned().map(Box::new);
             }
         }
+        plan.datasets.retain(|d| d.runs);
         Ok(plan)
     }
 
@@ -425,6 +435,9 @@ impl Plan {
                 if f.predicate.trim().is_empty() {
                     return Err(format!("dataset '{}': filter where is empty", d.name));
                 }
+            }
+            if !d.runs && !self.datasets.iter().any(|e| e.runs && e.filter.as_ref().is_some_and(|f| f.dataset == d.name)) {
+                return Err(format!("dataset '{}': runs = false is for a dataset that another dataset (with runs) filters, and none filters it", d.name));
             }
             if let Some(c) = &d.collect {
                 match (c.recipe == SAC_REPLAY, c.steps, c.episodes) {
@@ -793,6 +806,32 @@ collect = { recipe = "random" }
             ("filter = {", "store = \"x\"\nfilter = {", "not several"),
         ];
         assert_refused(&path, FILTERED, &cases);
+    }
+
+    #[test]
+    fn a_dataset_without_runs_is_left_to_the_filters_that_read_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("p.toml");
+        let extra = format!("{FILTERED}runs = true\n");
+        let with_runs = |a_runs: &str| format!("{}{extra}", PLAN.replacen("name = \"a\"\n", &format!("name = \"a\"\nruns = {a_runs}\n"), 1));
+        std::fs::write(&path, with_runs("false")).unwrap();
+        let plan = Plan::load(&path).unwrap();
+        // `a` has no runs, no reward models and no row: only its filter knows it
+        assert_eq!(plan.datasets.iter().map(|d| d.name.as_str()).collect::<Vec<_>>(), ["b", "a-early"]);
+        assert!(plan.run_jobs().iter().all(|j| plan.datasets[j.reward.dataset].name != "a") && plan.run_jobs().len() == 2 * 2 * 2 * 3);
+        let source = plan.datasets[1].filter.as_ref().unwrap().source.as_ref().unwrap();
+        assert_eq!((source.name.as_str(), source.store.clone()), ("a", Some(dir.path().join("stores/a"))));
+        assert!(plan.slice(&["a".into()], &[], &[]).unwrap_err().to_string().contains("'a' is not a dataset of the plan"));
+        // the default keeps it
+        std::fs::write(&path, with_runs("true")).unwrap();
+        assert_eq!(Plan::load(&path).unwrap().datasets.len(), 3);
+        // a dataset without runs that nothing filters is a mistake
+        std::fs::write(&path, with_runs("false").replace(&extra, "")).unwrap();
+        let e = Plan::load(&path).unwrap_err().to_string();
+        assert!(e.contains("dataset 'a': runs = false is for a dataset that another dataset (with runs) filters, and none filters it") && e.contains("p.toml"), "{e}");
+        // nor may the filter itself go without runs: then nothing reads `a`
+        std::fs::write(&path, with_runs("false").replace("runs = true", "runs = false")).unwrap();
+        assert!(Plan::load(&path).unwrap_err().to_string().contains("dataset 'a': runs = false"));
     }
 
     const REFERENCE: &str = "[[reference]]\nsource = \"Table 3, 5 seeds\"\nlabels = 1000\ncells.a = { iql = [24.0, 5.97], pvo = [27.84, 4.36] }\ncells.b = { pvo = [500.48, 41.6] }\n";

@@ -223,7 +223,12 @@ impl Job {
     /// The jobs whose outputs this one reads.
     pub fn deps(&self, plan: &Plan) -> Vec<Job> {
         match self {
-            Job::Dataset(i) => filter_source(plan, *i).map(Job::Dataset).into_iter().collect(),
+            Job::Dataset(i) => match filter_source(plan, *i) {
+                Some(s) => vec![Job::Dataset(s)],
+                // a source the plan lacks (`runs = false`, or sliced away) is made by the first
+                // filter that reads it: the later ones wait, rather than make it beside it
+                None => (0..*i).filter(|&j| made_source(plan, j).is_some() && made_source(plan, j) == made_source(plan, *i)).map(Job::Dataset).collect(),
+            },
             Job::Reward(r) => vec![Job::Dataset(r.dataset)],
             Job::Dynamics(d) => vec![Job::Dataset(d.dataset)],
             Job::Run(j) => std::iter::once(Job::Dataset(j.reward.dataset)).chain(j.reward_model().cloned().map(Job::Reward)).chain(j.dynamics().map(Job::Dynamics)).collect(),
@@ -256,10 +261,22 @@ fn filter_source(plan: &Plan, i: usize) -> Option<usize> {
     plan.datasets.iter().position(|d| d.name == f.dataset)
 }
 
-/// CPU cores making a dataset keeps busy: a collection runs its own workers, a filter one.
+/// The name of the dataset that dataset `i` filters, when the plan (or its slice) lacks it, so
+/// that making `i` may mean making it.
+fn made_source(plan: &Plan, i: usize) -> Option<&str> {
+    let f = plan.datasets[i].filter.as_ref()?;
+    filter_source(plan, i).is_none().then_some(f.dataset.as_str())
+}
+
+/// CPU cores making a dataset keeps busy: a collection runs its own workers, a filter one, or
+/// its source's when the plan lacks that source (the filter may have to make it first).
 fn dataset_cpus(plan: &Plan, d: &Dataset) -> usize {
-    if d.filter.is_some() {
-        return 1;
+    if let Some(f) = &d.filter {
+        let lacked = !plan.datasets.iter().any(|e| e.name == f.dataset);
+        return match f.source.as_deref() {
+            Some(source) if lacked => dataset_cpus(plan, source),
+            _ => 1,
+        };
     }
     let collect = d.collect.as_ref();
     match collect.and_then(|c| c.threads) {
@@ -837,5 +854,31 @@ mod tests {
             let e = Plan::load(&path).unwrap_err().to_string();
             assert!(e.contains(at) && e.contains("true_reward = true"), "{e}");
         }
+    }
+
+    #[test]
+    fn filters_of_a_source_the_plan_lacks_make_it_one_after_the_other_on_its_cores() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("p.toml");
+        let sac = "[[dataset]]\nname = \"long\"\nenv = \"dmc:walker-walk\"\nRUNS\ncollect = { recipe = \"sac-replay\", steps = 300000, seed = 0, threads = 3 }\n";
+        let filter = |name: &str, phase: &str| format!("[[dataset]]\nname = \"{name}\"\nenv = \"dmc:walker-walk\"\nfilter = {{ dataset = \"long\", where = \"source = '{phase}'\" }}\n");
+        let head = "labels = [100]\nalgorithms = [\"iql\"]\nseeds = [0]\nsteps = 10\neval_every = 5\nparallel = 4\n";
+        let plan_with = |runs: &str| {
+            std::fs::write(&path, format!("{head}{}{}{}", sac.replace("RUNS", runs), filter("early", "sac-0-100k"), filter("mid", "sac-100k-200k"))).unwrap();
+            Plan::load(&path).unwrap()
+        };
+        let info = |plan: &Plan| plan.datasets.iter().enumerate().map(|(i, _)| {
+            let j = Job::Dataset(i);
+            (j.id(plan), j.deps(plan).iter().map(|d| d.id(plan)).collect::<Vec<_>>(), j.cpus(plan))
+        }).collect::<Vec<_>>();
+        let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>();
+        // without runs of its own (or sliced away), the first filter makes the buffer on the
+        // collection's 3 cores and the second waits for it
+        let lacking = plan_with("runs = false");
+        assert_eq!(info(&lacking), [("dataset:early".to_string(), vec![], 3), ("dataset:mid".to_string(), s(&["dataset:early"]), 3)]);
+        let full = plan_with("");
+        assert_eq!(info(&full.slice(&["early".into(), "mid".into()], &[], &[]).unwrap()), info(&lacking));
+        // in the plan, the buffer is a job of its own that both filters wait for, on one core each
+        assert_eq!(info(&full), [("dataset:long".to_string(), vec![], 3), ("dataset:early".to_string(), s(&["dataset:long"]), 1), ("dataset:mid".to_string(), s(&["dataset:long"]), 1)]);
     }
 }

@@ -200,6 +200,7 @@ const PLAN_HELP: &str = r#"A plan (every key but the [[dataset]] tables, labels,
   env = "metaworld:drawer-open-v3"  # (pbrl-data filter); a SAC collection's first phases
   filter = { dataset = "drawer-open", where = "source = 'sac-0-100k'" }   # are the replay
                                     # buffer of a shorter one with its recipe and seed
+  # (runs = false on a dataset: only what a filter reads; no runs, no row in the report)
 
   [[variant]]                       # an algorithm with its own flags, under its own name
   name = "pvo-p64"
