@@ -227,7 +227,7 @@ impl Job {
                 Some(s) => vec![Job::Dataset(s)],
                 // a source the plan lacks (`runs = false`, or sliced away) is made by the first
                 // filter that reads it: the later ones wait, rather than make it beside it
-                None => (0..*i).filter(|&j| made_source(plan, j).is_some() && made_source(plan, j) == made_source(plan, *i)).map(Job::Dataset).collect(),
+                None => made_source(plan, *i).map(|src| (0..*i).filter(|&j| made_source(plan, j) == Some(src)).map(Job::Dataset).collect()).unwrap_or_default(),
             },
             Job::Reward(r) => vec![Job::Dataset(r.dataset)],
             Job::Dynamics(d) => vec![Job::Dataset(d.dataset)],
