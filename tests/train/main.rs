@@ -589,6 +589,13 @@ fn experiment_runs_a_tiny_plan_resumes_after_a_kill_and_reports_mean_and_std() {
     let stamp = |name: &std::ffi::OsStr| std::fs::metadata(runs.join(name).join("result.json")).unwrap().modified().unwrap();
     let stamps: Vec<_> = done_before.iter().map(|n| stamp(n)).collect();
     assert!(done_before.len() < 4, "killed too late to test resuming");
+    // --list-jobs tells each unfinished run's checkpoint step, the one it resumes from.
+    let listed: serde_json::Value = serde_json::from_slice(&ok("pbrl", &[&"experiment", &plan, &"-o", &out, &"--list-jobs", &"--json"]).stdout).unwrap();
+    for j in listed.as_array().unwrap().iter().filter(|j| j["id"].as_str().unwrap().starts_with("run:")) {
+        let ck = runs.join(j["id"].as_str().unwrap().trim_start_matches("run:")).join("checkpoint.json");
+        let step = std::fs::read_to_string(&ck).ok().map(|s| serde_json::from_str::<serde_json::Value>(&s).unwrap()["step"].clone());
+        assert_eq!(step.map(|step| serde_json::json!({ "step": step, "steps": 200 })), j.get("checkpoint").cloned(), "{j}");
+    }
 
     let o = ok("pbrl", &[&"experiment", &plan, &"-o", &out]);
     let log = String::from_utf8_lossy(&o.stderr);

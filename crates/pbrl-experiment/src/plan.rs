@@ -594,6 +594,14 @@ impl Layout {
         d.store.clone().unwrap_or_else(|| self.root.join("datasets").join(&d.name))
     }
 
+    /// Where a sac-replay collection of dataset `d` checkpoints (`pbrl collect`'s
+    /// `OUTPUT.sac-checkpoint/`, beside the store), its `state.json` holding the step.
+    pub fn sac_checkpoint_of(&self, d: &Dataset) -> PathBuf {
+        let store = self.store_of(d);
+        let name = store.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        store.with_file_name(format!("{name}.sac-checkpoint"))
+    }
+
     /// Whether dataset `dataset`'s store is there (on disk, or a complete store in a bucket).
     pub fn store_exists(&self, plan: &Plan, dataset: usize) -> bool {
         self.store_of_exists(&plan.datasets[dataset])

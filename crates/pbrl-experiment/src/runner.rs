@@ -243,6 +243,26 @@ impl Job {
         }
     }
 
+    /// The step of its last checkpoint, against the steps it takes, for the jobs that
+    /// checkpoint (a sac-replay collection, a training run): where a killed runner resumes
+    /// it. None for the other jobs, before the first checkpoint and once it is done.
+    pub fn checkpoint(&self, plan: &Plan, layout: &Layout) -> Option<Checkpoint> {
+        let (state, steps) = match self {
+            Job::Dataset(i) => {
+                let d = &plan.datasets[*i];
+                let c = d.collect.as_ref().filter(|c| c.recipe == crate::plan::SAC_REPLAY)?;
+                (layout.sac_checkpoint_of(d).join("state.json"), c.steps?)
+            }
+            Job::Run(j) => (layout.run_dir(plan, j).join("checkpoint.json"), plan.steps as u64),
+            Job::Reward(_) | Job::Dynamics(_) => return None,
+        };
+        if self.done(plan, layout) {
+            return None;
+        }
+        let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(state).ok()?).ok()?;
+        Some(Checkpoint { step: v["step"].as_u64()?, steps })
+    }
+
     /// Whether its output is there.
     pub fn done(&self, plan: &Plan, layout: &Layout) -> bool {
         match self {
@@ -297,6 +317,18 @@ pub struct JobInfo {
     pub cpus: usize,
     /// Whether its output is there already.
     pub done: bool,
+    /// [`Job::checkpoint`]: how far an unfinished collection or run got.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub checkpoint: Option<Checkpoint>,
+}
+
+/// How far a job that checkpoints got: the step of its last checkpoint, of `steps`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct Checkpoint {
+    /// The step the checkpoint holds (a killed job resumes there).
+    pub step: u64,
+    /// The steps the job takes.
+    pub steps: u64,
 }
 
 /// Every job of `plan`, datasets first, then reward models and transition models, then runs
@@ -327,7 +359,7 @@ pub fn needed_jobs(plan: &Plan, layout: &Layout) -> Vec<Job> {
 
 /// [`needed_jobs`] with their dependencies, for an external scheduler (`tools/ray_experiment.py`).
 pub fn job_graph(plan: &Plan, layout: &Layout) -> Vec<JobInfo> {
-    needed_jobs(plan, layout).iter().map(|j| JobInfo { id: j.id(plan), deps: j.deps(plan).iter().map(|d| d.id(plan)).collect(), cpus: j.cpus(plan), done: j.done(plan, layout) }).collect()
+    needed_jobs(plan, layout).iter().map(|j| JobInfo { id: j.id(plan), deps: j.deps(plan).iter().map(|d| d.id(plan)).collect(), cpus: j.cpus(plan), done: j.done(plan, layout), checkpoint: j.checkpoint(plan, layout) }).collect()
 }
 
 /// Checks what every job needs before any runs: stores that are neither collected nor
@@ -466,8 +498,7 @@ fn make_dataset(plan: &Plan, layout: &Layout, tools: &Tools, d: &Dataset, log: &
         // from its own checkpoint when a runner was killed during it
         cmd = Command::new(&tools.pbrl);
         cmd.args(["collect", "--env", &d.env, "--recipe", &c.recipe, "--steps", &c.steps.unwrap_or(0).to_string(), "--seed", &c.seed.to_string(), "--threads", &dataset_cpus(plan, d).to_string(), "-q", "-o"]).arg(&store);
-        let name = store.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-        if store.with_file_name(format!("{name}.sac-checkpoint")).join("state.json").is_file() {
+        if layout.sac_checkpoint_of(d).join("state.json").is_file() {
             cmd.arg("--resume");
         }
     } else {
@@ -854,6 +885,30 @@ mod tests {
             let e = Plan::load(&path).unwrap_err().to_string();
             assert!(e.contains(at) && e.contains("true_reward = true"), "{e}");
         }
+    }
+
+    #[test]
+    fn list_jobs_tells_the_checkpoint_step_of_a_collection_or_run_under_way() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("p.toml");
+        std::fs::write(&path, "labels = [100]\nalgorithms = [\"iql\"]\nseeds = [0]\nsteps = 10\neval_every = 5\n[[dataset]]\nname = \"long\"\nenv = \"dmc:walker-walk\"\ncollect = { recipe = \"sac-replay\", steps = 300000, seed = 0, threads = 1 }\n").unwrap();
+        let plan = Plan::load(&path).unwrap();
+        let layout = Layout { root: dir.path().join("out"), archive: None };
+        let at = |plan: &Plan| job_graph(plan, &layout).into_iter().map(|j| (j.id, j.checkpoint.map(|c| (c.step, c.steps)))).collect::<Vec<_>>();
+        let s = |id: &str| id.to_string();
+        assert_eq!(at(&plan), [(s("dataset:long"), None), (s("reward:long-L100-s0"), None), (s("run:long-L100-iql-s0"), None)]);
+        // the files `pbrl collect` and `pbrl train` write their step in
+        let sac = dir.path().join("out/datasets/long.sac-checkpoint");
+        std::fs::create_dir_all(&sac).unwrap();
+        std::fs::write(sac.join("state.json"), r#"{"flags": {}, "step": 20000, "episode_id": 20}"#).unwrap();
+        let run = dir.path().join("out/runs/long-L100-iql-s0");
+        std::fs::create_dir_all(&run).unwrap();
+        std::fs::write(run.join("checkpoint.json"), r#"{"step": 5, "rng": {}}"#).unwrap();
+        assert_eq!(at(&plan), [(s("dataset:long"), Some((20000, 300000))), (s("reward:long-L100-s0"), None), (s("run:long-L100-iql-s0"), Some((5, 10)))]);
+        // a store or result that is there ends it; an unreadable state is no checkpoint
+        std::fs::create_dir_all(dir.path().join("out/datasets/long")).unwrap();
+        std::fs::write(run.join("checkpoint.json"), "{\"ste").unwrap();
+        assert_eq!(at(&plan), [(s("dataset:long"), None), (s("reward:long-L100-s0"), None), (s("run:long-L100-iql-s0"), None)]);
     }
 
     #[test]

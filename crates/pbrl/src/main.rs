@@ -159,7 +159,9 @@ struct ExperimentArgs {
     #[arg(long, value_name = "ADDRESS", conflicts_with_all = ["report_only", "list_jobs", "job"])]
     ray: Option<String>,
     /// Print the jobs the unfinished runs need (after restoring the archive), with their
-    /// dependencies and cores, and exit: what a cluster scheduler reads.
+    /// dependencies, cores and, for a collection or run under way, the step of its last
+    /// checkpoint, and exit: what a cluster scheduler reads, and how far a runner got (it
+    /// works beside a running runner).
     #[arg(long, conflicts_with_all = ["report_only", "job"])]
     list_jobs: bool,
     /// Run only the job with this id (from --list-jobs) and exit, without the output's runner
@@ -256,7 +258,8 @@ fn experiment(a: ExperimentArgs, quiet: bool) -> Result<()> {
             outln!("{}", serde_json::to_string_pretty(&jobs)?);
         } else {
             for j in &jobs {
-                outln!("{}{} ({} cores{}{})", j.id, if j.done { " done" } else { "" }, j.cpus, if j.deps.is_empty() { "" } else { "; after " }, j.deps.join(", "));
+                let at = j.checkpoint.map(|c| format!("; checkpoint at step {} of {}", c.step, c.steps)).unwrap_or_default();
+                outln!("{}{} ({} cores{}{}{at})", j.id, if j.done { " done" } else { "" }, j.cpus, if j.deps.is_empty() { "" } else { "; after " }, j.deps.join(", "));
             }
         }
         return Ok(());
