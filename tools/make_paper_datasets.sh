@@ -58,6 +58,8 @@ if [ "${SAC:-0}" = 1 ]; then
   # are the buffer of a 100k collection with this recipe: filtered, not collected again
   step button-press-topdown-medium-replay-100k "$bin" filter "$out/button-press-topdown-medium-replay-300k" \
     --where "source = 'sac-0-100k'"
+  # the paper's two 900k tasks (its Table 6); experiments/metaworld-medium-replay-900k.toml collects
+  # the same buffers (same recipe) and runs their cells
   for task in dial-turn lever-pull; do sac "$task-medium-replay-900k" "metaworld:$task-v3" 900000 --flush-denormals; done
   sac dmc-cheetah-run-medium-replay-300k dmc:cheetah-run 300000
   for task in walker-walk quadruped-walk; do sac "dmc-$task-medium-replay-300k" "dmc:$task" 300000 --flush-denormals; done
