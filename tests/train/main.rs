@@ -1218,6 +1218,18 @@ fn sac_replay_resumes_after_a_kill_to_the_same_store() {
     child.kill().unwrap();
     let _ = child.wait();
     assert!(!b.exists(), "a killed collection leaves no store under the final name");
+    // state.json names the tensors of its own step (written before it, so a kill at any
+    // moment leaves a whole checkpoint)
+    let state: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(ckpt.join("state.json")).unwrap()).unwrap();
+    let named = format!("state-{:010}.safetensors", state["step"].as_u64().unwrap());
+    assert_eq!((state["tensors"].as_str(), ckpt.join(&named).is_file()), (Some(named.as_str()), true), "{state}");
+    // the same checkpoint as sessions before 28 wrote it: state.safetensors, not named
+    let legacy = dir.path().join("legacy.sac-checkpoint");
+    std::fs::create_dir_all(&legacy).unwrap();
+    std::fs::copy(ckpt.join(&named), legacy.join("state.safetensors")).unwrap();
+    let mut old_state = state.clone();
+    old_state.as_object_mut().unwrap().remove("tensors");
+    std::fs::write(legacy.join("state.json"), old_state.to_string()).unwrap();
     let mut other = flags(&b);
     other.extend(["--resume".into(), "--lr".into(), "1e-3".into()]);
     let o = Command::new(env!("CARGO_BIN_EXE_pbrl")).current_dir(root()).args(&other).output().unwrap();
@@ -1234,6 +1246,13 @@ fn sac_replay_resumes_after_a_kill_to_the_same_store() {
     assert!(rb.status.success(), "{}", String::from_utf8_lossy(&rb.stderr));
     let (sa, sb): (serde_json::Value, serde_json::Value) = (serde_json::from_slice(&ra.stdout).unwrap(), serde_json::from_slice(&rb.stdout).unwrap());
     assert_eq!((&sa["eval"], &sa["final"], &sa["updates"]), (&sb["eval"], &sb["final"], &sb["updates"]));
+    assert_same_episodes(&a, &b, 4);
+    assert!(!ckpt.exists(), "a finished collection removes its checkpoint");
+    // a checkpoint in the format before session 28 resumes to the same store
+    std::fs::remove_dir_all(&b).unwrap();
+    std::fs::rename(&legacy, &ckpt).unwrap();
+    let rc = Command::new(env!("CARGO_BIN_EXE_pbrl")).current_dir(root()).args(&resume).output().unwrap();
+    assert!(rc.status.success(), "{}", String::from_utf8_lossy(&rc.stderr));
     assert_same_episodes(&a, &b, 4);
     // nothing to resume any more; a damaged checkpoint is named
     let o = Command::new(env!("CARGO_BIN_EXE_pbrl")).current_dir(root()).args(&resume).output().unwrap();

@@ -205,21 +205,39 @@ fn checkpoint_dir(output: &std::path::Path) -> PathBuf {
     output.with_file_name(format!("{name}.sac-checkpoint"))
 }
 
-/// Writes the checkpoint atomically (a temporary directory renamed over the old one).
+/// Writes the checkpoint so that a kill at any moment leaves a whole one in `dir`: the
+/// tensors first, under a name of their own step, then `state.json`, which names them,
+/// renamed over the old one (the commit point); the tensors it no longer names go after it.
+/// (Until session 28 the checkpoint was a directory renamed over the old one, which a kill
+/// between its two renames would have left with no checkpoint at all.)
 fn save_checkpoint(dir: &std::path::Path, state: &serde_json::Value, tensors: Vec<(String, Tensor)>) -> Result<()> {
-    let tmp = dir.with_extension(format!("tmp-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&tmp);
-    std::fs::create_dir_all(&tmp).with_context(|| format!("cannot create '{}'", tmp.display()))?;
+    let cannot = |what: &str, p: &std::path::Path| format!("cannot {what} '{}'", p.display());
+    std::fs::create_dir_all(dir).with_context(|| cannot("create", dir))?;
+    let name = format!("state-{:010}.safetensors", state["step"].as_u64().unwrap_or(0));
+    let (file, tmp) = (dir.join(&name), dir.join(format!("{name}.tmp")));
     let refs: Vec<(&str, &Tensor)> = tensors.iter().map(|(n, t)| (n.as_str(), t)).collect();
-    Tensor::write_safetensors(&refs, tmp.join("state.safetensors")).with_context(|| format!("cannot write '{}'", tmp.display()))?;
-    std::fs::write(tmp.join("state.json"), serde_json::to_string_pretty(state)?).with_context(|| format!("cannot write '{}'", tmp.display()))?;
-    let old = dir.with_extension(format!("old-{}", std::process::id()));
-    if dir.exists() {
-        std::fs::rename(dir, &old).with_context(|| format!("cannot replace '{}'", dir.display()))?;
+    Tensor::write_safetensors(&refs, &tmp).with_context(|| cannot("write", &tmp))?;
+    std::fs::rename(&tmp, &file).with_context(|| cannot("write", &file))?;
+    let mut state = state.clone();
+    state["tensors"] = name.clone().into();
+    let (json, tmp) = (dir.join("state.json"), dir.join("state.json.tmp"));
+    std::fs::write(&tmp, serde_json::to_string_pretty(&state)?).with_context(|| cannot("write", &tmp))?;
+    std::fs::rename(&tmp, &json).with_context(|| cannot("write", &json))?;
+    for e in std::fs::read_dir(dir).with_context(|| cannot("read", dir))?.flatten() {
+        if e.file_name().to_str().is_some_and(|n| n.ends_with(".safetensors") && n != name) {
+            let _ = std::fs::remove_file(e.path());
+        }
     }
-    std::fs::rename(&tmp, dir).with_context(|| format!("cannot write '{}'", dir.display()))?;
-    let _ = std::fs::remove_dir_all(&old);
     Ok(())
+}
+
+/// The tensors file a checkpoint's `state.json` names (`state.safetensors` in those written
+/// before it named one), a plain file name in the checkpoint's directory.
+fn checkpoint_tensors(state: &serde_json::Value) -> std::result::Result<&str, String> {
+    match state.get("tensors") {
+        None => Ok("state.safetensors"),
+        Some(v) => v.as_str().filter(|n| !n.is_empty() && std::path::Path::new(n).file_name().and_then(|f| f.to_str()) == Some(*n)).ok_or_else(|| format!("bad 'tensors': {v}")),
+    }
 }
 
 pub fn run(a: CollectArgs, quiet: bool) -> Result<()> {
@@ -275,7 +293,7 @@ pub fn run(a: CollectArgs, quiet: bool) -> Result<()> {
         if state["flags"] != flags {
             bail!("{}: --resume with different flags than the checkpointed collection", ckpt.display());
         }
-        let tensors: std::collections::HashMap<String, Tensor> = Tensor::read_safetensors(ckpt.join("state.safetensors")).map_err(|e| bad(e.to_string()))?.into_iter().collect();
+        let tensors: std::collections::HashMap<String, Tensor> = Tensor::read_safetensors(ckpt.join(checkpoint_tensors(&state).map_err(bad)?)).map_err(|e| bad(e.to_string()))?.into_iter().collect();
         let num = |k: &str| state[k].as_u64().ok_or_else(|| bad(format!("no '{k}'")));
         start = num("step")?;
         (episode_id, updates, reset_seed) = (num("episode_id")?, num("updates")?, num("reset_seed")?);
