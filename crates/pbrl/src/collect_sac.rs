@@ -224,7 +224,8 @@ fn save_checkpoint(dir: &std::path::Path, state: &serde_json::Value, tensors: Ve
     std::fs::write(&tmp, serde_json::to_string_pretty(&state)?).with_context(|| cannot("write", &tmp))?;
     std::fs::rename(&tmp, &json).with_context(|| cannot("write", &json))?;
     for e in std::fs::read_dir(dir).with_context(|| cannot("read", dir))?.flatten() {
-        if e.file_name().to_str().is_some_and(|n| n.ends_with(".safetensors") && n != name) {
+        // and what a killed write left (this one's are renamed by now)
+        if e.file_name().to_str().is_some_and(|n| (n.ends_with(".safetensors") && n != name) || n.ends_with(".tmp")) {
             let _ = std::fs::remove_file(e.path());
         }
     }
@@ -421,5 +422,30 @@ mod tests {
         assert_eq!(super::phase(250_000, 100_000), "sac-200k-300k");
         assert_eq!(super::phase(1500, 1000), "sac-1k-2k");
         assert_eq!(super::phase(10, 250), "sac-0-250");
+    }
+
+    #[test]
+    fn a_checkpoint_leaves_its_state_and_its_tensors_only() {
+        let dir = tempfile::tempdir().unwrap();
+        let ckpt = dir.path().join("x.sac-checkpoint");
+        std::fs::create_dir_all(&ckpt).unwrap();
+        // an older checkpoint's tensors (both formats) and a write a kill cut short
+        for stale in ["state.safetensors", "state-0000001000.safetensors", "state-0000001500.safetensors.tmp"] {
+            std::fs::write(ckpt.join(stale), "old").unwrap();
+        }
+        let t = tch::Tensor::from_slice(&[1.0f32, 2.0, 3.0]);
+        super::save_checkpoint(&ckpt, &serde_json::json!({ "step": 2000 }), vec![("w".into(), t.shallow_clone())]).unwrap();
+        let mut names: Vec<String> = std::fs::read_dir(&ckpt).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
+        names.sort();
+        assert_eq!(names, ["state-0000002000.safetensors", "state.json"]);
+        let state: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(ckpt.join("state.json")).unwrap()).unwrap();
+        assert_eq!((state["step"].as_u64(), super::checkpoint_tensors(&state)), (Some(2000), Ok("state-0000002000.safetensors")));
+        let read = tch::Tensor::read_safetensors(ckpt.join("state-0000002000.safetensors")).unwrap();
+        assert_eq!((read[0].0.as_str(), read[0].1.equal(&t)), ("w", true));
+        // the name is a file of that directory, or the checkpoint is corrupt
+        for bad in [serde_json::json!({ "tensors": "../x.safetensors" }), serde_json::json!({ "tensors": "" }), serde_json::json!({ "tensors": 3 })] {
+            assert!(super::checkpoint_tensors(&bad).is_err(), "{bad}");
+        }
+        assert_eq!(super::checkpoint_tensors(&serde_json::json!({ "step": 1 })), Ok("state.safetensors"));
     }
 }
