@@ -10,8 +10,8 @@ use std::path::PathBuf;
 /// Flags of `pbrl-data inspect`.
 #[derive(Args)]
 pub struct InspectArgs {
-    /// A pbrl store, a preference set, or any input `convert` reads (summarised without
-    /// writing anything).
+    /// A pbrl store, a preference set, a labelling journal (`pbrl-data label`), an MCAP
+    /// recording, or any input `convert` reads (summarised without writing anything).
     pub path: PathBuf,
     /// Print the summary as JSON on stdout.
     #[arg(long)]
@@ -237,8 +237,54 @@ fn inspect_recording(args: &InspectArgs, shown: &str) -> Result<()> {
     Ok(())
 }
 
+/// A labelling journal (`pbrl-data label`): per annotator, answers, skips, time per label,
+/// agreement with gold pairs, with their own repeats and with the candidates' teacher; Cohen's
+/// kappa between annotators.
+fn inspect_journal(args: &InspectArgs, shown: &str) -> Result<()> {
+    let (header, records) = pbrl_label::journal::read(&args.path).with_context(|| format!("failed to read labelling journal '{shown}'"))?;
+    let report = pbrl_label::agreement::report(&records);
+    if args.json {
+        outln!("{}", serde_json::to_string_pretty(&serde_json::json!({ "path": shown, "kind": "labelling journal", "header": header, "records": records.len(), "report": report }))?);
+        return Ok(());
+    }
+    let pct = |a: &pbrl_label::agreement::Agreement| match a.rate {
+        Some(r) => format!("{:>5.1} % of {}", 100.0 * r, a.compared),
+        None => "        -".into(),
+    };
+    let ms = |v: Option<u64>| v.map_or("-".into(), |m| format!("{:.1} s", m as f64 / 1000.0));
+    outln!("{shown}  (labelling journal, {} records)", records.len());
+    outln!("  store        {}  (manifest sha256 {})", header.store, &header.store_manifest_sha256[..12.min(header.store_manifest_sha256.len())]);
+    outln!("  candidates   {}", header.candidates);
+    let gold = match &header.gold {
+        Some(g) => format!("{g}, rate {}", header.gold_rate),
+        None => format!("repeats of earlier pairs, sides swapped, rate {}", header.gold_rate),
+    };
+    outln!("  gold         {gold}");
+    outln!("  started      {}", header.created);
+    if report.annotators.is_empty() {
+        outln!("  no answers yet");
+        return Ok(());
+    }
+    outln!("  {:<14} {:>8} {:>8} {:>6} {:>6} {:>6} {:>8} {:>8}  {:<16} {:<16} {:<16}", "annotator", "answers", "labelled", "skips", "equal", "undos", "median", "p90", "gold", "repeats", "teacher");
+    for a in &report.annotators {
+        outln!(
+            "  {:<14} {:>8} {:>8} {:>6} {:>6} {:>6} {:>8} {:>8}  {:<16} {:<16} {:<16}",
+            a.annotator, a.answers, a.labelled, a.skipped, a.equal, a.undos, ms(a.median_ms), ms(a.p90_ms), pct(&a.gold), pct(&a.repeats), pct(&a.teacher)
+        );
+    }
+    for k in &report.kappa {
+        let kappa = k.kappa.map_or("undefined".into(), |v| format!("{v:.3}"));
+        let raw = k.agreement.map_or(String::new(), |v| format!(", raw agreement {:.1} %", 100.0 * v));
+        outln!("  kappa        {} vs {}: {kappa} on {} pairs both labelled{raw}", k.a, k.b, k.common);
+    }
+    Ok(())
+}
+
 pub fn run(args: InspectArgs, quiet: bool) -> Result<()> {
     let p = &args.path;
+    if p.is_file() && pbrl_label::journal::is_journal(p) {
+        return inspect_journal(&args, &p.display().to_string());
+    }
     if p.is_file() && pbrl_pairs::prefs::is_prefs_file(p) {
         return inspect_prefs(&args);
     }

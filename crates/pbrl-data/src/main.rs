@@ -11,6 +11,7 @@ mod convert;
 mod export_labels;
 mod filter;
 mod inspect;
+mod label;
 mod mix;
 mod pairs;
 mod progress;
@@ -59,6 +60,9 @@ enum Command {
     /// Keep the episodes of a store for which an SQL predicate over `episodes` holds, as a
     /// new store (statistics recomputed). See --help for examples.
     Filter(filter::FilterArgs),
+    /// Label pairs in the browser: a local page shows two segments side by side, the keys
+    /// answer, every answer goes durably into a journal (resumable, several annotators).
+    Label(label::LabelArgs),
     /// Write a preference set in the field's label formats: a Preference Transformer / DPPO
     /// human_label folder, or an IPL feedback .npz (docs/label-formats.md).
     ExportLabels(export_labels::ExportLabelsArgs),
@@ -77,6 +81,7 @@ fn main() -> ExitCode {
         Command::Mix(args) => mix::run(args, cli.quiet),
         Command::Query(args) => query::run(args, cli.quiet),
         Command::Filter(args) => filter::run(args, cli.quiet),
+        Command::Label(args) => label::run(args, cli.quiet),
         Command::ExportLabels(args) => export_labels::run(args, cli.quiet),
     };
     pbrl_cli::finish("pbrl-data", result)

@@ -83,9 +83,14 @@ pub struct PairsArgs {
     /// label_* pickles; their starts index the rows of d4rl.qlearning_dataset of the D4RL file
     /// the store was converted from, and --segment-len must be their query length); or IPL's
     /// feedback .npz (segments found in the store by their observations); or a Uni-RLHF
-    /// platform export (its .zip or folder; the query length is the project's).
+    /// platform export (its .zip or folder; the query length is the project's); or a
+    /// labelling journal of `pbrl-data label` (one annotator's answers; skips dropped).
     #[arg(long, conflicts_with_all = ["pairs", "teacher"])]
     pub labels: Option<PathBuf>,
+    /// The annotator whose answers to take from a labelling journal (needed when it has
+    /// several).
+    #[arg(long, requires = "labels")]
+    pub annotator: Option<String>,
     /// Overwrite OUTPUT if it exists.
     #[arg(long)]
     pub force: bool,
@@ -178,7 +183,13 @@ fn read_ipl_labels(path: &Path, reader: &StoreReader) -> Result<Vec<PrefRow>> {
 
 /// Reads outside labels from CSV (header row), Parquet, a Preference Transformer / DPPO /
 /// Uni-RLHF label folder, or IPL's feedback `.npz`.
-fn read_labels(path: &Path, default_len: u32, reader: &StoreReader) -> Result<Vec<PrefRow>> {
+fn read_labels(path: &Path, default_len: u32, reader: &StoreReader, annotator: Option<&str>) -> Result<Vec<PrefRow>> {
+    if pbrl_label::journal::is_journal(path) {
+        return Ok(pbrl_label::journal::preference_rows(path, annotator, &prefs::manifest_sha256(reader.manifest()))?);
+    }
+    if annotator.is_some() {
+        bail!("{}: --annotator is for a labelling journal (from `pbrl-data label`), and this is not one", path.display());
+    }
     if path.is_dir() {
         return read_pt_labels(path, default_len, reader);
     }
@@ -268,7 +279,7 @@ pub fn run(args: PairsArgs, _quiet: bool) -> Result<()> {
     let reader = StoreReader::open(&args.store).with_context(|| format!("failed to open store '{shown}'"))?;
     let set = match &args.labels {
         Some(labels) => {
-            let rows = read_labels(labels, args.segment_len, &reader)?;
+            let rows = read_labels(labels, args.segment_len, &reader, args.annotator.as_deref())?;
             prefs::preferences_from_labels(&reader, &shown, labels, rows, args.embed)?
         }
         None => {
