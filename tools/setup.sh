@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Idempotent set-up for building and testing pbrl on a fresh Debian machine:
 #   * Debian packages the Rust crates link (libhdf5-dev for hdf5-metno, pkg-config) and the plots use (fonts-dejavu-core);
+#   (BROWSER=1 adds Debian's chromium, which the labelling page's browser test drives);
 #   * the Python venv tools/.venv with the pinned tools/requirements.txt
 #     (PBRL_VENV points elsewhere; FIXTURES=1 also installs what regenerating fixtures needs,
 #     BENCH=1 the full PyTorch of the benchmark baseline into tools/.venv-torch);
@@ -17,7 +18,10 @@ cd "$(dirname "$0")/.."
 log() { printf '[setup] %s\n' "$*" >&2; }
 
 missing=()
-for pkg in libhdf5-dev pkg-config fonts-dejavu-core; do
+pkgs=(libhdf5-dev pkg-config fonts-dejavu-core)
+# BROWSER=1 (tools/test.sh sets it): Debian's Chromium, for the labelling page's browser test
+[ "${BROWSER:-0}" = 1 ] && pkgs+=(chromium)
+for pkg in "${pkgs[@]}"; do
   dpkg -s "$pkg" >/dev/null 2>&1 || missing+=("$pkg")
 done
 if ((${#missing[@]})); then

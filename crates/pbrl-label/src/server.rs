@@ -158,26 +158,32 @@ impl Session {
     }
 
     /// Item `n`'s page data: both segments as shown (left, right), no ids or kinds.
-    fn item_json(&self, n: usize) -> Result<serde_json::Value> {
+    fn item_json(&self, n: usize) -> Result<Vec<u8>> {
+        #[derive(serde::Serialize)]
+        struct Side<'a> {
+            obs: Vec<&'a [f32]>,
+            action: Vec<&'a [f32]>,
+        }
+        #[derive(serde::Serialize)]
+        struct Page<'a> {
+            item: usize,
+            total: usize,
+            length: u32,
+            clip: bool,
+            left: Side<'a>,
+            right: Side<'a>,
+        }
         let item = self.queue.get(n).ok_or_else(|| Error::Invalid(format!("item {n} is past the end of the queue ({} items)", self.queue.len())))?;
         let row = self.row(item);
         let [s0, s1] = prefs::segment_steps_of(&self.reader, std::slice::from_ref(row))?.pop().expect("one row in, one out");
-        let (od, ad) = (self.reader.manifest().obs_dim, self.reader.manifest().action_dim);
-        let seg = |s: &prefs::SegmentSteps| {
-            serde_json::json!({
-                "obs": s.obs.chunks(od.max(1)).collect::<Vec<_>>(),
-                "action": s.action.chunks(ad.max(1)).collect::<Vec<_>>(),
-            })
-        };
-        let (left, right) = if item.swapped { (seg(&s1), seg(&s0)) } else { (seg(&s0), seg(&s1)) };
-        Ok(serde_json::json!({
-            "item": n,
-            "total": self.queue.len(),
-            "length": row.length,
-            "clip": false,
-            "left": left,
-            "right": right,
-        }))
+        let (od, ad) = (self.reader.manifest().obs_dim.max(1), self.reader.manifest().action_dim.max(1));
+        // f32 as f32 (shortest round-trip text), not widened: a third of the bytes
+        fn side(s: &prefs::SegmentSteps, od: usize, ad: usize) -> Side<'_> {
+            Side { obs: s.obs.chunks(od).collect(), action: s.action.chunks(ad).collect() }
+        }
+        let (left, right) = if item.swapped { (side(&s1, od, ad), side(&s0, od, ad)) } else { (side(&s0, od, ad), side(&s1, od, ad)) };
+        let page = Page { item: n, total: self.queue.len(), length: row.length, clip: false, left, right };
+        Ok(serde_json::to_vec(&page).expect("serialises"))
     }
 
     /// Records the answer to item `n` (the next one).
@@ -361,7 +367,7 @@ fn route(req: &Request, shared: &Mutex<Session>) -> (u16, &'static str, Vec<u8>)
         ("GET", ["api", "status"]) => json(s.status_json()),
         ("GET", ["api", "item", n]) => match n.parse::<usize>() {
             Ok(n) if n < s.total() => match s.item_json(n) {
-                Ok(v) => json(v),
+                Ok(v) => (200, JSON, v),
                 Err(e) => fail(500, e.to_string()),
             },
             _ => fail(404, format!("no item {n} (the queue has {})", s.total())),

@@ -1,0 +1,193 @@
+//! `pbrl-data label` end to end: a person's keys in a real headless Chromium (Debian's), a
+//! server killed mid-way and resumed, a second annotator, the agreement report, the journal
+//! made into a preference set, and a reward model trained on it.
+use super::{exe, ok, python, root, run};
+use std::io::{BufRead, Read, Write};
+use std::process::{Command, Stdio};
+
+/// One HTTP/1.1 request to the labelling server (no client crate: the server closes each
+/// connection after its answer).
+fn http(port: u16, method: &str, path: &str, body: &str) -> (u16, serde_json::Value) {
+    let mut s = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
+    write!(s, "{method} {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}", body.len()).unwrap();
+    let mut text = String::new();
+    s.read_to_string(&mut text).unwrap();
+    let status: u16 = text.split_whitespace().nth(1).unwrap().parse().unwrap();
+    let json = text.split_once("\r\n\r\n").map(|(_, b)| serde_json::from_str(b).unwrap_or(serde_json::Value::Null)).unwrap();
+    (status, json)
+}
+
+/// Starts `pbrl-data label … --port 0 --json` and returns it with its port.
+fn server(args: &[&dyn AsRef<std::ffi::OsStr>]) -> (std::process::Child, u16) {
+    let mut c = Command::new(exe("pbrl-data"));
+    c.current_dir(root()).arg("label");
+    for a in args {
+        c.arg(a.as_ref());
+    }
+    let mut child = c.args(["--port", "0", "--json"]).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
+    let mut line = String::new();
+    std::io::BufReader::new(child.stdout.as_mut().unwrap()).read_line(&mut line).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&line).unwrap_or_else(|_| {
+        let mut e = String::new();
+        child.stderr.as_mut().unwrap().read_to_string(&mut e).unwrap();
+        panic!("label printed {line:?}: {e}")
+    });
+    (child, v["port"].as_u64().unwrap() as u16)
+}
+
+#[test]
+fn people_label_in_the_browser_resume_after_a_kill_agree_and_train_a_reward_model() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let store = d.join("store");
+    ok("pbrl-data", &[&"collect", &"--env", &"metaworld:drawer-open-v3", &"--recipe", &"medium-expert", &"--episodes", &"8", &"--seed", &"4", &"-o", &store]);
+    let (cand, gold) = (d.join("candidates.parquet"), d.join("gold.parquet"));
+    ok("pbrl-data", &[&"pairs", &store, &"-n", &"20", &"--seed", &"5", &"-o", &cand]);
+    ok("pbrl-data", &[&"pairs", &store, &"-n", &"6", &"--seed", &"99", &"-o", &gold]);
+    let journal = d.join("labels.jsonl");
+
+    // 1. ana, by keyboard in Chromium (tools/label_browser.py checks the page and replays the
+    //    journal itself: every item once, in order, with the key pressed last for it)
+    let o = Command::new(python())
+        .current_dir(root())
+        .arg("tools/label_browser.py")
+        .arg("--pbrl-data")
+        .arg(exe("pbrl-data"))
+        .arg("--store")
+        .arg(&store)
+        .arg("--pairs")
+        .arg(&cand)
+        .arg("--gold")
+        .arg(&gold)
+        .arg("--gold-rate")
+        .arg("0.3")
+        .arg("--workdir")
+        .arg(d)
+        .arg("--screenshot")
+        .arg(d.join("page.png"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "browser run failed: {}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    let png = std::fs::read(d.join("page.png")).unwrap();
+    assert!(png.starts_with(b"\x89PNG") && png.len() > 10_000, "screenshot of {} bytes", png.len());
+    let pressed: std::collections::BTreeMap<String, String> = serde_json::from_slice(&std::fs::read(d.join("answers.json")).unwrap()).unwrap();
+
+    // 2. bo, over HTTP, answering every item "right"; the clip of a store without states is a
+    //    clear 404, a stale answer a 409, and no request path reaches a file
+    let (mut bo, port) = server(&[&store, &"--pairs", &cand, &"--gold", &gold, &"--gold-rate", &"0.3", &"-o", &journal, &"--annotator", &"bo"]);
+    let (code, v) = http(port, "GET", "/api/clip/0/left", "");
+    assert_eq!(code, 404);
+    assert!(v["error"].as_str().unwrap().contains("no simulator states or camera images"), "{v}");
+    let (code, _) = http(port, "GET", "/../../etc/passwd", "");
+    assert_eq!(code, 404);
+    let total = http(port, "GET", "/api/status", "").1["total"].as_u64().unwrap();
+    for n in 0..total {
+        let (code, v) = http(port, "POST", "/api/answer", &format!("{{\"item\":{n},\"choice\":\"right\",\"ms\":100}}"));
+        assert_eq!(code, 200, "{v}");
+    }
+    let (code, v) = http(port, "POST", "/api/answer", "{\"item\":0,\"choice\":\"left\"}");
+    assert_eq!(code, 409, "{v}");
+    // a second server on the same port: one line, the port named
+    let o = run("pbrl-data", &[&"label", &store, &"--pairs", &cand, &"-o", &journal, &"--annotator", &"cy", &"--port", &port.to_string()]);
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{e}");
+    assert!(e.trim().lines().count() == 1 && e.contains("already in use") && e.contains(&port.to_string()), "{e}");
+    bo.kill().unwrap();
+    bo.wait().unwrap();
+
+    // 3. the agreement report against numbers recomputed here from the journal's raw lines,
+    //    the candidates' oracle labels (pyarrow) and the keys the browser pressed
+    let check = r#"
+import sys, json, pyarrow.parquet as pq
+journal, cand, gold, report = sys.argv[1:5]
+report = json.loads(report)['report']
+lab = {r['pair_id']: r['label'] for r in pq.read_table(cand).to_pylist()}
+glab = {r['pair_id']: r['label'] for r in pq.read_table(gold).to_pylist()}
+def standing(who):
+    out = []
+    for line in open(journal).read().splitlines()[1:]:
+        r = json.loads(line)
+        if r['annotator'] != who: continue
+        if r['type'] == 'undo': out.pop()
+        else: out.append(r)
+    return out
+def label(r):
+    c, sw = r['choice'], r['swapped']
+    if c == 'skip': return None
+    if c == 'equal': return 0.5
+    return float((c == 'right') != sw)
+A = {a['annotator']: a for a in report['annotators']}
+for who in ['ana', 'bo']:
+    s = standing(who)
+    cands = [r for r in s if r['kind'] == 'candidate' and label(r) is not None]
+    t = [label(r) == lab[r['pair_id']] for r in cands]
+    g = [label(r) == glab[r['pair_id']] for r in s if r['kind'] == 'gold' and label(r) is not None]
+    assert A[who]['teacher']['compared'] == len(t) and A[who]['teacher']['agreed'] == sum(t), (who, A[who]['teacher'], len(t), sum(t))
+    assert A[who]['gold']['compared'] == len(g) and A[who]['gold']['agreed'] == sum(g), (who, A[who]['gold'], len(g), sum(g))
+    assert A[who]['labelled'] == len(cands), (who, A[who]['labelled'], len(cands))
+# kappa by the definition, over 3 categories
+a = {r['pair_id']: label(r) for r in standing('ana') if r['kind'] == 'candidate' and label(r) is not None}
+b = {r['pair_id']: label(r) for r in standing('bo') if r['kind'] == 'candidate' and label(r) is not None}
+common = sorted(set(a) & set(b)); n = len(common)
+po = sum(a[i] == b[i] for i in common) / n
+cats = [0.0, 0.5, 1.0]
+pe = sum((sum(a[i] == c for i in common) / n) * (sum(b[i] == c for i in common) / n) for c in cats)
+k = report['kappa'][0]
+assert k['common'] == n, (k, n)
+want = None if pe == 1 else (po - pe) / (1 - pe)
+assert (k['kappa'] is None and want is None) or abs(k['kappa'] - want) < 1e-9, (k, want)
+print(json.dumps({'kappa': want, 'common': n}))
+"#;
+    let inspect = ok("pbrl-data", &[&"inspect", &journal, &"--json"]);
+    let o = Command::new(python()).current_dir(root()).args(["-c", check]).arg(&journal).arg(&cand).arg(&gold).arg(String::from_utf8_lossy(&inspect.stdout).to_string()).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = String::from_utf8_lossy(&ok("pbrl-data", &[&"inspect", &journal]).stdout).to_string();
+    assert!(text.contains("labelling journal") && text.contains("kappa        ana vs bo"), "{text}");
+
+    // 4. the journal as a preference set: one annotator's standing candidate answers, skips
+    //    dropped, sides un-swapped; several annotators need --annotator
+    let prefs = d.join("prefs.parquet");
+    let o = run("pbrl-data", &[&"pairs", &store, &"--labels", &journal, &"-o", &prefs]);
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && e.contains("several annotators (ana, bo)"), "{e}");
+    ok("pbrl-data", &[&"pairs", &store, &"--labels", &journal, &"--annotator", &"ana", &"-o", &prefs]);
+    let check = r#"
+import sys, json, pyarrow.parquet as pq
+prefs, journal, pressed = sys.argv[1], sys.argv[2], json.loads(sys.argv[3])
+rows = pq.read_table(prefs).to_pylist()
+items = {}
+for line in open(journal).read().splitlines()[1:]:
+    r = json.loads(line)
+    if r['annotator'] == 'ana' and r['type'] == 'answer': items[r['item']] = r
+want = []
+for item, choice in sorted(pressed.items(), key=lambda kv: int(kv[0])):
+    r = items[int(item)]
+    if r['kind'] != 'candidate' or choice == 'skip': continue
+    want.append((r['pair_id'], {'left': 0.0, 'right': 1.0, 'equal': 0.5}[choice]))
+got = [(r['pair_id'], r['label']) for r in rows]
+assert got == want, (got, want)
+assert 'skip' in pressed.values() and 'equal' in pressed.values()
+print(len(rows))
+"#;
+    let o = Command::new(python()).current_dir(root()).args(["-c", check]).arg(&prefs).arg(&journal).arg(serde_json::to_string(&pressed).unwrap()).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+
+    // 5. and a reward model trains on it, reporting its accuracy
+    let reward = d.join("r.safetensors");
+    let j: serde_json::Value = serde_json::from_slice(&ok("pbrl", &[&"train", &"reward", &"--store", &store, &"--prefs", &prefs, &"-o", &reward, &"--epochs", &"5", &"--ensemble", &"1", &"--threads", &"1", &"--json"]).stdout).unwrap();
+    assert!(j["report"]["train_accuracy"].as_f64().is_some(), "{j}");
+
+    // 6. bad input: candidates of another store, a cut journal (left as it was)
+    let other = d.join("other");
+    ok("pbrl-data", &[&"convert", &root().join("fixtures/ipl/mw_drawer_open.npz"), &"-o", &other, &"-q"]);
+    let o = run("pbrl-data", &[&"label", &other, &"--pairs", &cand, &"-o", &d.join("x.jsonl"), &"--annotator", &"ana", &"--port", &"0"]);
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.code() == Some(1) && e.trim().lines().count() == 1 && e.contains("another store") && e.contains("candidates.parquet"), "{e}");
+    assert!(!d.join("x.jsonl").exists());
+    std::fs::OpenOptions::new().append(true).open(&journal).unwrap().write_all(b"{\"type\":\"answer\",\"anno").unwrap();
+    let before = std::fs::read(&journal).unwrap();
+    let o = run("pbrl-data", &[&"label", &store, &"--pairs", &cand, &"--gold", &gold, &"--gold-rate", &"0.3", &"-o", &journal, &"--annotator", &"ana", &"--port", &"0"]);
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.code() == Some(1) && e.trim().lines().count() == 1 && e.contains("cut short") && e.contains("truncate -s"), "{e}");
+    assert_eq!(std::fs::read(&journal).unwrap(), before, "the journal was changed");
+}
