@@ -17,6 +17,18 @@ Response: u8 status (0 ok, 1 error), u32 n, n payload bytes (an error's payload 
   op 4 EXPERT  payload UTF-8 task name -> f32[action_dim]: that task's scripted expert
                acting on the current (full-precision) observation
   op 5 QUIT    -> exits
+  op 6 STATE   -> f32[state_dim]: the simulator state now (see below)
+  op 7 RENDER  payload u32 width, u32 height, u32 count, u16 n, n bytes camera name (empty:
+               the environment's default view), then count * state_dim f32 states
+               -> count * height * width * 3 bytes: one RGB frame per state, rows top down.
+               Needs MUJOCO_GL=egl (or osmesa) in the bridge's environment.
+
+The simulator state (MAKE's "state_layout", a list of [name, length]) is what renders a step
+again on a fresh environment: MuJoCo's data.qpos, qvel, act, mocap_pos, mocap_quat, and the
+model's body_pos and site_pos (Meta-World moves the task's object and goal in the model at
+each reset), plus geom_pos for DeepMind Control (reacher moves its target geom). RENDER
+writes each part back (data or model), runs mj_forward and draws the frame; the physics of
+the live episode is not touched by STATE.
 
 Actions are in [-1, 1]. A DMControl task whose action spec has another range (quadruped:
 [-1, 1.1] and [-0.8, 0.8] joints) gets each action mapped onto it, lo + (a + 1) (hi - lo) / 2,
@@ -36,7 +48,63 @@ import sys
 import warnings
 
 warnings.filterwarnings("ignore")
-os.environ.setdefault("MUJOCO_GL", "disable")  # never renders: no GL context needed
+os.environ.setdefault("MUJOCO_GL", "disable")  # no GL context unless asked (RENDER needs egl)
+
+DATA_PARTS = ("qpos", "qvel", "act", "mocap_pos", "mocap_quat")
+
+
+def mj_structs(b):
+    """The raw MjModel and MjData of the bridge's environment."""
+    if b.dmc is not None:
+        return b.dmc.physics.model.ptr, b.dmc.physics.data.ptr
+    return b.env.unwrapped.model, b.env.unwrapped.data
+
+
+def state_parts(b):
+    return list(DATA_PARTS) + (["body_pos", "geom_pos", "site_pos"] if b.dmc is not None else ["body_pos", "site_pos"])
+
+
+def get_state(b):
+    import numpy as np
+
+    m, d = mj_structs(b)
+    return np.concatenate([np.asarray(getattr(d if p in DATA_PARTS else m, p), dtype=np.float64).ravel() for p in state_parts(b)])
+
+
+def state_layout(b):
+    m, d = mj_structs(b)
+    return [[p, int(getattr(d if p in DATA_PARTS else m, p).size)] for p in state_parts(b)]
+
+
+class Frames:
+    """Offscreen renderer over the bridge's model (one per size)."""
+
+    def __init__(self):
+        self.renderers = {}
+
+    def render(self, b, width, height, camera, states):
+        import mujoco
+        import numpy as np
+
+        m, d = mj_structs(b)
+        key = (width, height)
+        if key not in self.renderers:
+            self.renderers[key] = mujoco.Renderer(m, height, width)
+        r = self.renderers[key]
+        if not camera:
+            camera = "corner" if b.dmc is None else (0 if m.ncam > 0 else -1)
+        layout = state_layout(b)
+        out = []
+        for s in states:
+            off = 0
+            for name, n in layout:
+                target = getattr(d if name in DATA_PARTS else m, name)
+                target[...] = np.asarray(s[off:off + n], dtype=np.float64).reshape(target.shape)
+                off += n
+            mujoco.mj_forward(m, d)
+            r.update_scene(d, camera=camera)
+            out.append(r.render().tobytes())
+        return b"".join(out)
 
 
 class Bridge:
@@ -72,6 +140,8 @@ class Bridge:
             "action_dim": int(self.env.action_space.shape[0]),
             "max_steps": int(self.env.max_path_length),
             "tasks": sorted(ENV_POLICY_MAP.keys()),
+            "state_kind": "mujoco-metaworld",
+            "state_layout": state_layout(self),
         }
 
     def make_dmc(self, name, seed):
@@ -96,6 +166,8 @@ class Bridge:
             "action_dim": int(spec.shape[0]),
             "max_steps": int(round(self.dmc._step_limit)),
             "tasks": [],
+            "state_kind": "mujoco-dm_control",
+            "state_layout": state_layout(self),
         }
 
     @staticmethod
@@ -154,6 +226,7 @@ def main():
     inp = sys.stdin.buffer
     out = sys.stdout.buffer
     b = Bridge()
+    frames = Frames()
 
     def reply(status, payload):
         out.write(struct.pack("<BI", status, len(payload)))
@@ -187,6 +260,20 @@ def main():
             elif op == 5:
                 reply(0, b"")
                 return
+            elif op == 6:
+                reply(0, f32(get_state(b)))
+            elif op == 7:
+                import numpy as np
+
+                width, height, count, n = struct.unpack("<IIIH", payload[:14])
+                camera = payload[14:14 + n].decode()
+                dim = sum(k for _, k in state_layout(b))
+                states = np.frombuffer(payload[14 + n:], dtype="<f4")
+                if states.size != count * dim:
+                    raise ValueError(f"RENDER: {states.size} state values for {count} states of {dim}")
+                if not (16 <= width <= 4096 and 16 <= height <= 4096):
+                    raise ValueError(f"RENDER: frame size {width}x{height} outside 16..4096")
+                reply(0, frames.render(b, width, height, camera, states.reshape(count, dim)))
             else:
                 reply(1, f"unknown op {op}".encode())
         except ModuleNotFoundError as e:

@@ -45,6 +45,10 @@ pub struct CollectArgs {
     /// Output store (NAME.mcap or a Parquet directory).
     #[arg(short, long)]
     pub output: PathBuf,
+    /// Leave out the per-step simulator state (the `sim_state` column that lets `pbrl-data
+    /// label` render segments again; about 160 floats a step on Meta-World).
+    #[arg(long)]
+    pub no_sim_state: bool,
     /// Overwrite OUTPUT if it exists.
     #[arg(long)]
     pub force: bool,
@@ -63,7 +67,7 @@ pub fn run(args: CollectArgs, quiet: bool) -> Result<()> {
         RecipeArg::EpsGreedy => Recipe::EpsGreedy,
         RecipeArg::MediumExpert => Recipe::MediumExpert,
     };
-    let opts = CollectOptions { env: args.env.clone(), recipe, episodes: args.episodes, seed: args.seed, noise_std: args.noise, workers: args.workers.max(1) };
+    let opts = CollectOptions { env: args.env.clone(), recipe, episodes: args.episodes, seed: args.seed, noise_std: args.noise, workers: args.workers.max(1), record_state: !args.no_sim_state };
     let plan = collect::plan(recipe, args.episodes);
     let mut composition = std::collections::BTreeMap::<&str, u64>::new();
     for b in &plan {
@@ -86,7 +90,7 @@ pub fn run(args: CollectArgs, quiet: bool) -> Result<()> {
         &loc,
         &opts,
         &mut |dims| {
-            let mut o = StoreWriterOptions::new(dims.obs_dim, dims.action_dim).with_env(Some(env.clone())).with_force(force);
+            let mut o = StoreWriterOptions::new(dims.obs_dim, dims.action_dim).with_env(Some(env.clone())).with_force(force).with_sim_state(dims.sim_state);
             o.extra.insert("collection".into(), extra.clone());
             *writer.borrow_mut() = Some(StoreWriter::create(out, o)?);
             Ok(())

@@ -186,6 +186,11 @@ pub fn run(args: ConvertArgs, quiet: bool) -> Result<()> {
     if let [(_, only)] = sources.as_slice() {
         wopts.extra = only.manifest_extra();
     }
+    // Simulator states travel when every input records them the same way; otherwise the
+    // store has none (each input's states only mean something with its own layout).
+    let first_state = sources[0].1.sim_state();
+    let keep_states = first_state.is_some() && sources.iter().all(|(_, s)| s.sim_state() == first_state);
+    wopts = wopts.with_sim_state(if keep_states { first_state } else { None });
     let mut writer = StoreWriter::create_kind(&args.output, kind, wopts)
         .with_context(|| format!("failed to create '{}'", args.output.display()))?;
 
@@ -207,8 +212,11 @@ pub fn run(args: ConvertArgs, quiet: bool) -> Result<()> {
     for (path, src) in sources.iter_mut() {
         bar.set_message(path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default());
         let first_id = writer.episodes_written();
-        let mut sink = |ep: pbrl_store::Episode| {
+        let mut sink = |mut ep: pbrl_store::Episode| {
             bar.inc(ep.len() as u64);
+            if !keep_states {
+                ep.sim_state = None;
+            }
             writer.write_episode(&ep)
         };
         let info = src.stream(first_id, &mut sink).with_context(|| format!("failed to convert '{}'", path.display()))?;

@@ -213,6 +213,10 @@ pub trait Source {
     fn manifest_extra(&self) -> serde_json::Map<String, serde_json::Value> {
         serde_json::Map::new()
     }
+    /// The per-step simulator state the input records (a store's `sim_state` column).
+    fn sim_state(&self) -> Option<pbrl_store::SimState> {
+        None
+    }
     /// Streams every episode to `sink`, numbering them from `first_episode_id` (stores
     /// read as the first input keep their ids). Returns what was taken, for the manifest.
     fn stream(&mut self, first_episode_id: u64, sink: &mut Sink<'_>) -> Result<SourceInfo>;

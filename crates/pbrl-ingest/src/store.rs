@@ -48,6 +48,10 @@ impl Source for StoreSource {
         self.reader.manifest().extra.clone()
     }
 
+    fn sim_state(&self) -> Option<pbrl_store::SimState> {
+        self.reader.manifest().sim_state.clone()
+    }
+
     fn stream(&mut self, first_episode_id: u64, sink: &mut Sink<'_>) -> Result<SourceInfo> {
         // The first input keeps its episode ids, so a store converts to the other flavour
         // unchanged; later inputs are renumbered after the ones already written.

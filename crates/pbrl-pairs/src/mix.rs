@@ -74,17 +74,24 @@ pub fn mix(inputs: &[MixInput<'_>], seed: u64, out: &Path, force: bool) -> Resul
         })
         .collect();
     let total: u64 = inputs.iter().map(|i| i.take).sum();
-    let mut opts = StoreWriterOptions::new(m0.obs_dim, m0.action_dim)
+    let opts = StoreWriterOptions::new(m0.obs_dim, m0.action_dim)
         .with_env(m0.env.clone())
         .with_force(force)
         .with_allow_non_finite(true)
         .with_sources(inputs.iter().flat_map(|i| i.reader.manifest().sources.clone()).collect());
+    // simulator states travel when every input records them the same way
+    let states = m0.sim_state.clone().filter(|s| inputs.iter().all(|i| i.reader.manifest().sim_state.as_ref() == Some(s)));
+    let keep_states = states.is_some();
+    let mut opts = opts.with_sim_state(states);
     opts.extra.insert("mixture".into(), serde_json::json!({ "seed": seed, "trajectories": total, "inputs": composition }));
     let mut w = StoreWriter::create(out, opts)?;
     let mut next_id = 0u64;
     for (inp, pick) in inputs.iter().zip(&picks) {
         for &pos in pick {
             let mut ep = inp.reader.read_episode_at(pos)?;
+            if !keep_states {
+                ep.sim_state = None;
+            }
             ep.episode_id = next_id;
             next_id += 1;
             w.write_episode(&ep)?;

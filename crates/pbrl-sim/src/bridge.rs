@@ -11,6 +11,8 @@ const OP_RESET: u8 = 2;
 const OP_STEP: u8 = 3;
 const OP_EXPERT: u8 = 4;
 const OP_QUIT: u8 = 5;
+const OP_STATE: u8 = 6;
+const OP_RENDER: u8 = 7;
 
 /// Where the bridge script and its Python interpreter are.
 #[derive(Debug, Clone)]
@@ -66,6 +68,23 @@ pub struct EnvInfo {
     pub max_steps: usize,
     /// Tasks with a scripted expert.
     pub tasks: Vec<String>,
+    /// How the simulator state of [`Bridge::state`] is applied (`mujoco-metaworld`, ...).
+    #[serde(default)]
+    pub state_kind: Option<String>,
+    /// The parts of that state, in order, with their lengths.
+    #[serde(default)]
+    pub state_layout: Vec<(String, usize)>,
+}
+
+impl EnvInfo {
+    /// The store contract's description of this environment's simulator state.
+    pub fn sim_state(&self) -> Option<pbrl_store::SimState> {
+        let dim: usize = self.state_layout.iter().map(|(_, n)| n).sum();
+        match &self.state_kind {
+            Some(kind) if dim > 0 => Some(pbrl_store::SimState { dim, kind: kind.clone(), layout: self.state_layout.clone() }),
+            _ => None,
+        }
+    }
 }
 
 /// One step's outcome.
@@ -97,7 +116,21 @@ pub struct Bridge {
 impl Bridge {
     /// Starts the bridge and makes `env` (e.g. `metaworld:drawer-open-v3`) with `seed`.
     pub fn spawn(loc: &BridgeLocation, env: &str, seed: u64) -> Result<Bridge> {
+        Self::spawn_inner(loc, env, seed, false)
+    }
+
+    /// A bridge that renders ([`Bridge::render`]): MuJoCo on an offscreen EGL context
+    /// (Mesa's software rasteriser where there is no GPU), or whatever `MUJOCO_GL` says.
+    /// Its environment is for rendering only: each frame rewrites its model and state.
+    pub fn spawn_renderer(loc: &BridgeLocation, env: &str) -> Result<Bridge> {
+        Self::spawn_inner(loc, env, 0, true)
+    }
+
+    fn spawn_inner(loc: &BridgeLocation, env: &str, seed: u64, render: bool) -> Result<Bridge> {
         let mut cmd = Command::new(&loc.python);
+        if render {
+            cmd.env("MUJOCO_GL", std::env::var("MUJOCO_GL").ok().filter(|v| v != "disable").unwrap_or_else(|| "egl".into()));
+        }
         cmd.arg(&loc.script).stdin(Stdio::piped()).stdout(Stdio::piped()).stderr(Stdio::piped());
         #[cfg(target_os = "linux")]
         {
@@ -139,7 +172,7 @@ impl Bridge {
         }
         let stdin = BufWriter::new(child.stdin.take().expect("piped stdin"));
         let stdout = BufReader::new(child.stdout.take().expect("piped stdout"));
-        let mut b = Bridge { child, stdin, stdout, stderr, info: EnvInfo { obs_dim: 0, action_dim: 0, max_steps: 0, tasks: vec![] }, buf: Vec::new() };
+        let mut b = Bridge { child, stdin, stdout, stderr, info: EnvInfo { obs_dim: 0, action_dim: 0, max_steps: 0, tasks: vec![], state_kind: None, state_layout: vec![] }, buf: Vec::new() };
         let spec = serde_json::json!({ "env": env, "seed": seed }).to_string();
         let reply = b.call(OP_MAKE, spec.as_bytes())?;
         b.info = serde_json::from_slice(&reply).map_err(|e| Error::Bridge(format!("bad MAKE reply: {e}")))?;
@@ -213,6 +246,39 @@ impl Bridge {
             terminated: tail[5] != 0,
             truncated: tail[6] != 0,
         })
+    }
+
+    /// The simulator state now (what renders this step again; layout in `info`).
+    pub fn state(&mut self) -> Result<Vec<f32>> {
+        let dim: usize = self.info.state_layout.iter().map(|(_, n)| n).sum();
+        let r = self.call(OP_STATE, &[])?;
+        if r.len() != 4 * dim {
+            return Err(Error::Bridge(format!("state: reply of {} bytes, expected {}", r.len(), 4 * dim)));
+        }
+        Self::floats(&r, dim, "state")
+    }
+
+    /// Renders one `width`×`height` RGB frame per state (`states` holds them back to back),
+    /// from `camera` (empty: the environment's default view). Rows top down, 3 bytes a pixel.
+    pub fn render(&mut self, width: u32, height: u32, camera: &str, states: &[f32]) -> Result<Vec<u8>> {
+        let dim: usize = self.info.state_layout.iter().map(|(_, n)| n).sum();
+        if dim == 0 || states.len() % dim != 0 {
+            return Err(Error::Bridge(format!("render: {} state values are not whole states of {dim}", states.len())));
+        }
+        let count = states.len() / dim;
+        let mut p = Vec::with_capacity(14 + camera.len() + 4 * states.len());
+        p.extend_from_slice(&width.to_le_bytes());
+        p.extend_from_slice(&height.to_le_bytes());
+        p.extend_from_slice(&(count as u32).to_le_bytes());
+        p.extend_from_slice(&(camera.len() as u16).to_le_bytes());
+        p.extend_from_slice(camera.as_bytes());
+        p.extend(states.iter().flat_map(|v| v.to_le_bytes()));
+        let r = self.call(OP_RENDER, &p)?;
+        let want = count * width as usize * height as usize * 3;
+        if r.len() != want {
+            return Err(Error::Bridge(format!("render: reply of {} bytes, expected {want}", r.len())));
+        }
+        Ok(r)
     }
 
     /// The scripted expert of `task` acting on the current observation.

@@ -130,6 +130,9 @@ pub struct CollectOptions {
     pub noise_std: Option<f64>,
     /// Bridge processes stepping in parallel.
     pub workers: usize,
+    /// Record each step's simulator state (the store's `sim_state` column), so that
+    /// segments can be rendered again (`pbrl-data label`).
+    pub record_state: bool,
 }
 
 impl CollectOptions {
@@ -140,12 +143,14 @@ impl CollectOptions {
 }
 
 /// Widths of the environment, known after the first bridge started.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct Dims {
     /// Observation width.
     pub obs_dim: usize,
     /// Action width.
     pub action_dim: usize,
+    /// The simulator state each episode records, when asked to.
+    pub sim_state: Option<pbrl_store::SimState>,
 }
 
 fn episode_rng(seed: u64, i: u64) -> Rng {
@@ -156,7 +161,7 @@ fn episode_rng(seed: u64, i: u64) -> Rng {
 /// Runs one episode of `behaviour` as episode `i`; stops with an error at the next step once
 /// `cancel` is set.
 #[allow(clippy::too_many_arguments)]
-fn run_episode(b: &mut Bridge, task: &str, cross_tasks: &[String], behaviour: Behaviour, i: u64, seed: u64, noise: f64, cancel: &AtomicBool) -> Result<Episode> {
+fn run_episode(b: &mut Bridge, task: &str, cross_tasks: &[String], behaviour: Behaviour, i: u64, seed: u64, noise: f64, record_state: bool, cancel: &AtomicBool) -> Result<Episode> {
     let mut rng = episode_rng(seed, i);
     let layout_seed = rng.next_u64() >> 1; // numpy seeds must fit in 63 bits
     let (od, ad) = (b.info.obs_dim, b.info.action_dim);
@@ -172,6 +177,10 @@ fn run_episode(b: &mut Bridge, task: &str, cross_tasks: &[String], behaviour: Be
     loop {
         if cancel.load(Ordering::Relaxed) {
             return Err(Error::Cancelled);
+        }
+        if record_state {
+            let s = b.state()?; // at s_t, before a_t
+            ep.sim_state.get_or_insert_with(Vec::new).extend_from_slice(&s);
         }
         let greedy = match behaviour {
             Behaviour::Random => false,
@@ -286,12 +295,17 @@ pub fn collect(loc: &BridgeLocation, opts: &CollectOptions, dims_known: &mut dyn
                     let _ = tx.send(Report::Failed(Error::Invalid(format!("no scripted expert for '{task}'"))));
                     return;
                 }
-                if tx.send(Report::Started(Dims { obs_dim: bridge.info.obs_dim, action_dim: bridge.info.action_dim })).is_err() {
+                let sim_state = if opts.record_state { bridge.info.sim_state() } else { None };
+                if opts.record_state && sim_state.is_none() {
+                    let _ = tx.send(Report::Failed(Error::Invalid(format!("{}: the simulator reports no state to record", opts.env))));
+                    return;
+                }
+                if tx.send(Report::Started(Dims { obs_dim: bridge.info.obs_dim, action_dim: bridge.info.action_dim, sim_state })).is_err() {
                     return;
                 }
                 let cross: Vec<String> = bridge.info.tasks.iter().filter(|t| *t != task).cloned().collect();
                 for i in (w..plan.len()).step_by(workers) {
-                    let r = run_episode(&mut bridge, task, &cross, plan[i], i as u64, opts.seed, noise, stop);
+                    let r = run_episode(&mut bridge, task, &cross, plan[i], i as u64, opts.seed, noise, opts.record_state, stop);
                     let failed = r.is_err();
                     if tx.send(Report::Episode(i, r)).is_err() || failed {
                         return;
@@ -309,7 +323,7 @@ pub fn collect(loc: &BridgeLocation, opts: &CollectOptions, dims_known: &mut dyn
                 Report::Failed(e) => return Err(e),
                 Report::Started(d) => {
                     if dims.is_none() {
-                        dims_known(d)?;
+                        dims_known(d.clone())?;
                         dims = Some(d);
                     }
                 }

@@ -25,6 +25,9 @@ pub struct Episode {
     pub truncated: Vec<bool>,
     /// Per-step task success, where the source records it.
     pub success: Option<Vec<bool>>,
+    /// `len() * dim` simulator states (the state at s_t), in stores with a `sim_state`
+    /// column ([`crate::SimState`]).
+    pub sim_state: Option<Vec<f32>>,
 }
 
 impl Episode {
@@ -42,6 +45,7 @@ impl Episode {
             terminated: Vec::new(),
             truncated: Vec::new(),
             success: None,
+            sim_state: None,
         }
     }
 

@@ -39,7 +39,7 @@ mod stats;
 pub use atomic::{check_output_path, remove_pending_outputs, DirLock, TempOutput};
 pub use episode::{Episode, EpisodeMeta};
 pub use error::{excerpt, one_line, Error, Result, EXCERPT_MAX_CHARS};
-pub use manifest::{Manifest, SourceInfo, WriterInfo, FORMAT_NAME, FORMAT_VERSION};
+pub use manifest::{Manifest, SimState, SourceInfo, WriterInfo, FORMAT_NAME, FORMAT_VERSION, OLDEST_FORMAT_VERSION};
 pub use stats::ObsStats;
 
 use std::path::{Path, PathBuf};
@@ -159,6 +159,8 @@ pub struct StoreWriterOptions {
     pub sources: Vec<SourceInfo>,
     /// Extra manifest fields (for example the composition of a mixture).
     pub extra: serde_json::Map<String, serde_json::Value>,
+    /// The per-step simulator state column: every episode then carries `sim_state`.
+    pub sim_state: Option<SimState>,
 }
 
 impl StoreWriterOptions {
@@ -175,7 +177,13 @@ impl StoreWriterOptions {
             compression: Compression::default(),
             sources: Vec::new(),
             extra: serde_json::Map::new(),
+            sim_state: None,
         }
+    }
+    /// Gives the store a per-step simulator state column (see [`SimState`]).
+    pub fn with_sim_state(mut self, sim_state: Option<SimState>) -> Self {
+        self.sim_state = sim_state;
+        self
     }
     /// Sets the environment id.
     pub fn with_env(mut self, env: Option<String>) -> Self {
@@ -238,6 +246,7 @@ pub(crate) fn validate_episode(ep: &Episode, opts: &StoreWriterOptions) -> Resul
         ("next_obs", ep.next_obs.len(), n * opts.obs_dim),
         ("action", ep.action.len(), n * opts.action_dim),
         ("terminated", ep.terminated.len(), n),
+        ("sim_state", ep.sim_state.as_ref().map_or(0, Vec::len), opts.sim_state.as_ref().map_or(0, |s| n * s.dim)),
         ("truncated", ep.truncated.len(), n),
     ];
     for (field, found, expected) in checks {

@@ -4,8 +4,25 @@ use std::path::Path;
 
 /// Value of the manifest's `format` field.
 pub const FORMAT_NAME: &str = "pbrl-trajectory";
-/// Store contract version this crate writes and reads.
-pub const FORMAT_VERSION: u32 = 1;
+/// Store contract version this crate writes for a store with a `sim_state` column; a store
+/// without one is written as version 1, byte for byte as before that column existed.
+pub const FORMAT_VERSION: u32 = 2;
+/// Oldest store contract version this crate reads.
+pub const OLDEST_FORMAT_VERSION: u32 = 1;
+
+/// What the optional per-step `sim_state` column of a store holds: the simulator state that
+/// renders step t again (the state at s_t, before a_t). Store contract version 2.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SimState {
+    /// Values per step.
+    pub dim: usize,
+    /// How a renderer applies them: `mujoco-metaworld` (MuJoCo qpos, qvel, mocap_pos,
+    /// mocap_quat, then the model's body_pos and site_pos, which Meta-World moves at each
+    /// reset) or `mujoco-dm_control` (physics.get_state(): qpos, qvel, act).
+    pub kind: String,
+    /// The named parts, in order, with their lengths (summing to `dim`).
+    pub layout: Vec<(String, usize)>,
+}
 
 /// What a store holds and where it came from.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -32,6 +49,9 @@ pub struct Manifest {
     pub sources: Vec<SourceInfo>,
     /// The tool that wrote the store.
     pub writer: WriterInfo,
+    /// The per-step simulator state column, where the store has one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sim_state: Option<SimState>,
     /// Fields added by later tools (mixture composition, collection recipe, ...).
     #[serde(flatten)]
     pub extra: serde_json::Map<String, serde_json::Value>,
@@ -87,13 +107,28 @@ impl Manifest {
         if m.format != FORMAT_NAME {
             return Err(Error::format(path, format!("manifest format is '{}', expected '{FORMAT_NAME}'", crate::excerpt(&m.format))));
         }
-        if m.version != FORMAT_VERSION {
-            return Err(Error::format(path, format!("store version {} is not supported (this build reads version {FORMAT_VERSION})", m.version)));
+        if !(OLDEST_FORMAT_VERSION..=FORMAT_VERSION).contains(&m.version) {
+            return Err(Error::format(path, format!("store version {} is not supported (this build reads versions {OLDEST_FORMAT_VERSION} to {FORMAT_VERSION})", m.version)));
+        }
+        if let Some(s) = &m.sim_state {
+            if m.version < 2 || s.dim == 0 || s.layout.iter().map(|(_, n)| n).sum::<usize>() != s.dim {
+                return Err(Error::format(path, format!("manifest sim_state is inconsistent (dim {}, layout {:?}, store version {})", s.dim, s.layout, m.version)));
+            }
         }
         if m.obs_mean.len() != m.obs_dim || m.obs_std.len() != m.obs_dim {
             return Err(Error::format(path, "manifest obs_mean/obs_std do not match obs_dim"));
         }
         Ok(m)
+    }
+
+    /// The contract version a store with this manifest is written as: 2 with a `sim_state`
+    /// column, 1 without (so that such stores stay what they were).
+    pub fn version_for(sim_state: Option<&SimState>) -> u32 {
+        if sim_state.is_some() {
+            FORMAT_VERSION
+        } else {
+            OLDEST_FORMAT_VERSION
+        }
     }
 
     /// Pretty JSON.

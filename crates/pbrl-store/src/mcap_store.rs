@@ -190,6 +190,10 @@ impl McapStoreWriter {
             m.terminated = ep.terminated[t];
             m.truncated = ep.truncated[t];
             m.success = ep.success.as_ref().map(|s| s[t]);
+            m.sim_state.clear();
+            if let (Some(s), Some(d)) = (&ep.sim_state, self.opts.sim_state.as_ref().map(|s| s.dim)) {
+                m.sim_state.extend_from_slice(&s[t * d..(t + 1) * d]);
+            }
             m.encode(&mut self.chunk.bytes).expect("Vec grows as needed");
             let row = first_row + t as u64;
             let header = MessageHeader { channel_id: self.transition_channel, sequence: self.sequence, log_time: row, publish_time: row };
@@ -248,7 +252,7 @@ impl McapStoreWriter {
         let (obs_mean, obs_std) = self.stats.mean_std();
         let manifest = Manifest {
             format: FORMAT_NAME.into(),
-            version: FORMAT_VERSION,
+            version: Manifest::version_for(self.opts.sim_state.as_ref()),
             obs_dim: self.opts.obs_dim,
             action_dim: self.opts.action_dim,
             env: self.opts.env.clone(),
@@ -259,6 +263,7 @@ impl McapStoreWriter {
             sources: self.opts.sources.clone(),
             writer: WriterInfo::default(),
             extra: self.opts.extra.clone(),
+            sim_state: self.opts.sim_state.clone(),
         };
         let metadata = Metadata {
             name: DATASET_METADATA.into(),
@@ -584,6 +589,12 @@ impl McapStoreReader {
             Some(s) if first || ep.success.is_some() => ep.success.get_or_insert_with(Vec::new).push(s),
             _ => ep.success = None,
         }
+        if let Some(s) = &self.manifest.sim_state {
+            if t.sim_state.len() != s.dim {
+                return Err(Error::DimMismatch { what: format!("{}: episode {} step {} sim_state width", self.path.display(), t.episode_id, t.step), expected: s.dim, found: t.sim_state.len() });
+            }
+            ep.sim_state.get_or_insert_with(Vec::new).extend_from_slice(&t.sim_state);
+        }
         Ok(())
     }
 
@@ -612,6 +623,7 @@ fn placeholder_manifest() -> Manifest {
         sources: Vec::new(),
         writer: WriterInfo { tool: "unknown".into(), version: String::new() },
         extra: Default::default(),
+        sim_state: None,
     }
 }
 

@@ -11,7 +11,7 @@ use crate::atomic::TempOutput;
 use crate::stats::ObsStats;
 use crate::{
     Episode, EpisodeMeta, Error, Manifest, Result, StoreKind, StoreWriterOptions,
-    WriteSummary, WriterInfo, FORMAT_NAME, FORMAT_VERSION,
+    WriteSummary, WriterInfo, FORMAT_NAME,
 };
 use arrow_array::{
     Array, ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, Float64Array, RecordBatch,
@@ -49,8 +49,14 @@ const PAGE_ROWS: usize = 512;
 
 /// Arrow schema of `transitions/*.parquet` for the given widths.
 pub fn transition_schema(obs_dim: usize, action_dim: usize) -> SchemaRef {
+    transition_schema_with(obs_dim, action_dim, None)
+}
+
+/// Arrow schema of `transitions/*.parquet`, with the `sim_state` column last when the store
+/// has one (contract version 2).
+pub fn transition_schema_with(obs_dim: usize, action_dim: usize, sim_state_dim: Option<usize>) -> SchemaRef {
     let list = |n: usize| DataType::FixedSizeList(Arc::new(Field::new("item", DataType::Float32, false)), n as i32);
-    Arc::new(Schema::new(vec![
+    let mut fields = vec![
         Field::new("episode_id", DataType::UInt64, false),
         Field::new("step", DataType::UInt32, false),
         Field::new("obs", list(obs_dim), false),
@@ -60,7 +66,11 @@ pub fn transition_schema(obs_dim: usize, action_dim: usize) -> SchemaRef {
         Field::new("terminated", DataType::Boolean, false),
         Field::new("truncated", DataType::Boolean, false),
         Field::new("success", DataType::Boolean, true),
-    ]))
+    ];
+    if let Some(d) = sim_state_dim {
+        fields.push(Field::new("sim_state", list(d), false));
+    }
+    Arc::new(Schema::new(fields))
 }
 
 /// Arrow schema of `episodes.parquet`.
@@ -115,6 +125,7 @@ struct GroupBuffer {
     terminated: Vec<bool>,
     truncated: Vec<bool>,
     success: Vec<Option<bool>>,
+    sim_state: Vec<f32>,
 }
 
 impl GroupBuffer {
@@ -136,15 +147,18 @@ impl GroupBuffer {
             Some(s) => self.success.extend(s.iter().map(|&b| Some(b))),
             None => self.success.extend(std::iter::repeat_n(None, n)),
         }
+        if let Some(s) = &ep.sim_state {
+            self.sim_state.extend_from_slice(s);
+        }
     }
 
-    fn take_batch(&mut self, schema: &SchemaRef, obs_dim: usize, action_dim: usize) -> RecordBatch {
+    fn take_batch(&mut self, schema: &SchemaRef, obs_dim: usize, action_dim: usize, sim_state_dim: Option<usize>) -> RecordBatch {
         let b = std::mem::take(self);
         let list = |values: Vec<f32>, n: usize| -> ArrayRef {
             let item = Arc::new(Field::new("item", DataType::Float32, false));
             Arc::new(FixedSizeListArray::new(item, n as i32, Arc::new(Float32Array::from(values)), None))
         };
-        let columns: Vec<ArrayRef> = vec![
+        let mut columns: Vec<ArrayRef> = vec![
             Arc::new(UInt64Array::from(b.episode_id)),
             Arc::new(UInt32Array::from(b.step)),
             list(b.obs, obs_dim),
@@ -155,6 +169,9 @@ impl GroupBuffer {
             Arc::new(BooleanArray::from(b.truncated)),
             Arc::new(BooleanArray::from(b.success)),
         ];
+        if let Some(d) = sim_state_dim {
+            columns.push(list(b.sim_state, d));
+        }
         RecordBatch::try_new(schema.clone(), columns).expect("columns match the transition schema")
     }
 }
@@ -333,7 +350,7 @@ impl ParquetStoreWriter {
     pub fn try_new(path: &Path, opts: StoreWriterOptions) -> Result<Self> {
         let out = TempOutput::new(path, opts.force)?;
         std::fs::create_dir_all(out.path().join(TRANSITIONS_DIR)).map_err(|e| Error::io(out.path(), e))?;
-        let schema = transition_schema(opts.obs_dim, opts.action_dim);
+        let schema = transition_schema_with(opts.obs_dim, opts.action_dim, opts.sim_state.as_ref().map(|s| s.dim));
         let props = writer_properties(opts.compression);
         let encoder = GroupEncoder::new(&schema, &props).map_err(|e| Error::parquet(out.path(), e))?;
         Ok(ParquetStoreWriter {
@@ -381,7 +398,7 @@ impl ParquetStoreWriter {
         if self.buf.rows() == 0 {
             return Ok(());
         }
-        let batch = self.buf.take_batch(&self.schema, self.opts.obs_dim, self.opts.action_dim);
+        let batch = self.buf.take_batch(&self.schema, self.opts.obs_dim, self.opts.action_dim, self.opts.sim_state.as_ref().map(|s| s.dim));
         let rows = batch.num_rows() as u64;
         self.encoder.submit(self.place.row_groups as usize, batch).map_err(|e| Error::parquet(self.out.path(), e))?;
         self.in_flight.push_back(rows);
@@ -464,7 +481,7 @@ impl ParquetStoreWriter {
         let (obs_mean, obs_std) = self.stats.mean_std();
         let manifest = Manifest {
             format: FORMAT_NAME.into(),
-            version: FORMAT_VERSION,
+            version: Manifest::version_for(self.opts.sim_state.as_ref()),
             obs_dim: self.opts.obs_dim,
             action_dim: self.opts.action_dim,
             env: self.opts.env.clone(),
@@ -475,6 +492,7 @@ impl ParquetStoreWriter {
             sources: self.opts.sources.clone(),
             writer: WriterInfo::default(),
             extra: self.opts.extra.clone(),
+            sim_state: self.opts.sim_state.clone(),
         };
         let mpath = root.join(MANIFEST_FILE);
         std::fs::write(&mpath, manifest.to_json()).map_err(|e| Error::io(&mpath, e))?;
@@ -660,7 +678,7 @@ impl ParquetStoreReader {
                 // small have the index too, with big pages).
                 let options = ArrowReaderOptions::new().with_offset_index_policy(PageIndexPolicy::Optional);
                 let meta = ArrowReaderMetadata::load(&f, options).map_err(|e| Error::parquet(&path, e))?;
-                let expected = transition_schema(manifest.obs_dim, manifest.action_dim);
+                let expected = transition_schema_with(manifest.obs_dim, manifest.action_dim, manifest.sim_state.as_ref().map(|s| s.dim));
                 if meta.schema().fields() != expected.fields() {
                     return Err(Error::format(&path, format!("schema does not match the manifest (obs_dim {}, action_dim {})", manifest.obs_dim, manifest.action_dim)));
                 }
@@ -759,6 +777,10 @@ impl ParquetStoreReader {
             ep.success.get_or_insert_with(Vec::new).extend((start..start + n).map(|i| success.value(i)));
         } else {
             ep.success = None;
+        }
+        if let Some(s) = &self.manifest.sim_state {
+            let v = list_values(b, "sim_state", s.dim, path)?;
+            ep.sim_state.get_or_insert_with(Vec::new).extend_from_slice(&v[start * s.dim..(start + n) * s.dim]);
         }
         Ok(())
     }
