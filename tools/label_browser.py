@@ -106,7 +106,7 @@ def start_browser(workdir):
 
 def start_server(args, annotator="ana"):
     cmd = [args.pbrl_data, "label", args.store, "--pairs", args.pairs, "-o", args.journal,
-           "--annotator", annotator, "--gold-rate", str(args.gold_rate), "--port", "0", "--json"]
+           "--annotator", annotator, "--gold-rate", str(args.gold_rate), "--port", "0", "--json"] + args.server_arg
     if args.gold:
         cmd += ["--gold", args.gold]
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -144,6 +144,8 @@ def main():
     ap.add_argument("--workdir", required=True)
     ap.add_argument("--screenshot")
     ap.add_argument("--bench", type=int, default=0)
+    ap.add_argument("--think-ms", type=int, default=0, help="with --bench: pause before each key, as a person looks")
+    ap.add_argument("--server-arg", action="append", default=[], help="one more flag for pbrl-data label (repeatable)")
     args = ap.parse_args()
     args.journal = os.path.join(args.workdir, "labels.jsonl")
 
@@ -157,6 +159,7 @@ def main():
         total = s["total"]
         if args.bench:
             for i in range(min(args.bench, total)):
+                time.sleep(args.think_ms / 1000)
                 page.press(["left", "right", "equal"][i % 3])
                 page.wait(lambda s, i=i: s["ready"] and s["item"] == i + 1, f"item {i + 1}")
             lat = sorted(page.state()["latencies"])

@@ -19,8 +19,9 @@ log() { printf '[setup] %s\n' "$*" >&2; }
 
 missing=()
 pkgs=(libhdf5-dev pkg-config fonts-dejavu-core)
-# BROWSER=1 (tools/test.sh sets it): Debian's Chromium, for the labelling page's browser test
-[ "${BROWSER:-0}" = 1 ] && pkgs+=(chromium)
+# BROWSER=1 (tools/test.sh sets it): Debian's Chromium, for the labelling page's browser test,
+# and Mesa's EGL with its software rasteriser, on which MuJoCo renders the page's clips offscreen
+[ "${BROWSER:-0}" = 1 ] && pkgs+=(chromium libegl1 libegl-mesa0 libgl1-mesa-dri)
 for pkg in "${pkgs[@]}"; do
   dpkg -s "$pkg" >/dev/null 2>&1 || missing+=("$pkg")
 done

@@ -20,7 +20,8 @@ Response: u8 status (0 ok, 1 error), u32 n, n payload bytes (an error's payload 
   op 6 STATE   -> f32[state_dim]: the simulator state now (see below)
   op 7 RENDER  payload u32 width, u32 height, u32 count, u16 n, n bytes camera name (empty:
                the environment's default view), then count * state_dim f32 states
-               -> count * height * width * 3 bytes: one RGB frame per state, rows top down.
+               -> count * height * width * 3 bytes: one RGB frame per state, rows top down
+               (no shadows or reflections).
                Needs MUJOCO_GL=egl (or osmesa) in the bridge's environment.
 
 The simulator state (MAKE's "state_layout", a list of [name, length]) is what renders a step
@@ -76,6 +77,15 @@ def state_layout(b):
     return [[p, int(getattr(d if p in DATA_PARTS else m, p).size)] for p in state_parts(b)]
 
 
+def no_shadows(renderer):
+    """Shadows and reflections off: on Mesa's software rasteriser they take 60 % of a frame
+    (256x192 Meta-World: 77 ms with them, 30 ms without, measured 2026-12-24)."""
+    import mujoco
+
+    for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION):
+        renderer.scene.flags[flag] = 0
+
+
 class Frames:
     """Offscreen renderer over the bridge's model (one per size)."""
 
@@ -103,7 +113,11 @@ class Frames:
                 off += n
             mujoco.mj_forward(m, d)
             r.update_scene(d, camera=camera)
-            out.append(r.render().tobytes())
+            no_shadows(r)
+            img = r.render()
+            if b.dmc is None:
+                img = img[::-1]  # Meta-World's cameras look at the scene upside down
+            out.append(np.ascontiguousarray(img).tobytes())
         return b"".join(out)
 
 

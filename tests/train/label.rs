@@ -72,12 +72,11 @@ fn people_label_in_the_browser_resume_after_a_kill_agree_and_train_a_reward_mode
     assert!(png.starts_with(b"\x89PNG") && png.len() > 10_000, "screenshot of {} bytes", png.len());
     let pressed: std::collections::BTreeMap<String, String> = serde_json::from_slice(&std::fs::read(d.join("answers.json")).unwrap()).unwrap();
 
-    // 2. bo, over HTTP, answering every item "right"; the clip of a store without states is a
-    //    clear 404, a stale answer a 409, and no request path reaches a file
-    let (mut bo, port) = server(&[&store, &"--pairs", &cand, &"--gold", &gold, &"--gold-rate", &"0.3", &"-o", &journal, &"--annotator", &"bo"]);
+    // 2. bo, over HTTP, answering every item "right"; a stale answer is a 409, and no request
+    //    path reaches a file
+    let (mut bo, port) = server(&[&store, &"--pairs", &cand, &"--gold", &gold, &"--gold-rate", &"0.3", &"-o", &journal, &"--annotator", &"bo", &"--no-clips"]);
     let (code, v) = http(port, "GET", "/api/clip/0/left", "");
-    assert_eq!(code, 404);
-    assert!(v["error"].as_str().unwrap().contains("no simulator states or camera images"), "{v}");
+    assert_eq!(code, 404, "{v}");
     let (code, _) = http(port, "GET", "/../../etc/passwd", "");
     assert_eq!(code, 404);
     let total = http(port, "GET", "/api/status", "").1["total"].as_u64().unwrap();
@@ -177,9 +176,19 @@ print(len(rows))
     let j: serde_json::Value = serde_json::from_slice(&ok("pbrl", &[&"train", &"reward", &"--store", &store, &"--prefs", &prefs, &"-o", &reward, &"--epochs", &"5", &"--ensemble", &"1", &"--threads", &"1", &"--json"]).stdout).unwrap();
     assert!(j["report"]["train_accuracy"].as_f64().is_some(), "{j}");
 
-    // 6. bad input: candidates of another store, a cut journal (left as it was)
+    // 6. bad input: candidates of another store, a clip of a store without simulator states,
+    //    a cut journal (left as it was)
     let other = d.join("other");
     ok("pbrl-data", &[&"convert", &root().join("fixtures/ipl/mw_drawer_open.npz"), &"-o", &other, &"-q"]);
+    let other_cand = d.join("other-candidates.parquet");
+    ok("pbrl-data", &[&"pairs", &other, &"-n", &"3", &"-o", &other_cand]);
+    let (mut plain, port) = server(&[&other, &"--pairs", &other_cand, &"-o", &d.join("other.jsonl"), &"--annotator", &"ana"]);
+    let (code, v) = http(port, "GET", "/api/item/0", "");
+    assert!(code == 200 && v["clip"] == false, "{v}");
+    let (code, v) = http(port, "GET", "/api/clip/0/left", "");
+    assert!(code == 404 && v["error"].as_str().unwrap().contains("records no simulator states"), "{v}");
+    plain.kill().unwrap();
+    plain.wait().unwrap();
     let o = run("pbrl-data", &[&"label", &other, &"--pairs", &cand, &"-o", &d.join("x.jsonl"), &"--annotator", &"ana", &"--port", &"0"]);
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.code() == Some(1) && e.trim().lines().count() == 1 && e.contains("another store") && e.contains("candidates.parquet"), "{e}");
@@ -190,4 +199,48 @@ print(len(rows))
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.code() == Some(1) && e.trim().lines().count() == 1 && e.contains("cut short") && e.contains("truncate -s"), "{e}");
     assert_eq!(std::fs::read(&journal).unwrap(), before, "the journal was changed");
+}
+
+/// A clip the server renders from a collected store's recorded states matches, frame for
+/// frame, what MuJoCo draws while it simulates the segment from its first state with the
+/// recorded actions (tools/render_check.py: mean absolute difference at most 2 of 255 per
+/// channel, measured 0.0 on 2026-12-24 with Mesa's EGL; and each live frame nearer its own
+/// clip frame than the first one).
+#[test]
+fn clips_rendered_from_recorded_states_match_the_live_simulation() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (store, cand) = (d.join("store"), d.join("c.parquet"));
+    ok("pbrl-data", &[&"collect", &"--env", &"metaworld:dial-turn-v3", &"--recipe", &"medium-expert", &"--episodes", &"3", &"--seed", &"1", &"-o", &store]);
+    let m: serde_json::Value = serde_json::from_slice(&std::fs::read(store.join("manifest.json")).unwrap()).unwrap();
+    assert_eq!(m["version"], 2, "a store with states is contract version 2");
+    assert_eq!(m["sim_state"]["kind"], "mujoco-metaworld");
+    ok("pbrl-data", &[&"pairs", &store, &"-n", &"3", &"--seed", &"3", &"-o", &cand]);
+    let (mut srv, port) = server(&[&store, &"--pairs", &cand, &"-o", &d.join("j.jsonl"), &"--annotator", &"ana", &"--gold-rate", &"0"]);
+    let (code, v) = http(port, "GET", "/api/item/0", "");
+    assert!(code == 200 && v["clip"] == true, "{v}");
+    let mut s = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
+    write!(s, "GET /api/clip/0/left HTTP/1.1\r\nHost: x\r\n\r\n").unwrap();
+    let mut bytes = Vec::new();
+    s.read_to_end(&mut bytes).unwrap();
+    srv.kill().unwrap();
+    srv.wait().unwrap();
+    let at = bytes.windows(4).position(|w| w == b"\r\n\r\n").unwrap() + 4;
+    assert!(bytes.starts_with(b"HTTP/1.1 200") && bytes[at..].starts_with(b"\x89PNG"), "{}", String::from_utf8_lossy(&bytes[..at]));
+    let clip = d.join("clip.png");
+    std::fs::write(&clip, &bytes[at..]).unwrap();
+    let o = Command::new(python()).current_dir(root()).arg("tools/render_check.py").arg(&store).arg(&cand).arg(&clip).output().unwrap();
+    assert!(o.status.success(), "{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    // the states travel through a conversion to MCAP and back, bit for bit
+    let (mcap, back) = (d.join("s.mcap"), d.join("back"));
+    ok("pbrl-data", &[&"convert", &store, &"-o", &mcap, &"-q"]);
+    ok("pbrl-data", &[&"convert", &mcap, &"-o", &back, &"-q"]);
+    let code = r#"
+import sys, pyarrow.dataset as ds
+a, b = (ds.dataset(p + '/transitions', format='parquet').to_table().sort_by([('episode_id', 'ascending'), ('step', 'ascending')]) for p in sys.argv[1:3])
+assert a.column('sim_state').equals(b.column('sim_state')), 'sim_state changed'
+print(a.num_rows)
+"#;
+    let o = Command::new(python()).current_dir(root()).args(["-c", code]).arg(&store).arg(&back).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 }

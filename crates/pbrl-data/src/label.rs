@@ -53,9 +53,31 @@ pub struct LabelArgs {
     /// Port (0: any free one; the address is printed).
     #[arg(long, default_value_t = 8000)]
     pub port: u16,
+    /// Clip frame size WIDTHxHEIGHT, for stores that record simulator states (rendered
+    /// offscreen by MuJoCo).
+    #[arg(long, default_value = "256x192", value_parser = parse_size)]
+    pub clip_size: (u32, u32),
+    /// Camera of the clips (default: the environment's own view, Meta-World's "corner").
+    #[arg(long, default_value = "")]
+    pub camera: String,
+    /// Rendering threads, one simulator each.
+    #[arg(long, default_value_t = 2)]
+    pub render_threads: usize,
+    /// Never render clips: plot the observations even when the store has simulator states.
+    #[arg(long)]
+    pub no_clips: bool,
     /// Print the address as one JSON line on stdout when ready.
     #[arg(long)]
     pub json: bool,
+}
+
+fn parse_size(s: &str) -> std::result::Result<(u32, u32), String> {
+    let (w, h) = s.split_once('x').ok_or_else(|| format!("'{s}' is not WIDTHxHEIGHT"))?;
+    let (w, h) = (w.parse::<u32>().map_err(|_| format!("bad width in '{s}'"))?, h.parse::<u32>().map_err(|_| format!("bad height in '{s}'"))?);
+    if !(16..=1920).contains(&w) || !(16..=1920).contains(&h) {
+        return Err(format!("'{s}': width and height must be 16 to 1920"));
+    }
+    Ok((w, h))
 }
 
 pub fn run(args: LabelArgs, _quiet: bool) -> Result<()> {
@@ -72,6 +94,7 @@ pub fn run(args: LabelArgs, _quiet: bool) -> Result<()> {
         seed: args.seed,
         journal: &args.output,
         annotator: &args.annotator,
+        clips: (!args.no_clips).then(|| pbrl_label::clips::ClipOptions { width: args.clip_size.0, height: args.clip_size.1, camera: args.camera.clone(), workers: args.render_threads.clamp(1, 8) }),
     };
     // the address first: a port in use fails before the journal is touched
     let listener = server::bind(&args.host, args.port)?;
@@ -83,9 +106,12 @@ pub fn run(args: LabelArgs, _quiet: bool) -> Result<()> {
         None => format!("http://{addr}/"),
     };
     if args.json {
-        outln!("{}", serde_json::json!({ "url": url, "port": addr.port(), "annotator": args.annotator, "position": session.position(), "total": session.total(), "journal": args.output.display().to_string() }));
+        outln!("{}", serde_json::json!({ "url": url, "port": addr.port(), "annotator": args.annotator, "position": session.position(), "total": session.total(), "journal": args.output.display().to_string(), "clips": session.renders_clips() }));
     } else {
         outln!("labelling as {}: {} of {} items answered; open {url}", args.annotator, session.position(), session.total());
+        if session.renders_clips() {
+            outln!("segments are rendered from the store's simulator states ({}x{}, {} threads)", args.clip_size.0, args.clip_size.1, args.render_threads.clamp(1, 8));
+        }
         outln!("journal: {} (Ctrl-C stops; run the same command to go on)", args.output.display());
     }
     server::serve(listener, session, token)?;

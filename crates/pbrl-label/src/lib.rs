@@ -8,10 +8,13 @@
 //!   resumes exactly where the journal stops.
 //! * [`agreement`]: per-annotator agreement with gold pairs and with the candidates' teacher,
 //!   Cohen's κ between annotators, time per label.
+//! * [`clips`]: segments rendered again from their recorded simulator states, ahead of the
+//!   page.
 //! * [`server`]: the local web server and its one page (served from the binary).
 #![deny(missing_docs)]
 
 pub mod agreement;
+pub mod clips;
 pub mod journal;
 pub mod queue;
 pub mod server;

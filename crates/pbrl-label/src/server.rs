@@ -7,13 +7,15 @@
 //! | `GET /api/item/N`          | item N's two segments (observations and actions), no ids |
 //! | `POST /api/answer`         | `{"item":N,"choice":"left","ms":812}`: journal, then 200 |
 //! | `POST /api/undo`           | `{"item":N}`: takes back answer N (the last one)         |
-//! | `GET /api/clip/N/left`     | a rendered clip, where the store can give one            |
+//! | `GET /api/clip/N/left`     | item N's left segment rendered again (PNG, frames stacked), |
+//! |                            | where the store records simulator states                 |
 //!
 //! Nothing in a request names a file: the server reads only the store, candidates and
 //! journal it was started with. Bound to a loopback address it trusts the machine; bound
 //! elsewhere, every request must carry the token printed at start (`?token=` or the
 //! `X-Pbrl-Token` header). An answer is acknowledged only once its journal line is on disk.
 use crate::journal::{now_unix_ms, rfc3339, Answer, Choice, Header, ItemKind, Journal, Record, Undo, JOURNAL_FORMAT, JOURNAL_VERSION};
+use crate::clips::{ClipOptions, Clips};
 use crate::queue::{self, Item};
 use crate::{Error, Result};
 use pbrl_pairs::prefs::{self, PrefRow};
@@ -48,6 +50,8 @@ pub struct SessionOptions<'a> {
     pub journal: &'a Path,
     /// Who labels.
     pub annotator: &'a str,
+    /// How to render clips, for a store that records simulator states (`None`: never).
+    pub clips: Option<ClipOptions>,
 }
 
 /// One annotator's labelling session: the store, the pairs, the queue and the journal.
@@ -60,6 +64,7 @@ pub struct Session {
     candidates_labelled: bool,
     gold: Vec<PrefRow>,
     position: usize,
+    clips: Option<Arc<Clips>>,
 }
 
 fn read_pairs_of(reader: &StoreReader, path: &Path, what: &str) -> Result<(prefs::PrefsMeta, Vec<PrefRow>)> {
@@ -121,12 +126,48 @@ impl Session {
             candidates,
             gold,
             position: 0,
+            clips: None,
         };
+        if let (Some(copts), Some(_), Some(env)) = (&opts.clips, &s.reader.manifest().sim_state, &s.reader.manifest().env) {
+            let loc = pbrl_sim::bridge::BridgeLocation::find().map_err(|e| Error::Invalid(format!("clips need the simulator bridge: {e}")))?;
+            s.clips = Some(Clips::start(loc, env.clone(), copts.clone()));
+        }
         s.position = crate::journal::answers_of(s.journal.records(), &s.annotator).len();
         if s.position > s.queue.len() {
             return Err(Error::format(opts.journal, format!("{} has {} answers in this journal, more than the {} items of the queue", s.annotator, s.position, s.queue.len())));
         }
         Ok(s)
+    }
+
+    /// Whether the page gets rendered clips (the store records simulator states).
+    pub fn renders_clips(&self) -> bool {
+        self.clips.is_some()
+    }
+
+    /// The recorded simulator states of item `n`'s segment shown on `side` (0 left, 1 right).
+    fn clip_states(&self, n: usize, side: u8) -> Result<Vec<f32>> {
+        let item = self.queue.get(n).ok_or_else(|| Error::Invalid(format!("no item {n}")))?;
+        let row = self.row(item);
+        let second = (side == 1) != item.swapped;
+        let (episode, start) = if second { (row.episode_1, row.start_1) } else { (row.episode_0, row.start_0) };
+        let pos = self.reader.index().binary_search_by_key(&episode, |m| m.episode_id).map_err(|_| Error::Invalid(format!("episode {episode} is not in the store")))?;
+        let ep = self.reader.read_episode_at(pos)?;
+        let dim = self.reader.manifest().sim_state.as_ref().map_or(0, |s| s.dim);
+        let states = ep.sim_state.as_ref().ok_or_else(|| Error::Invalid(format!("episode {episode} has no simulator states")))?;
+        let (a, b) = (start as usize * dim, (start + row.length) as usize * dim);
+        states.get(a..b).map(<[f32]>::to_vec).ok_or_else(|| Error::Invalid(format!("segment {start}..{} runs past episode {episode}", start + row.length)))
+    }
+
+    /// Queues the clips of item `n` that are not rendered or on their way.
+    fn render_ahead(&self, n: usize) {
+        let Some(clips) = &self.clips else { return };
+        for side in [0u8, 1] {
+            if n < self.queue.len() && !clips.known((n, side)) {
+                if let Ok(states) = self.clip_states(n, side) {
+                    clips.request((n, side), states, false);
+                }
+            }
+        }
     }
 
     /// Items answered so far.
@@ -150,6 +191,7 @@ impl Session {
         serde_json::json!({
             "annotator": self.annotator,
             "store": self.journal.header().store,
+            "env": self.reader.manifest().env,
             "journal": self.journal.path().display().to_string(),
             "position": self.position,
             "total": self.queue.len(),
@@ -182,7 +224,8 @@ impl Session {
             Side { obs: s.obs.chunks(od).collect(), action: s.action.chunks(ad).collect() }
         }
         let (left, right) = if item.swapped { (side(&s1, od, ad), side(&s0, od, ad)) } else { (side(&s0, od, ad), side(&s1, od, ad)) };
-        let page = Page { item: n, total: self.queue.len(), length: row.length, clip: false, left, right };
+        let page = Page { item: n, total: self.queue.len(), length: row.length, clip: self.clips.is_some(), left, right };
+        self.render_ahead(n);
         Ok(serde_json::to_vec(&page).expect("serialises"))
     }
 
@@ -327,6 +370,7 @@ fn respond(stream: &mut TcpStream, status: u16, content_type: &str, body: &[u8])
         409 => "Conflict",
         413 => "Payload Too Large",
         431 => "Request Header Fields Too Large",
+        503 => "Service Unavailable",
         _ => "Internal Server Error",
     };
     let head = format!("HTTP/1.1 {status} {reason}\r\nContent-Type: {content_type}\r\nContent-Length: {}\r\nCache-Control: no-store\r\nX-Content-Type-Options: nosniff\r\nConnection: close\r\n\r\n", body.len());
@@ -352,8 +396,46 @@ fn handle(mut stream: TcpStream, shared: &Mutex<Session>, token: Option<&str>) -
             return respond(&mut stream, 403, "application/json", &error_json("this server needs its token (printed when it started): open the address it printed"));
         }
     }
-    let (status, ctype, body) = route(&req, shared);
+    let (status, ctype, body) = if req.method == "GET" && req.path.starts_with("/api/clip/") { clip(&req, shared) } else { route(&req, shared) };
     respond(&mut stream, status, ctype, &body)
+}
+
+/// `GET /api/clip/N/left|right`: waits for the clip without holding the session.
+fn clip(req: &Request, shared: &Mutex<Session>) -> (u16, &'static str, Vec<u8>) {
+    const JSON: &str = "application/json";
+    let fail = |status: u16, msg: String| (status, JSON, error_json(&msg));
+    let parts: Vec<&str> = req.path.trim_start_matches('/').split('/').collect();
+    let (n, side) = match parts.as_slice() {
+        ["api", "clip", n, side] => match (n.parse::<usize>(), *side) {
+            (Ok(n), "left") => (n, 0u8),
+            (Ok(n), "right") => (n, 1u8),
+            _ => return fail(404, format!("no such clip: {}", pbrl_store::excerpt(&req.path))),
+        },
+        _ => return fail(404, format!("no such clip: {}", pbrl_store::excerpt(&req.path))),
+    };
+    let clips = {
+        let s = shared.lock().unwrap_or_else(|e| e.into_inner());
+        let Some(clips) = s.clips.clone() else {
+            return fail(404, "this store records no simulator states (collect it with pbrl-data collect, which records them), so no clip can be rendered; the page plots the observations instead".into());
+        };
+        if n >= s.total() {
+            return fail(404, format!("no item {n} (the queue has {})", s.total()));
+        }
+        if clips.known((n, side)) {
+            clips.request((n, side), Vec::new(), true); // first in the queue if still waiting
+        } else {
+            match s.clip_states(n, side) {
+                Ok(states) => clips.request((n, side), states, true),
+                Err(e) => return fail(500, e.to_string()),
+            }
+        }
+        clips
+    };
+    match clips.wait((n, side), std::time::Duration::from_secs(120)) {
+        Some(Ok(png)) => (200, "image/png", png.to_vec()),
+        Some(Err(e)) => fail(500, format!("rendering failed: {e}")),
+        None => fail(503, "the clip was not rendered within 120 s".into()),
+    }
 }
 
 fn route(req: &Request, shared: &Mutex<Session>) -> (u16, &'static str, Vec<u8>) {
@@ -372,7 +454,6 @@ fn route(req: &Request, shared: &Mutex<Session>) -> (u16, &'static str, Vec<u8>)
             },
             _ => fail(404, format!("no item {n} (the queue has {})", s.total())),
         },
-        ("GET", ["api", "clip", _, _]) => fail(404, "this store records no simulator states or camera images, so no clip can be rendered; the page plots the observations instead".into()),
         ("POST", ["api", "answer"]) => {
             #[derive(serde::Deserialize)]
             struct Body {
