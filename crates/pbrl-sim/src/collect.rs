@@ -131,7 +131,7 @@ pub struct CollectOptions {
     /// Bridge processes stepping in parallel.
     pub workers: usize,
     /// Record each step's simulator state (the store's `sim_state` column), so that
-    /// segments can be rendered again (`pbrl-data label`).
+    /// segments can be rendered again (`pbrl-data label`), where the simulator reports one.
     pub record_state: bool,
 }
 
@@ -295,17 +295,15 @@ pub fn collect(loc: &BridgeLocation, opts: &CollectOptions, dims_known: &mut dyn
                     let _ = tx.send(Report::Failed(Error::Invalid(format!("no scripted expert for '{task}'"))));
                     return;
                 }
+                // recorded where the simulator reports a state (the bridge's MAKE reply)
                 let sim_state = if opts.record_state { bridge.info.sim_state() } else { None };
-                if opts.record_state && sim_state.is_none() {
-                    let _ = tx.send(Report::Failed(Error::Invalid(format!("{}: the simulator reports no state to record", opts.env))));
-                    return;
-                }
+                let record = sim_state.is_some();
                 if tx.send(Report::Started(Dims { obs_dim: bridge.info.obs_dim, action_dim: bridge.info.action_dim, sim_state })).is_err() {
                     return;
                 }
                 let cross: Vec<String> = bridge.info.tasks.iter().filter(|t| *t != task).cloned().collect();
                 for i in (w..plan.len()).step_by(workers) {
-                    let r = run_episode(&mut bridge, task, &cross, plan[i], i as u64, opts.seed, noise, opts.record_state, stop);
+                    let r = run_episode(&mut bridge, task, &cross, plan[i], i as u64, opts.seed, noise, record, stop);
                     let failed = r.is_err();
                     if tx.send(Report::Episode(i, r)).is_err() || failed {
                         return;
