@@ -8,8 +8,13 @@ use std::process::{Command, Stdio};
 /// One HTTP/1.1 request to the labelling server (no client crate: the server closes each
 /// connection after its answer).
 fn http(port: u16, method: &str, path: &str, body: &str) -> (u16, serde_json::Value) {
+    http_with(port, method, path, body, "")
+}
+
+/// [`http`] with extra header lines (each ending in `\r\n`).
+fn http_with(port: u16, method: &str, path: &str, body: &str, headers: &str) -> (u16, serde_json::Value) {
     let mut s = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
-    write!(s, "{method} {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}", body.len()).unwrap();
+    write!(s, "{method} {path} HTTP/1.1\r\nHost: 127.0.0.1\r\n{headers}Content-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}", body.len()).unwrap();
     let mut text = String::new();
     s.read_to_string(&mut text).unwrap();
     let status: u16 = text.split_whitespace().nth(1).unwrap().parse().unwrap();
@@ -19,6 +24,12 @@ fn http(port: u16, method: &str, path: &str, body: &str) -> (u16, serde_json::Va
 
 /// Starts `pbrl-data label … --port 0 --json` and returns it with its port.
 fn server(args: &[&dyn AsRef<std::ffi::OsStr>]) -> (std::process::Child, u16) {
+    let (c, v) = server_json(args);
+    (c, v["port"].as_u64().unwrap() as u16)
+}
+
+/// [`server`], with the whole line it printed.
+fn server_json(args: &[&dyn AsRef<std::ffi::OsStr>]) -> (std::process::Child, serde_json::Value) {
     let mut c = Command::new(exe("pbrl-data"));
     c.current_dir(root()).arg("label");
     for a in args {
@@ -32,7 +43,7 @@ fn server(args: &[&dyn AsRef<std::ffi::OsStr>]) -> (std::process::Child, u16) {
         child.stderr.as_mut().unwrap().read_to_string(&mut e).unwrap();
         panic!("label printed {line:?}: {e}")
     });
-    (child, v["port"].as_u64().unwrap() as u16)
+    (child, v)
 }
 
 #[test]
@@ -182,10 +193,18 @@ print(len(rows))
     ok("pbrl-data", &[&"convert", &root().join("fixtures/ipl/mw_drawer_open.npz"), &"-o", &other, &"-q"]);
     let other_cand = d.join("other-candidates.parquet");
     ok("pbrl-data", &[&"pairs", &other, &"-n", &"3", &"-o", &other_cand]);
-    let (mut plain, port) = server(&[&other, &"--pairs", &other_cand, &"-o", &d.join("other.jsonl"), &"--annotator", &"ana"]);
-    let (code, v) = http(port, "GET", "/api/item/0", "");
+    // (bound beyond loopback: every request needs the printed token, as a query or a header)
+    let (mut plain, info) = server_json(&[&other, &"--pairs", &other_cand, &"-o", &d.join("other.jsonl"), &"--annotator", &"ana", &"--host", &"0.0.0.0"]);
+    let port = info["port"].as_u64().unwrap() as u16;
+    let token = info["url"].as_str().unwrap().split("token=").nth(1).expect("a token in the printed address").to_string();
+    assert_eq!(token.len(), 32, "{info}");
+    assert_eq!(http(port, "GET", "/api/status", "").0, 403);
+    assert_eq!(http(port, "GET", "/?token=wrong", "").0, 403);
+    assert_eq!(http(port, "GET", &format!("/?token={token}"), "").0, 200);
+    let auth = format!("X-Pbrl-Token: {token}\r\n");
+    let (code, v) = http_with(port, "GET", "/api/item/0", "", &auth);
     assert!(code == 200 && v["clip"] == false, "{v}");
-    let (code, v) = http(port, "GET", "/api/clip/0/left", "");
+    let (code, v) = http_with(port, "GET", "/api/clip/0/left", "", &auth);
     assert!(code == 404 && v["error"].as_str().unwrap().contains("records no simulator states"), "{v}");
     plain.kill().unwrap();
     plain.wait().unwrap();
