@@ -8,7 +8,8 @@
 # Resumable: every output that exists is skipped. Writes OUT/summary.csv (one line per task,
 # seed and arm: the reward model's accuracy on 1000 uniform test pairs none of them saw
 # (`pbrl eval-reward`), PVO's final and best success). Runs one thing at a time on one torch thread (run it under
-# tools/background.sh). Not yet run (2026-12-24): docs/results/query-selection.md is to come.
+# tools/background.sh). PVO=0 leaves the PVO runs out (the reward models' accuracies only; their
+# columns stay empty), for a first reading at a tenth of the cost.
 set -euo pipefail
 . "$(dirname "$0")/help.sh" "${1:-}"
 [ $# -ge 1 ] || { sed -n '2,12p' "$0" >&2; exit 2; }
@@ -32,6 +33,7 @@ for task in "${tasks[@]}"; do
     for arm in select300 uniform300; do
       step "$s/$arm.safetensors" "$pbrl" train reward --store "$d/store" --prefs "$s/$arm.parquet" -o "$s/$arm.safetensors" --seed "$seed" --threads 1 -q
       step "$s/$arm.test.json" sh -c "'$pbrl' eval-reward --store '$d/store' --reward '$s/$arm.safetensors' --prefs '$d/test.parquet' --threads 1 --json > '$s/$arm.test.json.tmp' && mv '$s/$arm.test.json.tmp' '$s/$arm.test.json'"
+      [ "${PVO:-1}" = 0 ] && continue
       step "$s/$arm-pvo/policy.json" "$pbrl" train pvo --store "$d/store" --reward "$s/$arm.safetensors" -o "$s/$arm-pvo" --steps 30000 --seed "$seed" --threads 1 \
         --eval "$env" --eval-every 5000 --eval-episodes 25 --checkpoint-every 5000 --log-every 1000 -q $([ -e "$s/$arm-pvo/checkpoint.json" ] && echo --resume || true)
     done
@@ -46,9 +48,10 @@ for t in tasks:
         for arm in ("select300", "uniform300"):
             s = out / t / f"s{seed}"
             acc = json.loads((s / f"{arm}.test.json").read_text())["accuracy"]
-            ev = [json.loads(l) for l in (s / f"{arm}-pvo" / "metrics.jsonl").read_text().splitlines()]
+            m = s / f"{arm}-pvo" / "metrics.jsonl"
+            ev = [json.loads(l) for l in m.read_text().splitlines()] if (s / f"{arm}-pvo" / "policy.json").exists() else []
             ev = [e["eval_success"] for e in ev if "eval_success" in e]
-            lines.append(f"{t},{seed},{arm},{acc},{ev[-1]},{max(ev)}")
+            lines.append(f"{t},{seed},{arm},{acc},{ev[-1] if ev else ''},{max(ev) if ev else ''}")
 (out / "summary.csv").write_text("\n".join(lines) + "\n")
 print("\n".join(lines))
 PY
