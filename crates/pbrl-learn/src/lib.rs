@@ -23,6 +23,7 @@ pub mod dynamics;
 pub mod losses;
 pub mod nets;
 pub mod policy;
+pub mod preference_transformer;
 pub mod relabel;
 pub mod reward;
 pub mod run;

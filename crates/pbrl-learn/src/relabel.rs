@@ -4,7 +4,7 @@
 //! the first gathers raw r̂'s statistics for the scaling ([`crate::run::RewardStats`]), the
 //! second writes every episode with its reward replaced; everything else (observations,
 //! actions, flags, episode ids and boundaries, sources) is copied as it is.
-use crate::reward::RewardEnsemble;
+use crate::reward::RewardModel;
 use crate::run::{RewardScale, RewardScaling, RewardSource, RewardStats};
 use crate::{Error, Result};
 use pbrl_store::{StoreReader, StoreWriter, StoreWriterOptions, WriteSummary};
@@ -24,10 +24,10 @@ pub struct Relabelled {
 /// `out`. `model_path` and `model_sha256` are recorded in the manifest's `relabel` field
 /// with the scaling; `progress` hears of every episode of each pass (`pass` 0 then 1).
 #[allow(clippy::too_many_arguments)]
-pub fn relabel(store: &StoreReader, store_name: &str, model: &RewardEnsemble, model_path: &Path, model_sha256: &str, scale: RewardScale, out: &Path, force: bool, progress: &mut dyn FnMut(usize, u64)) -> Result<Relabelled> {
+pub fn relabel(store: &StoreReader, store_name: &str, model: &RewardModel, model_path: &Path, model_sha256: &str, scale: RewardScale, out: &Path, force: bool, progress: &mut dyn FnMut(usize, u64)) -> Result<Relabelled> {
     let m = store.manifest();
-    if (model.obs_dim, model.action_dim) != (m.obs_dim, m.action_dim) {
-        return Err(Error::Invalid(format!("{}: the reward model is for obs/action {}/{}, the store has {}/{}", model_path.display(), model.obs_dim, model.action_dim, m.obs_dim, m.action_dim)));
+    if model.dims() != (m.obs_dim, m.action_dim) {
+        return Err(Error::Invalid(format!("{}: the reward model is for obs/action {}/{}, the store has {}/{}", model_path.display(), model.dims().0, model.dims().1, m.obs_dim, m.action_dim)));
     }
     let source = RewardSource::Model(model);
     let raw = |ep: &pbrl_store::Episode| -> Result<Vec<f32>> { Ok(Vec::<f32>::try_from(source.per_step(ep, m.obs_dim, m.action_dim).to_device(Device::Cpu).contiguous().view([-1]))?) };
@@ -47,7 +47,7 @@ pub fn relabel(store: &StoreReader, store_name: &str, model: &RewardEnsemble, mo
             "input_manifest_sha256": pbrl_pairs::prefs::manifest_sha256(m),
             "reward_model": model_path.display().to_string(),
             "reward_model_sha256": model_sha256,
-            "reward": "the reward model's ensemble mean r̂(s, a), then (r̂ − shift) / divisor, clamped to [0, 1] for min-max",
+            "reward": "the reward model's r̂ (the ensemble mean r̂(s, a), or the transformer's r̂ at the end of its window), then (r̂ − shift) / divisor, clamped to [0, 1] for min-max",
             "scaling": scaling,
         }),
     );

@@ -317,6 +317,110 @@ impl RewardEnsemble {
     }
 }
 
+/// A trained reward model of either kind, as `--reward` loads it: the MLP ensemble or the
+/// Preference Transformer (`NAME.json`'s `model`: absent or `mlp-ensemble`, `transformer`).
+pub enum RewardModel {
+    /// The ensemble of MLPs (paper Table 7).
+    Ensemble(RewardEnsemble),
+    /// The Preference Transformer.
+    Transformer(crate::preference_transformer::PreferenceTransformer),
+}
+
+/// `model` of a transformer's `NAME.json`.
+pub const TRANSFORMER_MODEL: &str = "transformer";
+
+/// What a reader of a transformer's `NAME.safetensors` needs, written beside it as JSON.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct TransformerModelFile {
+    /// `pbrl-reward-model`.
+    pub format: String,
+    /// [`TRANSFORMER_MODEL`].
+    pub model: String,
+    /// Input layout.
+    pub input: String,
+    /// Observation width.
+    pub obs_dim: usize,
+    /// Action width.
+    pub action_dim: usize,
+    /// Sizes and training configuration.
+    pub config: crate::preference_transformer::PtConfig,
+    /// Training results.
+    pub report: serde_json::Value,
+    /// The preference set's provenance.
+    pub prefs: serde_json::Value,
+}
+
+impl RewardModel {
+    /// Loads `NAME.safetensors` + `NAME.json` written by `pbrl train reward` (either model).
+    pub fn load(path: &Path, device: Device) -> Result<RewardModel> {
+        let json_path = path.with_extension("json");
+        let text = std::fs::read_to_string(&json_path).map_err(|e| Error::Io { path: json_path.clone(), source: e })?;
+        let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| Error::Invalid(format!("{}: invalid JSON: {e}", json_path.display())))?;
+        if v["model"] != TRANSFORMER_MODEL {
+            return Ok(RewardModel::Ensemble(RewardEnsemble::load(path, device)?));
+        }
+        let f: TransformerModelFile = serde_json::from_value(v).map_err(|e| Error::Invalid(format!("{}: {e}", json_path.display())))?;
+        if f.format != "pbrl-reward-model" {
+            return Err(Error::Invalid(format!("{}: not a pbrl reward model", json_path.display())));
+        }
+        let mut m = crate::preference_transformer::PreferenceTransformer::new(f.obs_dim, f.action_dim, &f.config, device)?;
+        m.load_weights(path)?;
+        Ok(RewardModel::Transformer(m))
+    }
+
+    /// `(obs_dim, action_dim)`.
+    pub fn dims(&self) -> (usize, usize) {
+        match self {
+            RewardModel::Ensemble(e) => (e.obs_dim, e.action_dim),
+            RewardModel::Transformer(t) => (t.obs_dim, t.action_dim),
+        }
+    }
+
+    /// r̂ of every step of `ep`, `[len]`: the ensemble mean of r̂(s_t, a_t), or the
+    /// transformer's r̂ at the end of the window ending at step t.
+    pub fn episode_reward(&self, ep: &pbrl_store::Episode) -> Tensor {
+        match self {
+            RewardModel::Ensemble(e) => {
+                let len = ep.len() as i64;
+                e.reward(&Tensor::from_slice(&ep.obs).view([len, e.obs_dim as i64]), &Tensor::from_slice(&ep.action).view([len, e.action_dim as i64]))
+            }
+            RewardModel::Transformer(t) => t.episode_reward(ep),
+        }
+    }
+
+    /// The ensemble, for what needs its members (query selection by disagreement).
+    pub fn ensemble(&self) -> Option<&RewardEnsemble> {
+        match self {
+            RewardModel::Ensemble(e) => Some(e),
+            RewardModel::Transformer(_) => None,
+        }
+    }
+
+    /// Fraction of the non-tied pairs of `rows` whose preferred segment the model scores
+    /// higher.
+    pub fn accuracy_on(&self, reader: &StoreReader, rows: &[PrefRow]) -> Result<Option<f64>> {
+        Ok(match self {
+            RewardModel::Ensemble(e) => {
+                let p = e.pair_tensors(reader, rows)?;
+                e.accuracy(&p.x, &p.y)
+            }
+            RewardModel::Transformer(t) => {
+                let (a, b) = t.pair_segments(reader, rows)?;
+                let y = Tensor::from_slice(&rows.iter().map(|r| r.label).collect::<Vec<f32>>());
+                t.accuracy(&a, &b, &y)
+            }
+        })
+    }
+
+    /// What a run's config records as the kind of model.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            RewardModel::Ensemble(_) => "mlp-ensemble",
+            RewardModel::Transformer(_) => TRANSFORMER_MODEL,
+        }
+    }
+}
+
 /// Opens a preference set and checks that it was made on `reader`'s store.
 pub fn load_prefs(reader: &StoreReader, path: &Path) -> Result<(PrefsMeta, Vec<PrefRow>)> {
     let (meta, rows) = prefs::read_prefs(path)?;

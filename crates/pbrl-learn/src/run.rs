@@ -5,7 +5,7 @@
 //! Atomic checkpoints (networks, targets, Adam moments, RNG, replay state) and `--resume`.
 use crate::agent::{Agent, LabelledPairBatch, SegmentPairBatch, TransitionBatch};
 use crate::policy::GaussianPolicy;
-use crate::reward::{RewardEnsemble, OBS_STD_EPS};
+use crate::reward::{RewardModel, OBS_STD_EPS};
 use crate::{Error, Result};
 use pbrl_pairs::batch::PairBatch;
 use pbrl_pairs::rng::Rng;
@@ -31,8 +31,9 @@ pub enum RewardScale {
 /// Where the per-step reward that an agent learns from comes from.
 #[derive(Clone, Copy)]
 pub enum RewardSource<'a> {
-    /// r̂, the mean of a reward ensemble learnt from preferences (the setting of the paper).
-    Model(&'a RewardEnsemble),
+    /// r̂ of a reward model learnt from preferences (the setting of the paper): the MLP
+    /// ensemble's mean, or the Preference Transformer's windowed r̂.
+    Model(&'a RewardModel),
     /// The store's own `reward` column: the ground truth that the preference labels stand
     /// in for. A run on it is the upper bound of the preference-based runs (LiRE's tables
     /// report IQL with it), and it tells a reward model that misleads an agent from an agent
@@ -45,7 +46,10 @@ impl RewardSource<'_> {
     pub fn per_step(&self, ep: &Episode, obs_dim: usize, action_dim: usize) -> Tensor {
         let len = ep.len() as i64;
         match self {
-            RewardSource::Model(m) => m.reward(&Tensor::from_slice(&ep.obs).view([len, obs_dim as i64]), &Tensor::from_slice(&ep.action).view([len, action_dim as i64])),
+            RewardSource::Model(m) => {
+                let _ = (len, obs_dim, action_dim);
+                m.episode_reward(ep)
+            }
             RewardSource::Store => Tensor::from_slice(&ep.reward),
         }
     }
@@ -765,8 +769,8 @@ pub fn train<A: Agent>(
     let mut agent = make_agent(od, ad)?;
     let shape = agent.batch_shape();
     if let RewardSource::Model(r) = reward {
-        if (r.obs_dim, r.action_dim) != (m.obs_dim, m.action_dim) {
-            return Err(Error::Invalid(format!("reward model is for obs/action {}/{}, the store has {}/{}", r.obs_dim, r.action_dim, m.obs_dim, m.action_dim)));
+        if r.dims() != (m.obs_dim, m.action_dim) {
+            return Err(Error::Invalid(format!("reward model is for obs/action {}/{}, the store has {}/{}", r.dims().0, r.dims().1, m.obs_dim, m.action_dim)));
         }
     }
     if shape.pairs > 0 && !store.index().iter().any(|e| e.length >= shape.segment_len) {

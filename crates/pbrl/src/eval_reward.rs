@@ -27,14 +27,13 @@ pub(crate) struct EvalRewardArgs {
 pub(crate) fn run(a: EvalRewardArgs) -> Result<()> {
     pbrl_learn::configure_cpu(a.threads, false)?;
     let reader = StoreReader::open(&a.store).with_context(|| format!("failed to open store '{}'", a.store.display()))?;
-    let model = pbrl_learn::reward::RewardEnsemble::load(&a.reward, tch::Device::Cpu).with_context(|| format!("failed to load reward model '{}'", a.reward.display()))?;
+    let model = pbrl_learn::reward::RewardModel::load(&a.reward, tch::Device::Cpu).with_context(|| format!("failed to load reward model '{}'", a.reward.display()))?;
     let m = reader.manifest();
-    if (model.obs_dim, model.action_dim) != (m.obs_dim, m.action_dim) {
-        bail!("{}: the reward model is for obs/action {}/{}, the store has {}/{}", a.reward.display(), model.obs_dim, model.action_dim, m.obs_dim, m.action_dim);
+    if model.dims() != (m.obs_dim, m.action_dim) {
+        bail!("{}: the reward model is for obs/action {}/{}, the store has {}/{}", a.reward.display(), model.dims().0, model.dims().1, m.obs_dim, m.action_dim);
     }
     let (_, rows) = pbrl_learn::reward::load_prefs(&reader, &a.prefs).with_context(|| format!("failed to read preference set '{}'", a.prefs.display()))?;
-    let pairs = model.pair_tensors(&reader, &rows).with_context(|| format!("failed to read the segments of '{}'", a.prefs.display()))?;
-    let accuracy = model.accuracy(&pairs.x, &pairs.y);
+    let accuracy = model.accuracy_on(&reader, &rows).with_context(|| format!("failed to read the segments of '{}'", a.prefs.display()))?;
     let ties = rows.iter().filter(|r| r.label == 0.5).count();
     if a.json {
         outln!("{}", serde_json::json!({ "accuracy": accuracy, "pairs": rows.len(), "ties": ties }));

@@ -38,7 +38,7 @@ pub(crate) fn run(a: RelabelArgs, quiet: bool) -> Result<()> {
     pbrl_learn::configure_cpu(a.threads, false)?;
     let shown = a.store.display().to_string();
     let reader = StoreReader::open(&a.store).with_context(|| format!("failed to open store '{shown}'"))?;
-    let model = pbrl_learn::reward::RewardEnsemble::load(&a.reward, tch::Device::Cpu).with_context(|| format!("failed to load reward model '{}'", a.reward.display()))?;
+    let model = pbrl_learn::reward::RewardModel::load(&a.reward, tch::Device::Cpu).with_context(|| format!("failed to load reward model '{}'", a.reward.display()))?;
     let sha = {
         use sha2::Digest;
         let bytes = std::fs::read(&a.reward).with_context(|| format!("cannot read '{}'", a.reward.display()))?;

@@ -74,7 +74,10 @@ pub(crate) fn run(a: SelectArgs, _quiet: bool) -> Result<()> {
     pbrl_learn::configure_cpu(a.threads, false)?;
     let shown = a.store.display().to_string();
     let reader = StoreReader::open(&a.store).with_context(|| format!("failed to open store '{shown}'"))?;
-    let model = pbrl_learn::reward::RewardEnsemble::load(&a.reward, tch::Device::Cpu).with_context(|| format!("failed to load reward model '{}'", a.reward.display()))?;
+    let loaded = pbrl_learn::reward::RewardModel::load(&a.reward, tch::Device::Cpu).with_context(|| format!("failed to load reward model '{}'", a.reward.display()))?;
+    let Some(model) = loaded.ensemble() else {
+        bail!("{}: query selection by disagreement needs the MLP ensemble, and this is a Preference Transformer", a.reward.display());
+    };
     let m = reader.manifest();
     if (model.obs_dim, model.action_dim) != (m.obs_dim, m.action_dim) {
         bail!("{}: the reward model is for obs/action {}/{}, the store has {}/{}", a.reward.display(), model.obs_dim, model.action_dim, m.obs_dim, m.action_dim);

@@ -16,7 +16,7 @@ mod xql;
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
-use pbrl_learn::reward::RewardEnsemble;
+use pbrl_learn::reward::RewardModel;
 use pbrl_store::StoreReader;
 use std::path::PathBuf;
 
@@ -288,7 +288,7 @@ pub(crate) fn train_agent<A: pbrl_learn::agent::Agent>(a: TrainArgs, learn: Lear
     let device = a.compute.apply()?;
     let reader = StoreReader::open(&a.store).with_context(|| format!("failed to open store '{}'", a.store.display()))?;
     let model = match &learn {
-        Learn::Model(p) => Some(RewardEnsemble::load(p, device).with_context(|| format!("failed to load reward model '{}'", p.display()))?),
+        Learn::Model(p) => Some(RewardModel::load(p, device).with_context(|| format!("failed to load reward model '{}'", p.display()))?),
         Learn::TrueReward | Learn::Labels(_) => None,
     };
     // IPL's replay holds the store's reward, which it never reads
