@@ -93,6 +93,22 @@ pub struct Variant {
     /// plan whose every run is such a variant samples no pairs and trains no reward model.
     #[serde(default)]
     pub true_reward: bool,
+    /// The reward model its runs take: `mlp` (the ensemble, the default) or `transformer`
+    /// (the Preference Transformer, trained by the runner on the same preference set; the
+    /// paper's PT column is `algorithm = "iql"` with it).
+    #[serde(default)]
+    pub reward_model: RewardModelKind,
+}
+
+/// Which reward model (`pbrl train reward --model`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RewardModelKind {
+    /// The MLP ensemble.
+    #[default]
+    Mlp,
+    /// The Preference Transformer.
+    Transformer,
 }
 
 /// An entry of `algorithms`, resolved: a plain algorithm or a `[[variant]]` of one.
@@ -107,6 +123,8 @@ pub struct AlgorithmSpec {
     pub transition_model: bool,
     /// Whether its runs train on the store's true reward ([`Variant::true_reward`]).
     pub true_reward: bool,
+    /// The reward model its runs take ([`Variant::reward_model`]).
+    pub reward_model: RewardModelKind,
 }
 
 impl AlgorithmSpec {
@@ -291,9 +309,15 @@ pub struct Plan {
     pub parallel: usize,
     /// Torch threads per job (default: 2 when one job at a time, else 1).
     pub threads: Option<usize>,
-    /// Extra flags for `pbrl train reward`.
+    /// Extra flags for `pbrl train reward` (the MLP ensemble).
     #[serde(default)]
     pub reward_args: Vec<String>,
+    /// Epochs of the Preference Transformer, where a variant takes it (default: `reward_epochs`).
+    #[serde(default)]
+    pub transformer_epochs: Option<usize>,
+    /// Extra flags for `pbrl train reward --model transformer`.
+    #[serde(default)]
+    pub transformer_args: Vec<String>,
     /// Extra flags for every `pbrl train AGENT` of the plan.
     #[serde(default)]
     pub train_args: Vec<String>,
@@ -373,6 +397,8 @@ pub struct RewardJob {
     pub labels: usize,
     /// Seed.
     pub seed: u64,
+    /// Which model (both kinds of a dataset, label count and seed share one preference set).
+    pub model: RewardModelKind,
 }
 
 /// One learned transition model (`pbrl train dynamics`) of a dataset.
@@ -461,16 +487,19 @@ impl Plan {
         if let Some((k, _)) = self.algorithm_args.iter().map(|(k, v)| (k.as_str(), v)).chain([("train_args", &self.train_args)]).find(|(_, args)| args.iter().any(is_reward_flag)) {
             return Err(format!("{k}: may not hold --reward or --true-reward (the runner passes the reward: a variant with true_reward = true trains on the store's own)"));
         }
-        let spec = |name: &str, algorithm: Algorithm, own: &[String], transition_model: bool, true_reward: bool| {
+        if let Some(v) = self.variants.iter().find(|v| v.reward_model == RewardModelKind::Transformer && (v.true_reward || v.algorithm.learns_from_labels())) {
+            return Err(format!("variant '{}': reward_model = \"transformer\" is for a run that takes a reward model (not true_reward, not {})", v.name, v.algorithm.name()));
+        }
+        let spec = |name: &str, algorithm: Algorithm, own: &[String], transition_model: bool, true_reward: bool, reward_model: RewardModelKind| {
             let mut args = self.algorithm_args.get(algorithm.name()).cloned().unwrap_or_default();
             args.extend_from_slice(own);
-            AlgorithmSpec { name: name.to_string(), algorithm, args, transition_model, true_reward }
+            AlgorithmSpec { name: name.to_string(), algorithm, args, transition_model, true_reward, reward_model }
         };
         self.algorithm_names
             .iter()
             .map(|n| match (Algorithm::parse(n), self.variants.iter().find(|v| &v.name == n)) {
-                (Some(a), _) => Ok(spec(n, a, &[], false, false)),
-                (None, Some(v)) => Ok(spec(n, v.algorithm, &v.args, v.transition_model, v.true_reward)),
+                (Some(a), _) => Ok(spec(n, a, &[], false, false, RewardModelKind::Mlp)),
+                (None, Some(v)) => Ok(spec(n, v.algorithm, &v.args, v.transition_model, v.true_reward, v.reward_model)),
                 (None, None) => Err(format!("algorithm '{n}' is neither an algorithm ({}) nor a [[variant]] name", Algorithm::names())),
             })
             .collect()
@@ -638,13 +667,20 @@ impl Plan {
         self.threads.unwrap_or(if self.parallel > 1 { 1 } else { 2 })
     }
 
-    /// Every reward model, in plan order (dataset, labels, seed).
+    /// Every reward model, in plan order (dataset, labels, seed, then the MLP ensemble before
+    /// the transformer where a variant asks for one).
     pub fn reward_jobs(&self) -> Vec<RewardJob> {
+        let mut kinds = vec![RewardModelKind::Mlp];
+        if self.algorithms.iter().any(|a| a.reward_model == RewardModelKind::Transformer) {
+            kinds.push(RewardModelKind::Transformer);
+        }
         let mut v = Vec::new();
         for dataset in 0..self.datasets.len() {
             for &labels in &self.labels {
                 for &seed in &self.seeds {
-                    v.push(RewardJob { dataset, labels, seed });
+                    for &model in &kinds {
+                        v.push(RewardJob { dataset, labels, seed, model });
+                    }
                 }
             }
         }
@@ -667,7 +703,7 @@ impl Plan {
             for &labels in &self.labels {
                 for algorithm in &self.algorithms {
                     for &seed in &self.seeds {
-                        v.push(RunJob { reward: RewardJob { dataset, labels, seed }, algorithm: algorithm.clone() });
+                        v.push(RunJob { reward: RewardJob { dataset, labels, seed, model: algorithm.reward_model }, algorithm: algorithm.clone() });
                     }
                 }
             }
@@ -718,12 +754,20 @@ impl Layout {
     }
 
     pub(crate) fn reward_stem(plan: &Plan, j: &RewardJob) -> String {
+        let kind = match j.model {
+            RewardModelKind::Mlp => "",
+            RewardModelKind::Transformer => "-pt",
+        };
+        format!("{}{kind}", Self::prefs_stem(plan, j))
+    }
+
+    fn prefs_stem(plan: &Plan, j: &RewardJob) -> String {
         format!("{}-L{}-s{}", plan.datasets[j.dataset].name, j.labels, j.seed)
     }
 
-    /// The labelled preference set.
+    /// The labelled preference set (one for both kinds of reward model).
     pub fn prefs(&self, plan: &Plan, j: &RewardJob) -> PathBuf {
-        self.root.join("prefs").join(format!("{}.parquet", Self::reward_stem(plan, j)))
+        self.root.join("prefs").join(format!("{}.parquet", Self::prefs_stem(plan, j)))
     }
 
     /// The transition model of a dataset and seed (its `.json` beside it).

@@ -5,7 +5,7 @@
 //! killed mid-way has checkpoints and no `result.json`; it is continued with `--resume`.
 //! Only the stages that an unfinished run needs are run: a grid whose runs are all in its
 //! archive ([`Layout::archive`]) collects no dataset and trains no reward model.
-use crate::plan::{Dataset, DynamicsJob, Layout, Plan, RewardJob, RunJob};
+use crate::plan::{Dataset, DynamicsJob, Layout, Plan, RewardJob, RewardModelKind, RunJob};
 pub use crate::result::{read_curve, EvalPoint, RunResult};
 use crate::{write_atomic, Error, Result};
 use serde::Serialize;
@@ -490,13 +490,26 @@ fn train_reward(plan: &Plan, layout: &Layout, tools: &Tools, j: &RewardJob, what
         return Ok(false);
     }
     let t = Instant::now();
+    // the two kinds of reward model of one dataset, label count and seed share the pairs:
+    // sampled once, whichever job comes first
+    static PREFS: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _sampling = PREFS.lock().unwrap_or_else(|e| e.into_inner());
     if !prefs.exists() {
         let mut cmd = Command::new(&tools.pbrl_data);
         cmd.arg("pairs").arg(&store).args(["-n", &j.labels.to_string(), "--segment-len", &plan.segment_len.to_string(), "--teacher", &plan.teacher, "--seed", &j.seed.to_string(), "-q"]).args(&plan.pairs_args).arg("-o").arg(&prefs);
         run_child(tools, what, &mut cmd)?;
     }
+    drop(_sampling);
     let mut cmd = Command::new(&tools.pbrl);
-    cmd.args(["train", "reward", "--store"]).arg(&store).arg("--prefs").arg(&prefs).args(["--epochs", &plan.reward_epochs.to_string(), "--seed", &j.seed.to_string(), "--threads", &plan.threads().to_string(), "-q"]).args(&plan.reward_args).arg("-o").arg(&reward);
+    let (epochs, extra) = match j.model {
+        RewardModelKind::Mlp => (plan.reward_epochs, &plan.reward_args),
+        RewardModelKind::Transformer => (plan.transformer_epochs.unwrap_or(plan.reward_epochs), &plan.transformer_args),
+    };
+    cmd.args(["train", "reward", "--store"]).arg(&store).arg("--prefs").arg(&prefs).args(["--epochs", &epochs.to_string(), "--seed", &j.seed.to_string(), "--threads", &plan.threads().to_string(), "-q"]);
+    if j.model == RewardModelKind::Transformer {
+        cmd.args(["--model", "transformer"]);
+    }
+    cmd.args(extra).arg("-o").arg(&reward);
     run_child(tools, what, &mut cmd)?;
     log(&format!("done    {what} in {:.0} s", t.elapsed().as_secs_f64()));
     Ok(true)
@@ -834,6 +847,31 @@ mod tests {
         let section = md.split("## Critics that diverged").nth(1).unwrap_or_else(|| panic!("no divergence section:\n{md}"));
         assert!(section.contains("1 of 3 runs") && section.contains("| a | 100 | iql | 1 | 6000 | -30.0 … 40.0 | [0, 100] |"), "{section}");
         assert!(!crate::report::markdown(&plan, &runs[..1]).contains("Critics that diverged"));
+    }
+
+    #[test]
+    fn a_transformer_variant_trains_its_own_reward_model_on_the_shared_pairs() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("p.toml");
+        let head = "labels = [100]\nseeds = [0]\nsteps = 10\neval_every = 5\n[[dataset]]\nname = \"a\"\nenv = \"dmc:walker-walk\"\nstore = \"s\"\n[[variant]]\nname = \"pt-iql\"\nalgorithm = \"iql\"\nreward_model = \"transformer\"\n";
+        let layout = Layout { root: dir.path().join("out"), archive: None };
+        std::fs::write(&path, format!("algorithms = [\"iql\", \"pt-iql\"]\n{head}")).unwrap();
+        let plan = Plan::load(&path).unwrap();
+        let ids: Vec<String> = needed_jobs(&plan, &layout).iter().map(|j| j.id(&plan)).collect();
+        assert_eq!(ids, ["dataset:a", "reward:a-L100-s0", "reward:a-L100-s0-pt", "run:a-L100-iql-s0", "run:a-L100-pt-iql-s0"]);
+        let runs = plan.run_jobs();
+        let (mlp, pt) = (runs[0].reward_model().unwrap(), runs[1].reward_model().unwrap());
+        assert_eq!(layout.prefs(&plan, mlp), layout.prefs(&plan, pt), "one preference set for both");
+        assert!(layout.reward(&plan, pt).to_string_lossy().ends_with("a-L100-s0-pt.safetensors"));
+        // only PT's own runs need it
+        std::fs::write(&path, format!("algorithms = [\"pt-iql\"]\n{head}")).unwrap();
+        let plan = Plan::load(&path).unwrap();
+        let ids: Vec<String> = needed_jobs(&plan, &layout).iter().map(|j| j.id(&plan)).collect();
+        assert_eq!(ids, ["dataset:a", "reward:a-L100-s0-pt", "run:a-L100-pt-iql-s0"]);
+        // a transformer for a run that takes no reward model is refused
+        std::fs::write(&path, format!("algorithms = [\"x\"]\n{head}[[variant]]\nname = \"x\"\nalgorithm = \"ipl\"\nreward_model = \"transformer\"\n")).unwrap();
+        let e = Plan::load(&path).unwrap_err().to_string();
+        assert!(e.contains("variant 'x'") && e.contains("transformer"), "{e}");
     }
 
     #[test]
