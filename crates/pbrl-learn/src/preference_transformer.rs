@@ -23,6 +23,15 @@
 //!   N(0, 1/D); LayerNorm 1, 0; biases 0.
 //! * The model kept is the last one, and accuracy is measured on held-out pairs as for the
 //!   MLP ensemble (the authors keep the best loss on the last 10 % of the training queries).
+//!
+//! The same network with [`PtConfig::dppo`] is DPPO's preference predictor (An et al. 2023,
+//! `docs/agents/dppo.md` §1a): attention not causal, the head `Dense(D/2) → ReLU → Dense(1)`
+//! at the state tokens, the segment score their mean; a smoothness penalty
+//! `ν · mean (S(σ) − S(σ′))²` on unlabelled windows σ′ moved `round(N(0, 1)·M)` steps from σ;
+//! and a step's "reward" is the score of the window ending at it (what DPPO's policy ranks).
+//! Its mean is over the real steps of a window (the authors' includes the head's outputs at
+//! padded positions), and its windows are all drawn uniformly (the authors draw half of them
+//! at labelled queries' starts).
 use crate::reward::{bradley_terry_loss, RewardReport};
 use crate::{Error, Result};
 use pbrl_pairs::prefs::{self, PrefRow};
@@ -66,11 +75,49 @@ pub struct PtConfig {
     pub holdout: f64,
     /// Window of past steps whose r̂ at the last position relabels a step (the authors' 25).
     pub window: usize,
+    /// Causal attention over the tokens (PT); DPPO's predictor attends both ways.
+    #[serde(default = "yes")]
+    pub causal: bool,
+    /// The head at the state tokens.
+    #[serde(default)]
+    pub head: PtHead,
+    /// A step's reward is the score of the window ending at it (DPPO), not r̂ at its end (PT).
+    #[serde(default)]
+    pub window_score: bool,
+    /// Weight ν of the smoothness penalty (DPPO; 0: none).
+    #[serde(default)]
+    pub smooth_weight: f64,
+    /// Std M, in steps, of the shift between a smoothness pair's windows.
+    #[serde(default)]
+    pub smooth_sigma: f64,
+}
+
+fn yes() -> bool {
+    true
+}
+
+/// The head at the state tokens.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PtHead {
+    /// PT's preference attention: `[q, k, r̂] = W h`, `z = softmax(q·k) r̂`.
+    #[default]
+    PreferenceAttention,
+    /// `r = Dense(1)(ReLU(Dense(D/2)(h)))`, `z = r` (DPPO; PT without its weighted sum).
+    Mlp,
+}
+
+impl PtConfig {
+    /// DPPO's preference predictor at the authors' sizes, with smoothness weight `nu` and
+    /// shift std `sigma`.
+    pub fn dppo(nu: f64, sigma: f64) -> PtConfig {
+        PtConfig { causal: false, head: PtHead::Mlp, window_score: true, smooth_weight: nu, smooth_sigma: sigma, ..PtConfig::default() }
+    }
 }
 
 impl Default for PtConfig {
     fn default() -> Self {
-        PtConfig { embd: 256, layers: 1, heads: 4, pref_dim: 256, dropout: 0.1, max_timestep: 1000, lr: 1e-4, weight_decay: 1e-4, warmup: 0.1, batch: 256, epochs: 300, seed: 0, holdout: 0.1, window: 25 }
+        PtConfig { embd: 256, layers: 1, heads: 4, pref_dim: 256, dropout: 0.1, max_timestep: 1000, lr: 1e-4, weight_decay: 1e-4, warmup: 0.1, batch: 256, epochs: 300, seed: 0, holdout: 0.1, window: 25, causal: true, head: PtHead::PreferenceAttention, window_score: false, smooth_weight: 0.0, smooth_sigma: 0.0 }
     }
 }
 
@@ -117,8 +164,13 @@ pub struct PreferenceTransformer {
     ln_in: nn::LayerNorm,
     blocks: Vec<Block>,
     ln_f: nn::LayerNorm,
-    pref: nn::Linear,
+    head: Head,
     device: Device,
+}
+
+enum Head {
+    PreferenceAttention(nn::Linear),
+    Mlp(nn::Linear, nn::Linear),
 }
 
 /// One batch of segments: `obs [B, T, ds]`, `action [B, T, da]`, `timestep [B, T]` (int64),
@@ -156,8 +208,11 @@ impl PreferenceTransformer {
             })
             .collect();
         let ln_f = ln(&root / "ln_f");
-        let pref = dense(&root / "pref", d, 2 * cfg.pref_dim + 1);
-        Ok(PreferenceTransformer { vs, cfg: cfg.clone(), obs_dim, action_dim, embed_s, embed_a, embed_t, ln_in, blocks, ln_f, pref, device })
+        let head = match cfg.head {
+            PtHead::PreferenceAttention => Head::PreferenceAttention(dense(&root / "pref", d, 2 * cfg.pref_dim + 1)),
+            PtHead::Mlp => Head::Mlp(dense(&root / "head1", d, d / 2), dense(&root / "head2", d / 2, 1)),
+        };
+        Ok(PreferenceTransformer { vs, cfg: cfg.clone(), obs_dim, action_dim, embed_s, embed_a, embed_t, ln_in, blocks, ln_f, head, device })
     }
 
     /// `(z, r̂)`, each `[B, T]`: the preference attention's outputs and the per-step rewards.
@@ -172,8 +227,8 @@ impl PreferenceTransformer {
         let mut x = Tensor::stack(&[ea, es], 2).reshape([b, 2 * t, d]).apply(&self.ln_in).dropout(p, train);
         // [B, 1, 2T, 2T]: causal, and padded keys masked
         let tokens = seg.mask.repeat_interleave_self_int(2, Some(1), None);
-        let causal = Tensor::ones([2 * t, 2 * t], (Kind::Float, self.device)).tril(0);
-        let bias = (1.0 - causal) * MASKED + (1.0 - tokens.view([b, 1, 1, 2 * t])) * MASKED;
+        let keys = (1.0 - tokens.view([b, 1, 1, 2 * t])) * MASKED;
+        let bias = if self.cfg.causal { (1.0 - Tensor::ones([2 * t, 2 * t], (Kind::Float, self.device)).tril(0)) * MASKED + keys } else { keys };
         for blk in &self.blocks {
             let u = x.apply(&blk.ln1).apply(&blk.qkv).view([b, 2 * t, 3, h, dh]).permute([2, 0, 3, 1, 4]); // [3, B, H, 2T, dh]
             let (q, k, v) = (u.get(0), u.get(1), u.get(2));
@@ -185,12 +240,20 @@ impl PreferenceTransformer {
         }
         let x = x.apply(&self.ln_f);
         let hs = x.view([b, t, 2, d]).select(2, 1); // the state tokens
-        let out = hs.apply(&self.pref);
-        let pd = self.cfg.pref_dim;
-        let (q, k, r) = (out.narrow(-1, 0, pd), out.narrow(-1, pd, pd), out.select(-1, 2 * pd));
-        let logits: Tensor = q.matmul(&k.transpose(-2, -1)) + (1.0 - seg.mask.view([b, 1, t])) * MASKED;
-        let z = logits.softmax(-1, Kind::Float).matmul(&r.unsqueeze(-1)).squeeze_dim(-1);
-        (z, r)
+        match &self.head {
+            Head::PreferenceAttention(pref) => {
+                let out = hs.apply(pref);
+                let pd = self.cfg.pref_dim;
+                let (q, k, r) = (out.narrow(-1, 0, pd), out.narrow(-1, pd, pd), out.select(-1, 2 * pd));
+                let logits: Tensor = q.matmul(&k.transpose(-2, -1)) + (1.0 - seg.mask.view([b, 1, t])) * MASKED;
+                let z = logits.softmax(-1, Kind::Float).matmul(&r.unsqueeze(-1)).squeeze_dim(-1);
+                (z, r)
+            }
+            Head::Mlp(h1, h2) => {
+                let r = hs.apply(h1).relu().apply(h2).squeeze_dim(-1);
+                (r.shallow_clone(), r)
+            }
+        }
     }
 
     /// Segment scores `S = mean over real steps of z`, `[B]`.
@@ -219,6 +282,29 @@ impl PreferenceTransformer {
             }
         };
         Ok((side(0), side(1)))
+    }
+
+    /// DPPO's unlabelled smoothness pairs: `count` windows of `len` steps drawn uniformly
+    /// over the store's valid windows, each with a partner moved `round(N(0, 1)·sigma)` steps
+    /// in time, clipped to its episode.
+    pub fn smoothness_pairs(&self, reader: &StoreReader, len: u32, count: usize, sigma: f64, seed: u64) -> Result<(Segments, Segments)> {
+        use pbrl_pairs::segments::{SegmentSampler, StartMode};
+        let index = reader.index();
+        let sampler = SegmentSampler::new(index.iter().map(|m| m.length), len, StartMode::Uniform);
+        if sampler.segments() == 0 {
+            return Err(Error::Invalid(format!("no episode holds a window of {len} steps for the smoothness pairs")));
+        }
+        let mut rng = Rng::new(seed ^ 0x5300_7400_0000_0001);
+        let rows: Vec<PrefRow> = (0..count)
+            .map(|i| {
+                let s = sampler.sample(&mut rng);
+                let last = index[s.episode].length - len;
+                let moved = (s.start as f64 + (rng.normal() * sigma).round()).clamp(0.0, last as f64) as u32;
+                let ep = index[s.episode].episode_id;
+                PrefRow { pair_id: i as u64, episode_0: ep, start_0: s.start, episode_1: ep, start_1: moved, length: len, label: 0.5, return_0: 0.0, return_1: 0.0 }
+            })
+            .collect();
+        self.pair_segments(reader, &rows)
     }
 
     /// Per-step rewards of an episode: r̂ at the last position of the window of the
@@ -253,7 +339,7 @@ impl PreferenceTransformer {
                 timestep: Tensor::from_slice(&ts).view([c, wl]).to_device(self.device),
                 mask: Tensor::from_slice(&mask).view([c, wl]).to_device(self.device),
             };
-            let r = tch::no_grad(|| self.forward(&seg, false).1.select(-1, wl - 1));
+            let r = tch::no_grad(|| if self.cfg.window_score { self.scores(&seg, false) } else { self.forward(&seg, false).1.select(-1, wl - 1) });
             out.push(r);
         }
         if out.is_empty() {
@@ -304,8 +390,10 @@ impl PreferenceTransformer {
     }
 }
 
-/// Trains `model` on the pairs `(a, b, y)`; `on_epoch(epoch, mean_loss)` after each epoch.
-pub fn train(model: &PreferenceTransformer, a: &Segments, b: &Segments, y: &Tensor, on_epoch: &mut dyn FnMut(usize, f64)) -> Result<RewardReport> {
+/// Trains `model` on the pairs `(a, b, y)`, with DPPO's smoothness penalty on a batch of
+/// `smooth` pairs per step where the configuration weighs it; `on_epoch(epoch, mean_loss)`
+/// after each epoch.
+pub fn train(model: &PreferenceTransformer, a: &Segments, b: &Segments, y: &Tensor, smooth: Option<&(Segments, Segments)>, on_epoch: &mut dyn FnMut(usize, f64)) -> Result<RewardReport> {
     let cfg = &model.cfg;
     let n = y.size()[0] as usize;
     if n == 0 {
@@ -340,7 +428,14 @@ pub fn train(model: &PreferenceTransformer, a: &Segments, b: &Segments, y: &Tens
         for chunk in perm.chunks(cfg.batch) {
             let idx = sel(chunk);
             opt.set_lr(learning_rate(cfg, step, total));
-            let loss = model.loss(&pick(&ta, &idx), &pick(&tb, &idx), &ty.index_select(0, &idx), true);
+            let mut loss = model.loss(&pick(&ta, &idx), &pick(&tb, &idx), &ty.index_select(0, &idx), true);
+            if let (Some((s0, s1)), true) = (smooth, cfg.smooth_weight > 0.0) {
+                let pool = s0.obs.size()[0] as u64;
+                let draw: Vec<i64> = (0..chunk.len()).map(|_| rng.below(pool) as i64).collect();
+                let di = sel(&draw);
+                let gap = model.scores(&pick(s0, &di), true) - model.scores(&pick(s1, &di), true);
+                loss = loss + gap.square().mean(Kind::Float) * cfg.smooth_weight;
+            }
             opt.zero_grad();
             loss.backward();
             opt.step();

@@ -7,8 +7,11 @@
 //!   alignment loss with the policy-type induced reward;
 //! * [`appo`]: APPO and PAC (its Algorithm 2 variant), conservative actor–critics on the
 //!   policy-type induced reward, ℓ₁ or squared alignment;
+//! * [`dppo`]: DPPO, no critic: the policy ranked against a preference predictor's scores of
+//!   dataset windows, pulled towards the better ones' actions and pushed from the worse ones';
 //! * [`expectile_awr`]: what IQL, PVO and XQL share (twin Q and target, V, AWR policy).
 pub mod appo;
+pub mod dppo;
 pub mod expectile_awr;
 pub mod iql;
 pub mod ipl;

@@ -6,6 +6,7 @@
 //! Adding an agent: its file in `pbrl-learn/src/agents/`, its flags in a file here, and one
 //! line in [`Train`] and in [`run`].
 mod appo;
+mod dppo;
 mod dynamics;
 mod ipl;
 mod iql;
@@ -48,6 +49,10 @@ pub(crate) enum Train {
     /// pairs (per step: the segment sums' difference / L), V towards min Q̄(s, π), a SAC actor
     /// with learned α (Table 7: π lr 3e-5, τ 0.001).
     Appo(appo::AppoArgs),
+    /// DPPO (An et al. 2023), no critic: a preference predictor (`train reward --model dppo`)
+    /// scores dataset windows, and π is ranked against them: −mean log σ(λ·D_worse − D_better)/τ
+    /// over pairs of windows, D the mean action distance to π (λ 1, τ 0.1).
+    Dppo(dppo::DppoArgs),
     /// PAC, the paper's Algorithm 2: APPO with the squared value alignment loss (Eq. 6, per
     /// step as APPO's) in place of the ℓ₁ alignment.
     Pac(appo::AppoArgs),
@@ -354,6 +359,7 @@ pub(crate) fn run(t: Train, quiet: bool) -> Result<()> {
         Train::Ipl(a) => ipl::run(a, quiet),
         Train::Xql(a) => xql::run(a, quiet),
         Train::Td3bc(a) => td3bc::run(a, quiet),
+        Train::Dppo(a) => dppo::run(a, quiet),
         Train::Appo(a) => appo::run(a, quiet, pbrl_learn::agents::appo::Alignment::L1),
         Train::Pac(a) => appo::run(a, quiet, pbrl_learn::agents::appo::Alignment::Squared),
         Train::Dynamics(a) => dynamics::run(a, quiet),

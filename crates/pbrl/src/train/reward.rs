@@ -15,6 +15,10 @@ pub(crate) enum ModelKind {
     /// (action, state) tokens, segment score an attention-weighted average of its r̂_t;
     /// sizes, AdamW and schedule of the authors' code (docs/agents/preference-transformer.md).
     Transformer,
+    /// DPPO's preference predictor (An et al. 2023): the same network with attention both ways
+    /// and an MLP head whose mean over the segment is its score, plus the smoothness penalty;
+    /// a step's reward is the score of the window ending at it (`pbrl train dppo` ranks them).
+    Dppo,
 }
 
 /// Flags of `pbrl train reward`.
@@ -24,7 +28,10 @@ pub(crate) enum ModelKind {
 batches of 512 pairs (paper Table 7). --model transformer: the Preference Transformer, D 256, 1 block, \
 4 heads, preference attention of width 256, dropout 0.1, AdamW (weight decay 1e-4) with the learning \
 rate warmed up from 1e-4 to 1e-3 over the first 10 % of steps and cosine-decayed back, batches of 256; \
-a step is relabelled with r-hat at the end of the 25-step window ending at it. Both: Bradley-Terry \
+a step is relabelled with r-hat at the end of the 25-step window ending at it. --model dppo: DPPO's \
+predictor (the same sizes and optimiser, attention both ways, head 128 -> 1 averaged over the segment, \
+smoothness penalty nu·mean(S(w) - S(w'))² on windows w' moved round(N(0,1)·M) steps; docs/agents/dppo.md), \
+for `pbrl train dppo`. All: Bradley-Terry \
 loss with soft labels (ties 0.5); accuracy on --holdout pairs. Any agent's --reward takes either.")]
 pub(crate) struct RewardArgs {
     /// Trajectory store the preference set was sampled from (local or s3://…, as for
@@ -73,6 +80,14 @@ pub(crate) struct RewardArgs {
     /// Transformer: steps of context behind each relabelled step.
     #[arg(long, default_value_t = 25)]
     pub(crate) window: usize,
+    /// DPPO: weight nu of the smoothness penalty (the authors pass it per task and record none;
+    /// 1 here).
+    #[arg(long, default_value_t = 1.0)]
+    pub(crate) smooth_weight: f64,
+    /// DPPO: std M, in steps, of the time shift between a smoothness pair's windows (5 here,
+    /// a fifth of the 25-step segments).
+    #[arg(long, default_value_t = 5.0)]
+    pub(crate) smooth_sigma: f64,
     /// Hidden layer widths.
     #[arg(long, value_delimiter = ',', default_values_t = vec![128i64, 128, 128])]
     pub(crate) hidden: Vec<i64>,
@@ -111,7 +126,7 @@ pub(crate) fn run(a: RewardArgs, quiet: bool) -> Result<()> {
     let device = a.compute.apply()?;
     let reader = StoreReader::open(&a.store).with_context(|| format!("failed to open store '{}'", a.store.display()))?;
     let (meta, rows) = reward::load_prefs(&reader, &a.prefs).with_context(|| format!("failed to read preference set '{}'", a.prefs.display()))?;
-    if a.model == ModelKind::Transformer {
+    if a.model != ModelKind::Mlp {
         return run_transformer(&a, &reader, meta, &rows, &json_path, quiet);
     }
     let m = reader.manifest();
@@ -198,6 +213,14 @@ fn run_transformer(a: &RewardArgs, reader: &StoreReader, meta: pbrl_pairs::prefs
         bail!("--dropout must be in [0, 1), --weight-decay finite and >= 0, --window at least 1");
     }
     let m = reader.manifest();
+    let base = if a.model == ModelKind::Dppo {
+        if !(a.smooth_weight.is_finite() && a.smooth_weight >= 0.0 && a.smooth_sigma.is_finite() && a.smooth_sigma >= 0.0) {
+            bail!("--smooth-weight and --smooth-sigma must be finite and >= 0");
+        }
+        PtConfig::dppo(a.smooth_weight, a.smooth_sigma)
+    } else {
+        PtConfig::default()
+    };
     let cfg = PtConfig {
         embd: a.embd,
         layers: a.layers,
@@ -211,14 +234,21 @@ fn run_transformer(a: &RewardArgs, reader: &StoreReader, meta: pbrl_pairs::prefs
         seed: a.seed,
         holdout: a.holdout,
         window: a.window,
-        ..PtConfig::default()
+        ..base
     };
     let model = PreferenceTransformer::new(m.obs_dim, m.action_dim, &cfg, tch::Device::Cpu)?;
     let (sa, sb) = model.pair_segments(reader, rows).with_context(|| format!("failed to read the segments of '{}' from '{}'", a.prefs.display(), a.store.display()))?;
     let y = tch::Tensor::from_slice(&rows.iter().map(|r| r.label).collect::<Vec<f32>>());
-    let bar = pbrl_cli::bar(a.epochs as u64, "{spinner} preference transformer [{bar:30}] {pos}/{len} epochs ({per_sec}, {eta}) {msg}", quiet || a.json);
+    let smooth = if cfg.smooth_weight > 0.0 {
+        let len = rows.first().map_or(cfg.window as u32, |r| r.length);
+        Some(model.smoothness_pairs(reader, len, (4 * rows.len()).max(2000), cfg.smooth_sigma, cfg.seed).context("failed to draw the smoothness pairs")?)
+    } else {
+        None
+    };
+    let kind = if a.model == ModelKind::Dppo { "dppo predictor" } else { "preference transformer" };
+    let bar = pbrl_cli::bar(a.epochs as u64, &format!("{{spinner}} {kind} [{{bar:30}}] {{pos}}/{{len}} epochs ({{per_sec}}, {{eta}}) {{msg}}"), quiet || a.json);
     let t = std::time::Instant::now();
-    let report = pt::train(&model, &sa, &sb, &y, &mut |_, loss| {
+    let report = pt::train(&model, &sa, &sb, &y, smooth.as_ref(), &mut |_, loss| {
         bar.set_message(format!("loss {loss:.4}"));
         bar.inc(1);
     })?;
@@ -239,7 +269,7 @@ fn run_transformer(a: &RewardArgs, reader: &StoreReader, meta: pbrl_pairs::prefs
         outln!("{}", serde_json::to_string_pretty(&serde_json::json!({ "output": a.output, "model": reward::TRANSFORMER_MODEL, "report": report, "seconds": secs }))?);
     } else {
         let pct = |v: Option<f64>| v.map(|x| format!("{:.1}%", 100.0 * x)).unwrap_or_else(|| "n/a".into());
-        outln!("wrote {}: preference transformer, accuracy train {} ({} pairs), held-out {} ({} pairs), {:.1} s", a.output.display(), pct(report.train_accuracy), report.train_pairs, pct(report.heldout_accuracy), report.heldout_pairs, secs);
+        outln!("wrote {}: {kind}, accuracy train {} ({} pairs), held-out {} ({} pairs), {:.1} s", a.output.display(), pct(report.train_accuracy), report.train_pairs, pct(report.heldout_accuracy), report.heldout_pairs, secs);
     }
     Ok(())
 }
