@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""References of one gradient step of XQL and TD3+BC (and of APPO and PAC, see appo(), and of IPL, see ipl()), each with its TD critic loss and with the
+"""References of one gradient step of XQL and TD3+BC (and of APPO and PAC, see appo(), of IPL, see ipl(), and of DPPO's policy, see dppo()), each with its TD critic loss and with the
 value alignment loss (paper §5.3), computed with numpy in float64 with hand-written backward
 passes and written to fixtures/learn/{xql,td3bc,appo}_step.json for the parity tests of pbrl-learn
 (crates/pbrl-learn/tests/agent_parity.rs).
@@ -321,6 +321,52 @@ def ipl(seed):
             "after": {"q": twin_json(q1n, q2n), "q_target": twin_json(qt1, qt2), "v": nets.lst(v),
                       "pi": {**{f"mean.{k}": x for k, x in nets.lst(mu).items()}, "log_std": log_std.tolist()}}}
 
+
+def dppo(seed):
+    """One DPPO policy step (An et al. 2023; docs/agents/dppo.md §5) on 2P windows of L steps:
+    a_hat = tanh(mu(s)); D_b = mean_t ||(a_hat - a) / 2||; windows ranked by score (the last
+    step's reward_hat), best first; x = D / tau; loss = -mean_{k<l} log sigmoid(lam x_l - x_k);
+    the gradient by hand (step 7 of §5), then Adam's first step."""
+    rng = np.random.default_rng(seed)
+    LAM, TAU_D, PD = 0.8, 0.1, 3
+    dims_pi = [OD] + H + [AD]
+    mu = nets.init(rng, dims_pi)
+    log_std = np.zeros(AD)
+    init = {"pi": {**{f"mean.{k}": x for k, x in nets.lst(mu).items()}, "log_std": log_std.tolist()}}
+    ps, pa = f32(rng.normal(size=(PD, 2, L, OD))), f32(rng.uniform(-0.9, 0.9, (PD, 2, L, AD)))
+    rh = f32(rng.permutation(PD * 2 * L).reshape(PD, 2, L) / (PD * 2 * L))  # distinct scores: no ties
+    n = 2 * PD
+    s, a = ps.reshape(-1, OD), pa.reshape(-1, AD)
+    score = rh.reshape(n, L)[:, -1]
+    f, fc = forward(mu, s)
+    ah = np.tanh(f)
+    diff = (ah - a) / 2
+    d = np.sqrt(np.maximum((diff ** 2).sum(-1), 1e-12))  # [n L]
+    D = d.reshape(n, L).mean(1)
+    order = np.argsort(-score, kind="stable")
+    x = D[order] / TAU_D
+    z = LAM * x[None, :] - x[:, None]  # [k, l]
+    upper = np.triu(np.ones((n, n)), 1)
+    logp = -np.log1p(np.exp(-z))
+    K = upper.sum()
+    loss = -(logp * upper).sum() / K
+    one_minus_p = (1 - 1 / (1 + np.exp(-z))) * upper
+    dx = (one_minus_p.sum(1) - LAM * one_minus_p.sum(0)) / K  # d loss / d x_k
+    dD = np.zeros(n)
+    dD[order] = dx / TAU_D
+    dd = np.repeat(dD / L, L)  # [n L]
+    dah = dd[:, None] * (ah - a) / (4 * d[:, None])
+    df = dah * (1 - ah ** 2)
+    mu = adam1(mu, backward(mu, fc, df))
+    return {"obs_dim": OD, "action_dim": AD, "hidden": H, "pairs": PD, "segment_len": L, "lambda": LAM, "dist_temperature": TAU_D, "lr": LR, "adam_eps": EPS,
+            "pair_obs": ps.ravel().tolist(), "pair_action": pa.ravel().tolist(), "pair_reward_hat": rh.ravel().tolist(), "init": init,
+            "losses": {"pi": loss, "distance_mean": float(D.mean())},
+            "after": {"pi": {**{f"mean.{k}": x for k, x in nets.lst(mu).items()}, "log_std": log_std.tolist()}}}
+
+
+path = ROOT / "fixtures" / "learn" / "dppo_step.json"
+path.write_text(json.dumps({"dppo": dppo(28)}))
+print(f"wrote {path}")
 
 path = ROOT / "fixtures" / "learn" / "ipl_step.json"
 path.write_text(json.dumps({"ipl": ipl(27)}))

@@ -1,7 +1,7 @@
 //! One XQL and one TD3+BC gradient step, each with its TD critic loss and with the value
 //! alignment loss, one APPO and one PAC step, and one IPL step on labelled pairs, from
-//! identical weights and batch equal the numpy reference (tools/agent_reference.py →
-//! fixtures/learn/{xql,td3bc,appo,ipl}_step.json): losses and every updated weight of the
+//! identical weights and batch, and one DPPO policy step on ranked windows, equal the numpy
+//! reference (tools/agent_reference.py → fixtures/learn/{xql,td3bc,appo,ipl,dppo}_step.json): losses and every updated weight of the
 //! networks and their targets to 1e-5.
 use pbrl_learn::agent::{SegmentPairBatch, TransitionBatch};
 use pbrl_learn::agents::td3bc::{Td3Bc, Td3BcConfig};
@@ -169,4 +169,34 @@ fn an_ipl_step_matches_the_numpy_reference() {
     check(&agent.nets.q_target_vs, &twin(&f["after"]["q_target"]), "ipl: target Q");
     check(&agent.nets.v_vs, &f["after"]["v"], "ipl: V");
     check(&agent.nets.pi_vs, &f["after"]["pi"], "ipl: pi");
+}
+
+#[test]
+fn a_dppo_step_matches_the_numpy_reference() {
+    use pbrl_learn::agent::{Agent, LabelledPairBatch};
+    use pbrl_learn::agents::dppo::{Dppo, DppoConfig};
+    tch::set_num_threads(1);
+    let all = cases("dppo");
+    let f = &all["dppo"];
+    let g = |k: &str| f[k].as_f64().unwrap();
+    let n = |k: &str| f[k].as_i64().unwrap();
+    let (od, ad, p, l) = (n("obs_dim"), n("action_dim"), n("pairs"), n("segment_len"));
+    let hidden = f["hidden"].as_array().unwrap().iter().map(|x| x.as_i64().unwrap()).collect();
+    let cfg = DppoConfig { lambda: g("lambda"), dist_temperature: g("dist_temperature"), lr: g("lr"), hidden, windows: 2 * p as usize, segment_len: l as u32, adam_eps: g("adam_eps") };
+    let mut agent = Dppo::new(od as usize, ad as usize, cfg, Device::Cpu).unwrap();
+    set(&agent.pi_vs, &f["init"]["pi"]);
+    let z = |shape: &[i64]| tch::Tensor::zeros(shape, (tch::Kind::Float, Device::Cpu));
+    let pairs = SegmentPairBatch {
+        obs: tensor(&f["pair_obs"]).view([p, 2, l, od]),
+        action: tensor(&f["pair_action"]).view([p, 2, l, ad]),
+        next_obs: z(&[p, 2, l, od]),
+        not_done: z(&[p, 2, l]) + 1.0,
+        reward_hat: tensor(&f["pair_reward_hat"]).view([p, 2, l]),
+    };
+    let t = TransitionBatch { obs: z(&[1, od]), action: z(&[1, ad]), next_obs: z(&[1, od]), reward_hat: z(&[1]), not_done: z(&[1]) };
+    let labelled = LabelledPairBatch { pairs: SegmentPairBatch { obs: z(&[0, 2, l, od]), action: z(&[0, 2, l, ad]), next_obs: z(&[0, 2, l, od]), not_done: z(&[0, 2, l]), reward_hat: z(&[0, 2, l]) }, label: z(&[0]) };
+    let m = agent.train_step(&t, &pairs, &labelled);
+    close(m.pi_loss, &f["losses"]["pi"], "dppo: loss");
+    close(m.distance_mean, &f["losses"]["distance_mean"], "dppo: mean distance");
+    check(&agent.pi_vs, &f["after"]["pi"], "dppo: pi");
 }

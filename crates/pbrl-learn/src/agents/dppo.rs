@@ -41,11 +41,18 @@ pub struct DppoConfig {
     pub windows: usize,
     /// Steps per window.
     pub segment_len: u32,
+    /// Adam's ε (PyTorch's default 1e-8, the authors' optax default too).
+    #[serde(default = "default_eps")]
+    pub adam_eps: f64,
+}
+
+fn default_eps() -> f64 {
+    1e-8
 }
 
 impl Default for DppoConfig {
     fn default() -> Self {
-        DppoConfig { lambda: 1.0, dist_temperature: 0.1, lr: 3e-4, hidden: vec![256, 256], windows: 256, segment_len: 25 }
+        DppoConfig { lambda: 1.0, dist_temperature: 0.1, lr: 3e-4, hidden: vec![256, 256], windows: 256, segment_len: 25, adam_eps: 1e-8 }
     }
 }
 
@@ -97,7 +104,7 @@ impl Dppo {
     pub fn new(obs_dim: usize, action_dim: usize, cfg: DppoConfig, device: Device) -> tch::Result<Self> {
         let pi_vs = nn::VarStore::new(device);
         let pi = GaussianPolicy::new(&pi_vs.root(), obs_dim as i64, action_dim as i64, &cfg.hidden);
-        let opt = Adam::new(&pi_vs, cfg.lr);
+        let opt = Adam::with_eps(&pi_vs, cfg.lr, cfg.adam_eps);
         Ok(Dppo { cfg, pi_vs, pi, opt })
     }
 
@@ -196,14 +203,14 @@ mod tests {
         let score = Tensor::from_slice(&[0.3f64, -1.0, 2.0, 0.5]);
         let (lambda, tau) = (0.7, 0.1);
         let (loss, dist) = dppo_policy_loss(&a_hat, &act, &score, lambda, tau);
-        // by hand: D_b, the order by score (2, 3, 0, 1), every k < l
+        // by hand in f64 (the loss sums in float32): D_b, the order by score (2, 3, 0, 1), every k < l
         let dv: Vec<f64> = (0..n)
             .map(|b| {
                 (0..l).map(|t| (0..a).map(|j| ((a_hat.double_value(&[b, t, j]) - act.double_value(&[b, t, j])) / 2.0).powi(2)).sum::<f64>().sqrt()).sum::<f64>() / l as f64
             })
             .collect();
         for b in 0..n {
-            assert!((dist.double_value(&[b]) - dv[b as usize]).abs() < 1e-9);
+            assert!((dist.double_value(&[b]) - dv[b as usize]).abs() < 1e-6);
         }
         let order = [2usize, 3, 0, 1];
         let x: Vec<f64> = order.iter().map(|&i| dv[i] / tau).collect();
@@ -216,6 +223,6 @@ mod tests {
                 count += 1.0;
             }
         }
-        assert!((loss.double_value(&[]) + sum / count).abs() < 1e-9, "{} vs {}", loss.double_value(&[]), -sum / count);
+        assert!((loss.double_value(&[]) + sum / count).abs() < 1e-6, "{} vs {}", loss.double_value(&[]), -sum / count);
     }
 }

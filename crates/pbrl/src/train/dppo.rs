@@ -48,6 +48,6 @@ pub(crate) fn run(a: DppoArgs, quiet: bool) -> Result<()> {
     if window != a.segment_len as u64 {
         bail!("--segment-len {} differs from the predictor's window of {window} steps (its scores are of windows that long)", a.segment_len);
     }
-    let cfg = pbrl_learn::agents::dppo::DppoConfig { lambda: a.lambda, dist_temperature: a.dist_temperature, lr: c.lr, hidden: c.hidden.clone(), windows: a.windows, segment_len: a.segment_len };
+    let cfg = pbrl_learn::agents::dppo::DppoConfig { lambda: a.lambda, dist_temperature: a.dist_temperature, lr: c.lr, hidden: c.hidden.clone(), windows: a.windows, segment_len: a.segment_len, adam_eps: 1e-8 };
     super::train_agent(a.common, Learn::Model(a.reward.clone()), quiet, "DPPO", |od, ad, device| pbrl_learn::agents::dppo::Dppo::new(od, ad, cfg, device))
 }
