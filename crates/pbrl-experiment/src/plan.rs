@@ -22,6 +22,9 @@ pub enum Algorithm {
     Pac,
     /// IPL (Hejna & Sadigh 2023): no reward model, it learns from the preference set's labels.
     Ipl,
+    /// DPPO (An et al. 2023): a preference predictor (the runner trains it, `pbrl train
+    /// reward --model dppo`) scores windows, the policy is ranked against them; no critic.
+    Dppo,
 }
 
 impl Algorithm {
@@ -35,6 +38,7 @@ impl Algorithm {
             Algorithm::Appo => "appo",
             Algorithm::Pac => "pac",
             Algorithm::Ipl => "ipl",
+            Algorithm::Dppo => "dppo",
         }
     }
 
@@ -48,11 +52,22 @@ impl Algorithm {
             Algorithm::Appo => "APPO",
             Algorithm::Pac => "PAC",
             Algorithm::Ipl => "IPL",
+            Algorithm::Dppo => "DPPO",
         }
     }
 
     /// Every algorithm, in the order error messages list them.
-    const ALL: [Algorithm; 7] = [Algorithm::Iql, Algorithm::Pvo, Algorithm::Xql, Algorithm::Td3bc, Algorithm::Appo, Algorithm::Pac, Algorithm::Ipl];
+    const ALL: [Algorithm; 8] = [Algorithm::Iql, Algorithm::Pvo, Algorithm::Xql, Algorithm::Td3bc, Algorithm::Appo, Algorithm::Pac, Algorithm::Ipl, Algorithm::Dppo];
+
+    /// The reward model its runs take unless a variant says otherwise: DPPO's own predictor,
+    /// else the MLP ensemble.
+    pub fn default_reward_model(self) -> RewardModelKind {
+        if self == Algorithm::Dppo {
+            RewardModelKind::Dppo
+        } else {
+            RewardModelKind::Mlp
+        }
+    }
 
     /// Whether it learns from the preference set's labels themselves (`--prefs`) rather than
     /// from a reward model's r̂ (`--reward`).
@@ -95,7 +110,8 @@ pub struct Variant {
     pub true_reward: bool,
     /// The reward model its runs take: `mlp` (the ensemble, the default) or `transformer`
     /// (the Preference Transformer, trained by the runner on the same preference set; the
-    /// paper's PT column is `algorithm = "iql"` with it).
+    /// paper's PT column is `algorithm = "iql"` with it); `dppo` runs take DPPO's predictor
+    /// whatever this says.
     #[serde(default)]
     pub reward_model: RewardModelKind,
 }
@@ -109,6 +125,8 @@ pub enum RewardModelKind {
     Mlp,
     /// The Preference Transformer.
     Transformer,
+    /// DPPO's preference predictor (what `dppo` runs take).
+    Dppo,
 }
 
 /// An entry of `algorithms`, resolved: a plain algorithm or a `[[variant]]` of one.
@@ -487,18 +505,19 @@ impl Plan {
         if let Some((k, _)) = self.algorithm_args.iter().map(|(k, v)| (k.as_str(), v)).chain([("train_args", &self.train_args)]).find(|(_, args)| args.iter().any(is_reward_flag)) {
             return Err(format!("{k}: may not hold --reward or --true-reward (the runner passes the reward: a variant with true_reward = true trains on the store's own)"));
         }
-        if let Some(v) = self.variants.iter().find(|v| v.reward_model == RewardModelKind::Transformer && (v.true_reward || v.algorithm.learns_from_labels())) {
+        if let Some(v) = self.variants.iter().find(|v| v.reward_model != RewardModelKind::Mlp && (v.true_reward || v.algorithm.learns_from_labels())) {
             return Err(format!("variant '{}': reward_model = \"transformer\" is for a run that takes a reward model (not true_reward, not {})", v.name, v.algorithm.name()));
         }
         let spec = |name: &str, algorithm: Algorithm, own: &[String], transition_model: bool, true_reward: bool, reward_model: RewardModelKind| {
             let mut args = self.algorithm_args.get(algorithm.name()).cloned().unwrap_or_default();
             args.extend_from_slice(own);
+            let reward_model = if algorithm == Algorithm::Dppo { RewardModelKind::Dppo } else { reward_model };
             AlgorithmSpec { name: name.to_string(), algorithm, args, transition_model, true_reward, reward_model }
         };
         self.algorithm_names
             .iter()
             .map(|n| match (Algorithm::parse(n), self.variants.iter().find(|v| &v.name == n)) {
-                (Some(a), _) => Ok(spec(n, a, &[], false, false, RewardModelKind::Mlp)),
+                (Some(a), _) => Ok(spec(n, a, &[], false, false, a.default_reward_model())),
                 (None, Some(v)) => Ok(spec(n, v.algorithm, &v.args, v.transition_model, v.true_reward, v.reward_model)),
                 (None, None) => Err(format!("algorithm '{n}' is neither an algorithm ({}) nor a [[variant]] name", Algorithm::names())),
             })
@@ -671,8 +690,10 @@ impl Plan {
     /// the transformer where a variant asks for one).
     pub fn reward_jobs(&self) -> Vec<RewardJob> {
         let mut kinds = vec![RewardModelKind::Mlp];
-        if self.algorithms.iter().any(|a| a.reward_model == RewardModelKind::Transformer) {
-            kinds.push(RewardModelKind::Transformer);
+        for k in [RewardModelKind::Transformer, RewardModelKind::Dppo] {
+            if self.algorithms.iter().any(|a| a.reward_model == k) {
+                kinds.push(k);
+            }
         }
         let mut v = Vec::new();
         for dataset in 0..self.datasets.len() {
@@ -757,6 +778,7 @@ impl Layout {
         let kind = match j.model {
             RewardModelKind::Mlp => "",
             RewardModelKind::Transformer => "-pt",
+            RewardModelKind::Dppo => "-dppo",
         };
         format!("{}{kind}", Self::prefs_stem(plan, j))
     }
@@ -870,8 +892,9 @@ collect = { recipe = "random" }
             Algorithm::Appo => 4,
             Algorithm::Pac => 5,
             Algorithm::Ipl => 6,
+            Algorithm::Dppo => 7,
         };
-        assert_eq!(Algorithm::ALL.map(index), [0, 1, 2, 3, 4, 5, 6]);
+        assert_eq!(Algorithm::ALL.map(index), [0, 1, 2, 3, 4, 5, 6, 7]);
         #[derive(Deserialize)]
         struct One {
             a: Algorithm,
@@ -880,7 +903,7 @@ collect = { recipe = "random" }
             let read: One = toml::from_str(&format!("a = \"{}\"", a.name())).unwrap();
             assert_eq!((read.a, Algorithm::parse(a.name())), (a, Some(a)));
         }
-        assert_eq!(Algorithm::names(), "iql, pvo, xql, td3bc, appo, pac, ipl");
+        assert_eq!(Algorithm::names(), "iql, pvo, xql, td3bc, appo, pac, ipl, dppo");
     }
 
     #[test]

@@ -503,11 +503,17 @@ fn train_reward(plan: &Plan, layout: &Layout, tools: &Tools, j: &RewardJob, what
     let mut cmd = Command::new(&tools.pbrl);
     let (epochs, extra) = match j.model {
         RewardModelKind::Mlp => (plan.reward_epochs, &plan.reward_args),
-        RewardModelKind::Transformer => (plan.transformer_epochs.unwrap_or(plan.reward_epochs), &plan.transformer_args),
+        RewardModelKind::Transformer | RewardModelKind::Dppo => (plan.transformer_epochs.unwrap_or(plan.reward_epochs), &plan.transformer_args),
     };
     cmd.args(["train", "reward", "--store"]).arg(&store).arg("--prefs").arg(&prefs).args(["--epochs", &epochs.to_string(), "--seed", &j.seed.to_string(), "--threads", &plan.threads().to_string(), "-q"]);
-    if j.model == RewardModelKind::Transformer {
-        cmd.args(["--model", "transformer"]);
+    match j.model {
+        RewardModelKind::Mlp => {}
+        RewardModelKind::Transformer => {
+            cmd.args(["--model", "transformer"]);
+        }
+        RewardModelKind::Dppo => {
+            cmd.args(["--model", "dppo"]);
+        }
     }
     cmd.args(extra).arg("-o").arg(&reward);
     run_child(tools, what, &mut cmd)?;
@@ -868,6 +874,11 @@ mod tests {
         let plan = Plan::load(&path).unwrap();
         let ids: Vec<String> = needed_jobs(&plan, &layout).iter().map(|j| j.id(&plan)).collect();
         assert_eq!(ids, ["dataset:a", "reward:a-L100-s0-pt", "run:a-L100-pt-iql-s0"]);
+        // dppo takes DPPO's own predictor
+        std::fs::write(&path, format!("algorithms = [\"dppo\"]\n{head}")).unwrap();
+        let plan = Plan::load(&path).unwrap();
+        let ids: Vec<String> = needed_jobs(&plan, &layout).iter().map(|j| j.id(&plan)).collect();
+        assert_eq!(ids, ["dataset:a", "reward:a-L100-s0-dppo", "run:a-L100-dppo-s0"]);
         // a transformer for a run that takes no reward model is refused
         std::fs::write(&path, format!("algorithms = [\"x\"]\n{head}[[variant]]\nname = \"x\"\nalgorithm = \"ipl\"\nreward_model = \"transformer\"\n")).unwrap();
         let e = Plan::load(&path).unwrap_err().to_string();
