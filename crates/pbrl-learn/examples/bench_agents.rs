@@ -6,7 +6,7 @@
 //!
 //!     cargo run --release -p pbrl-learn --example bench_agents -- [ROUNDS] [THREADS] [--json]
 use pbrl_learn::agent::{Agent, LabelledPairBatch, SegmentPairBatch, TransitionBatch};
-use pbrl_learn::agents::{appo, ipl, iql, pvo, td3bc, xql};
+use pbrl_learn::agents::{appo, dppo, ipl, iql, pvo, td3bc, xql};
 use std::time::Instant;
 use tch::{Device, Kind, Tensor};
 
@@ -75,6 +75,17 @@ fn main() {
     add!("td3bc+va", td3bc::Td3Bc::new(odu, adu, td3bc::Td3BcConfig { va: true, pairs: pn, segment_len: sl, ..Default::default() }, Device::Cpu).unwrap());
     add!("appo", appo::Appo::new(odu, adu, appo::AppoConfig::appo(), Device::Cpu).unwrap());
     add!("pac", appo::Appo::new(odu, adu, appo::AppoConfig { alignment: appo::Alignment::Squared, ..appo::AppoConfig::appo() }, Device::Cpu).unwrap());
+    {
+        // DPPO ranks its authors' 256 windows per batch: 128 pairs of 25-step segments
+        let dp = 128i64;
+        let windows = SegmentPairBatch { obs: Tensor::randn([dp, 2, l, od], o), action: Tensor::rand([dp, 2, l, ad], o) * 2.0 - 1.0, next_obs: Tensor::randn([dp, 2, l, od], o), not_done: Tensor::ones([dp, 2, l], o), reward_hat: Tensor::rand([dp, 2, l], o) };
+        let mut a = dppo::Dppo::new(odu, adu, dppo::DppoConfig::default(), Device::Cpu).unwrap();
+        let t = t.shallow_clone_batch();
+        let l = LabelledPairBatch { pairs: labelled.pairs.shallow_clone_batch(), label: labelled.label.shallow_clone() };
+        agents.push(("dppo", Box::new(move || {
+            let _ = a.train_step(&t, &windows, &l);
+        })));
+    }
     for (_, step) in agents.iter_mut() {
         for _ in 0..CHUNK {
             step();
@@ -103,7 +114,7 @@ fn main() {
     if json {
         println!("{}", serde_json::json!({ "rounds": rounds, "threads": threads, "chunk": CHUNK, "agents": rows }));
     } else {
-        println!("{rounds} rounds of {CHUNK} steps, {threads} threads (batch 256 + 16 pairs x 2 x 25 where used, 3x256, obs 39, action 4)");
+        println!("{rounds} rounds of {CHUNK} steps, {threads} threads (batch 256 + 16 pairs x 2 x 25 where used, DPPO 256 windows of 25, 3x256, obs 39, action 4)");
         for r in &rows {
             println!("{:>9}  {:7.1} steps/s  {:5.2} x PVO", r["agent"].as_str().unwrap(), r["steps_per_second"].as_f64().unwrap(), r["speed_vs_pvo"].as_f64().unwrap());
         }
