@@ -256,6 +256,9 @@ def read_parquet_store(store):
     term = cols["terminated"].to_numpy(zero_copy_only=False)
     trunc = cols["truncated"].to_numpy(zero_copy_only=False)
     succ = cols["success"].to_pylist()
+    # store contract version 2: the simulator state at s_t, where the manifest says so
+    need(("sim_state" in cols) == bool(manifest.get("sim_state")), "sim_state column and manifest disagree")
+    states = mat("sim_state", manifest["sim_state"]["dim"]) if manifest.get("sim_state") else None
     eps, row = [], 0
     for m in index:
         n = m["length"]
@@ -269,6 +272,8 @@ def read_parquet_store(store):
             next_obs=nxt[sl], terminated=term[sl], truncated=trunc[sl],
             success=None if any(v is None for v in s) else np.array(s, bool),
         )
+        if states is not None:
+            e["sim_state"] = states[sl]
         eps.append(e)
         row += n
     need(row == len(rew), f"index covers {row} rows, the transitions hold {len(rew)}")
@@ -300,6 +305,10 @@ def read_mcap_store(store):
             terminated=np.array([t.terminated for t in ts]), truncated=np.array([t.truncated for t in ts]),
             success=np.array([t.success for t in ts]) if has_s else None,
         ))
+        if manifest.get("sim_state"):
+            sd = manifest["sim_state"]["dim"]
+            need(all(len(t.sim_state) == sd for t in ts), f"episode {m['episode_id']}: sim_state widths differ from {sd}")
+            eps[-1]["sim_state"] = np.array([t.sim_state for t in ts], F32).reshape(n, sd)
         row += n
     need(row == len(trans), f"index covers {row} transitions, the file holds {len(trans)}")
     return manifest, index, eps

@@ -1456,7 +1456,8 @@ fn sac_replay_resumes_after_a_kill_to_the_same_store() {
     let dir = tempfile::tempdir().unwrap();
     let (a, b) = (dir.path().join("a"), dir.path().join("b"));
     let flags = |out: &Path| -> Vec<std::ffi::OsString> {
-        ["collect", "--env", "dmc:cartpole-balance", "--steps", "3500", "--warmup", "500", "--hidden", "32,32", "--batch", "64", "--eval-every", "1000", "--eval-episodes", "1", "--checkpoint-every", "1000", "--phase-steps", "1000", "--json", "-q", "-o"]
+        // --sim-state: the simulator states travel through the checkpoint too
+        ["collect", "--env", "dmc:cartpole-balance", "--steps", "3500", "--warmup", "500", "--hidden", "32,32", "--batch", "64", "--eval-every", "1000", "--eval-episodes", "1", "--checkpoint-every", "1000", "--phase-steps", "1000", "--sim-state", "--json", "-q", "-o"]
             .iter().map(|x| x.into()).chain([out.to_path_buf().into_os_string()]).collect()
     };
     let ra = Command::new(env!("CARGO_BIN_EXE_pbrl")).current_dir(root()).args(flags(&a)).output().unwrap();
@@ -1502,6 +1503,8 @@ fn sac_replay_resumes_after_a_kill_to_the_same_store() {
     let (sa, sb): (serde_json::Value, serde_json::Value) = (serde_json::from_slice(&ra.stdout).unwrap(), serde_json::from_slice(&rb.stdout).unwrap());
     assert_eq!((&sa["eval"], &sa["final"], &sa["updates"]), (&sb["eval"], &sb["final"], &sb["updates"]));
     assert_same_episodes(&a, &b, 4);
+    let m: serde_json::Value = serde_json::from_slice(&std::fs::read(b.join("manifest.json")).unwrap()).unwrap();
+    assert_eq!((m["version"].as_u64(), m["sim_state"]["kind"].as_str()), (Some(2), Some("mujoco-dm_control")), "{m}");
     assert!(!ckpt.exists(), "a finished collection removes its checkpoint");
     // a checkpoint in the format before commit 6a08e25 resumes to the same store
     std::fs::remove_dir_all(&b).unwrap();

@@ -87,6 +87,11 @@ pub struct CollectArgs {
     /// store equals an uninterrupted one.
     #[arg(long)]
     resume: bool,
+    /// Record each step's simulator state too (the store's `sim_state` column, what `pbrl-data
+    /// label` renders segments from): about 160 more floats a step in memory, in every
+    /// checkpoint and in the store (Meta-World), so off unless asked.
+    #[arg(long)]
+    sim_state: bool,
     /// Print the summary as JSON on stdout.
     #[arg(long)]
     json: bool,
@@ -111,6 +116,9 @@ struct Replay {
     not_done: Vec<f32>,
     truncated: Vec<f32>,
     success: Vec<f32>,
+    /// Width of a recorded simulator state (0: none recorded).
+    state_dim: usize,
+    sim_state: Vec<f32>,
 }
 
 impl Replay {
@@ -136,6 +144,9 @@ impl Replay {
         if with_success {
             ep.success = Some(Vec::new());
         }
+        if self.state_dim > 0 {
+            ep.sim_state = Some(self.sim_state[first * self.state_dim..(first + len) * self.state_dim].to_vec());
+        }
         for i in first..first + len {
             ep.push_step(&self.obs[i * od..(i + 1) * od], &self.action[i * ad..(i + 1) * ad], self.reward[i], &self.next_obs[i * od..(i + 1) * od], self.not_done[i] == 0.0, self.truncated[i] != 0.0, with_success.then_some(self.success[i] != 0.0));
         }
@@ -144,7 +155,7 @@ impl Replay {
 
     fn tensors(&self) -> Vec<(String, Tensor)> {
         let n = self.len() as i64;
-        vec![
+        let mut v = vec![
             ("replay.obs".into(), Tensor::from_slice(&self.obs).view([n, self.od as i64])),
             ("replay.action".into(), Tensor::from_slice(&self.action).view([n, self.ad as i64])),
             ("replay.reward".into(), Tensor::from_slice(&self.reward)),
@@ -152,7 +163,11 @@ impl Replay {
             ("replay.not_done".into(), Tensor::from_slice(&self.not_done)),
             ("replay.truncated".into(), Tensor::from_slice(&self.truncated)),
             ("replay.success".into(), Tensor::from_slice(&self.success)),
-        ]
+        ];
+        if self.state_dim > 0 {
+            v.push(("replay.sim_state".into(), Tensor::from_slice(&self.sim_state).view([n, self.state_dim as i64])));
+        }
+        v
     }
 
     fn restore(&mut self, t: &std::collections::HashMap<String, Tensor>, rows: usize) -> Result<()> {
@@ -167,6 +182,9 @@ impl Replay {
         (self.obs, self.action, self.reward) = (get("replay.obs", self.od)?, get("replay.action", self.ad)?, get("replay.reward", 1)?);
         (self.next_obs, self.not_done) = (get("replay.next_obs", self.od)?, get("replay.not_done", 1)?);
         (self.truncated, self.success) = (get("replay.truncated", 1)?, get("replay.success", 1)?);
+        if self.state_dim > 0 {
+            self.sim_state = get("replay.sim_state", self.state_dim)?;
+        }
         Ok(())
     }
 
@@ -264,13 +282,19 @@ pub fn run(a: CollectArgs, quiet: bool) -> Result<()> {
     let (od, ad) = (env.info.obs_dim, env.info.action_dim);
     let cfg = SacConfig { gamma: a.gamma, lr: a.lr, hidden: a.hidden.clone(), batch: a.batch, seed: a.seed, ..Default::default() };
     let mut sac = Sac::new(od, ad, cfg.clone(), Device::Cpu)?;
-    let opts = StoreWriterOptions::new(od, ad).with_env(Some(a.env.clone())).with_force(a.force);
+    let sim_state = if a.sim_state {
+        Some(env.info.sim_state().with_context(|| format!("{}: the simulator reports no state to record", a.env))?)
+    } else {
+        None
+    };
+    let state_dim = sim_state.as_ref().map_or(0, |s| s.dim);
+    let opts = StoreWriterOptions::new(od, ad).with_env(Some(a.env.clone())).with_force(a.force).with_sim_state(sim_state);
     let mut writer = StoreWriter::create(&a.output, opts).with_context(|| format!("failed to create '{}'", a.output.display()))?;
     let bar = pbrl_cli::bar(a.steps, "{spinner} SAC [{bar:30}] {pos}/{len} steps ({per_sec}, {eta}) {msg}", quiet || a.json);
     let started = std::time::Instant::now();
     let log_lines = !quiet && !a.json && !std::io::IsTerminal::is_terminal(&std::io::stderr());
     let mut rng = Rng::new(a.seed ^ 0x5AC0_5AC0_5AC0_5AC0);
-    let mut replay = Replay { od, ad, obs: Vec::new(), action: Vec::new(), reward: Vec::new(), next_obs: Vec::new(), not_done: Vec::new(), truncated: Vec::new(), success: Vec::new() };
+    let mut replay = Replay { od, ad, obs: Vec::new(), action: Vec::new(), reward: Vec::new(), next_obs: Vec::new(), not_done: Vec::new(), truncated: Vec::new(), success: Vec::new(), state_dim, sim_state: Vec::new() };
     let metaworld = family == "metaworld";
     let mut episode_id = 0u64;
     // (source, first row, length) of every finished episode
@@ -282,6 +306,9 @@ pub fn run(a: CollectArgs, quiet: bool) -> Result<()> {
     // only when on, so that checkpoints made before the flag existed still resume
     if a.flush_denormals {
         flags["flush_denormals"] = true.into();
+    }
+    if a.sim_state {
+        flags["sim_state"] = true.into();
     }
     let mut reset_seed = rng.next_u64() >> 1;
     if a.resume {
@@ -333,6 +360,10 @@ pub fn run(a: CollectArgs, quiet: bool) -> Result<()> {
             let eps: Vec<f32> = (0..ad).map(|_| rng.normal() as f32).collect();
             Vec::<f32>::try_from(sac.sample(&x, &Tensor::from_slice(&eps).view([1, ad as i64])).action.view([-1]))?
         };
+        if state_dim > 0 {
+            let s = env.state()?; // at s_t, before a_t
+            replay.sim_state.extend_from_slice(&s);
+        }
         let r = env.step(&action)?;
         // a budget ending mid-episode is a time-limit cut, recorded as a truncation
         let truncated = r.truncated || (step + 1 == a.steps && !r.terminated);
