@@ -8,6 +8,8 @@ here from the messages written.
 * ros2.mcap (mcap-ros2-support): /joint_states (sensor_msgs/msg/JointState, 50 Hz, 2 s, one
   message dropped) and /cmd_vel (geometry_msgs/msg/Twist, 10 Hz), with the ROS 2 message
   definitions as the schema text (ros2msg, CDR), as `ros2 bag record` stores them;
+* ros2_jump.mcap (mcap-ros2-support): the same two topics for 1 s, whose clock jumps back by
+  0.3 s after 0.6 s (a restarted clock), as a recorder whose time source was reset writes it;
 * json.mcap (mcap): /odom as JSON messages with a jsonschema schema, 20 Hz.
 Times are fixed, so the bytes are the same on every run (the writers stamp no clock).
 """
@@ -49,7 +51,7 @@ float64 z
 """
 
 
-def ros2(path):
+def ros2(path, jump=False):
     from mcap_ros2.writer import Writer
 
     counts = {"/joint_states": 0, "/cmd_vel": 0}
@@ -60,13 +62,15 @@ def ros2(path):
         tw = w.register_msgdef("geometry_msgs/msg/Twist", TWIST)
         t0 = 1_700_000_000_000_000_000
         events = []
-        for i in range(100):  # 50 Hz for 2 s
-            if i == 37:
+        for i in range(50 if jump else 100):  # 50 Hz for 2 s (1 s with the jump)
+            if i == 37 and not jump:
                 continue  # a dropped message
             events.append((t0 + i * 20_000_000, "/joint_states", i))
-        for i in range(20):  # 10 Hz
+        for i in range(10 if jump else 20):  # 10 Hz
             events.append((t0 + i * 100_000_000 + 5_000_000, "/cmd_vel", i))
         events.sort()
+        if jump:  # written in order, stamped by a clock set back 0.3 s at 0.6 s
+            events = [(t - 300_000_000 if t >= t0 + 600_000_000 else t, topic, i) for t, topic, i in events]
         for t, topic, i in events:
             if topic == "/joint_states":
                 msg = {"header": {"stamp": {"sec": t // 10**9, "nanosec": t % 10**9}, "frame_id": "base"}, "name": ["j0", "j1"], "position": [0.01 * i, -0.02 * i], "velocity": [0.5, -1.0], "effort": [0.0, 0.0]}
@@ -119,7 +123,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.parse_args()
     OUT.mkdir(parents=True, exist_ok=True)
-    expected = {"ros2.mcap": ros2(OUT / "ros2.mcap"), "json.mcap": json_log(OUT / "json.mcap")}
+    expected = {"ros2.mcap": ros2(OUT / "ros2.mcap"), "ros2_jump.mcap": ros2(OUT / "ros2_jump.mcap", jump=True), "json.mcap": json_log(OUT / "json.mcap")}
     (OUT / "expected.json").write_text(json.dumps(expected, indent=1) + "\n")
     print("wrote", ", ".join(sorted(p.name for p in OUT.iterdir())), f"({sum(p.stat().st_size for p in OUT.iterdir()) / 1e3:.1f} kB)")
 

@@ -36,3 +36,126 @@ fn inspect_reports_what_a_map_needs_of_a_recording() {
     let text = String::from_utf8(ok(&[&"inspect", &fixture("mcap/foreign_python.mcap")]).stdout).unwrap();
     assert!(text.contains("pbrl mcap store"), "{text}");
 }
+
+/// The alignment rule of `convert --map`, recomputed in Python from the messages as the
+/// official decoder (mcap-ros2-support) reads them, for each recording and map; the store's
+/// rows must equal it bit for bit (float32).
+const ALIGN_CHECK: &str = r#"
+import sys, json, tomllib, numpy as np
+sys.path.insert(0, 'tools')
+from check_store import read_store
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+rec, mapfile, store = sys.argv[1:4]
+m = tomllib.load(open(mapfile, 'rb'))
+stale, gap = m.get('align', {}).get('max_staleness_ms', 100.0) * 1e6, m.get('episodes', {}).get('gap_ms', 1000.0) * 1e6
+fields = [('obs', f) for f in m['obs']] + [('action', f) for f in m['action']]
+def get(msg, path):
+    for p in path.split('.'):
+        name, _, idx = p.partition('[')
+        msg = msg[name] if isinstance(msg, dict) else getattr(msg, name)
+        if idx: msg = msg[int(idx.rstrip(']'))]
+    return list(msg) if hasattr(msg, '__len__') else [msg]
+eps, cur, last, prev_t, prev_tick = [], [], {}, None, None
+def end():
+    global cur
+    if len(cur) >= 2: eps.append(cur)
+    cur = []
+def tick(tau):
+    global prev_tick
+    if prev_tick is not None and (tau < prev_tick or tau - prev_tick > gap): end()
+    prev_tick = tau
+    row = {'obs': [], 'action': []}
+    for part, f in fields:
+        if f['topic'] not in last or tau - last[f['topic']][0] > stale:
+            if m.get('align', {}).get('on_stale', 'split') == 'split': end()
+            return
+        row[part] += get(last[f['topic']][1], f['field'])
+    cur.append(row)
+rate = m['tick'].get('rate_hz'); clock = None
+with open(rec, 'rb') as fh:
+    for schema, channel, message, decoded in make_reader(fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages(log_time_order=False):
+        t = message.log_time
+        if prev_t is not None and t < prev_t: end()
+        prev_t = t
+        if rate:
+            clock = t if clock is None else clock
+            while clock < t:
+                tick(clock); clock += int(1e9 / rate)
+        last[channel.topic] = (t, decoded)
+        if channel.topic == m['tick'].get('topic'): tick(t)
+end()
+_, _, got = read_store(store)
+assert len(got) == len(eps), (len(got), len(eps))
+for g, e in zip(got, eps):
+    obs = np.array([r['obs'] for r in e], np.float32); act = np.array([r['action'] for r in e], np.float32)
+    assert np.array_equal(g['obs'], obs[:-1]) and np.array_equal(g['next_obs'], obs[1:]) and np.array_equal(g['action'], act[:-1]), g['episode_id']
+    assert not g['terminated'].any() and g['truncated'][-1] and not g['truncated'][:-1].any()
+print(json.dumps([len(e) - 1 for e in eps]))
+"#;
+
+fn write_map(dir: &std::path::Path, name: &str, text: &str) -> std::path::PathBuf {
+    let p = dir.join(name);
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+const STATES: &str = "[[obs]]\ntopic = \"/joint_states\"\nfield = \"position\"\n[[action]]\ntopic = \"/joint_states\"\nfield = \"velocity[1]\"\n";
+
+const JOINTS: &str = "[[obs]]\ntopic = \"/joint_states\"\nfield = \"position\"\n[[obs]]\ntopic = \"/joint_states\"\nfield = \"velocity\"\n[[action]]\ntopic = \"/cmd_vel\"\nfield = \"linear.x\"\n[[action]]\ntopic = \"/cmd_vel\"\nfield = \"angular.z\"\n";
+
+#[test]
+fn recordings_convert_by_a_topic_map_as_the_alignment_rule_says() {
+    let dir = tmp();
+    let d = dir.path();
+    for (name, rec, map, want) in [
+        // a step at every /cmd_vel message (10 Hz): the dropped /joint_states message is never the last one before a tick
+        ("by-topic", "ros2.mcap", format!("env = \"robot:fixture\"\n[tick]\ntopic = \"/cmd_vel\"\n{JOINTS}[align]\nmax_staleness_ms = 15.0\n"), "[19]"),
+        // a 50 Hz clock over /joint_states alone: the tick at the dropped message finds a value
+        // 20 ms old, stale: two episodes (the last message's own tick never comes: no later message)
+        ("by-clock", "ros2.mcap", format!("[tick]\nrate_hz = 50.0\n{STATES}[align]\nmax_staleness_ms = 15.0\n"), "[36, 60]"),
+        // the same, skipping the stale tick instead
+        ("drop", "ros2.mcap", format!("[tick]\nrate_hz = 50.0\n{STATES}[align]\nmax_staleness_ms = 15.0\non_stale = \"drop\"\n"), "[97]"),
+        // a clock set back: a new episode where it goes back
+        ("jump", "ros2_jump.mcap", format!("[tick]\ntopic = \"/cmd_vel\"\n{JOINTS}[align]\nmax_staleness_ms = 15.0\n"), "[5, 3]"),
+    ] {
+        let mapf = write_map(d, &format!("{name}.toml"), &map);
+        let out = d.join(name);
+        ok(&[&"convert", &fixture(&format!("robot/{rec}")), &"--map", &mapf, &"-o", &out, &"-q"]);
+        let got = py(ALIGN_CHECK, &[&fixture(&format!("robot/{rec}")), &mapf, &out]);
+        assert_eq!(got.trim(), want, "{name}: episode lengths");
+    }
+    let m: serde_json::Value = serde_json::from_slice(&std::fs::read(d.join("by-topic/manifest.json")).unwrap()).unwrap();
+    assert_eq!((m["env"].as_str(), m["obs_dim"].as_u64(), m["action_dim"].as_u64(), m["sources"][0]["format"].as_str()), (Some("robot:fixture"), Some(4), Some(2), Some("mcap-recording")), "{m}");
+    // JSON messages, a dotted path into an array element, the same rule
+    let mapf = write_map(d, "json.toml", "[tick]\ntopic = \"/odom\"\n[[obs]]\ntopic = \"/odom\"\nfield = \"x\"\n[[obs]]\ntopic = \"/odom\"\nfield = \"theta\"\n[[action]]\ntopic = \"/odom\"\nfield = \"y\"\n");
+    ok(&[&"convert", &fixture("robot/json.mcap"), &"--map", &mapf, &"-o", &d.join("json"), &"-q"]);
+    let j: serde_json::Value = serde_json::from_slice(&ok(&[&"inspect", &d.join("json"), &"--json"]).stdout).unwrap();
+    assert_eq!((j["episodes"].as_u64(), j["transitions"].as_u64()), (Some(1), Some(39)), "{j}");
+}
+
+#[test]
+fn a_map_that_does_not_fit_the_recording_is_one_line_and_writes_nothing() {
+    let dir = tmp();
+    let d = dir.path();
+    let tick = "[tick]\ntopic = \"/cmd_vel\"\n";
+    for (name, map, want) in [
+        ("topic", format!("{tick}[[obs]]\ntopic = \"/imu\"\nfield = \"x\"\n[[action]]\ntopic = \"/cmd_vel\"\nfield = \"linear.x\"\n"), "topic '/imu' is not in the recording"),
+        ("field", format!("{tick}[[obs]]\ntopic = \"/joint_states\"\nfield = \"torque\"\n[[action]]\ntopic = \"/cmd_vel\"\nfield = \"linear.x\"\n"), "has no field 'torque'"),
+        ("shape", format!("{tick}[[obs]]\ntopic = \"/joint_states\"\nfield = \"header.frame_id\"\n[[action]]\ntopic = \"/cmd_vel\"\nfield = \"linear.x\"\n"), "is not a number or an array of numbers"),
+        ("no-tick", format!("{tick}{JOINTS}[align]\nmax_staleness_ms = 0.0\n"), "no tick has every mapped field"),
+        ("toml", "[tick\n".to_string(), "not a topic map"),
+        ("both", format!("[tick]\ntopic = \"/cmd_vel\"\nrate_hz = 5.0\n{JOINTS}"), "exactly one of topic or rate_hz"),
+    ] {
+        let mapf = write_map(d, &format!("{name}.toml"), &map);
+        let out = d.join(format!("{name}-out"));
+        let o = pbrl_data(&[&"convert", &fixture("robot/ros2.mcap"), &"--map", &mapf, &"-o", &out]);
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{name}: {e}");
+        assert!(e.trim().lines().count() == 1 && e.contains(want), "{name}: {e}");
+        assert!(!out.exists(), "{name}: output written");
+    }
+    // a recording without --map: said so
+    let o = pbrl_data(&[&"convert", &fixture("robot/ros2.mcap"), &"-o", &d.join("plain")]);
+    assert_eq!(o.status.code(), Some(1));
+}

@@ -84,6 +84,12 @@ pub struct ConvertArgs {
     /// Input format (detected from the file when omitted).
     #[arg(long, value_enum)]
     pub from: Option<FromFormat>,
+    /// Robot recordings (ROS 2 bags in MCAP, JSON MCAP logs) through a topic map: which
+    /// fields make obs, action and reward, the tick, the alignment and the episode splits
+    /// (TOML; README "Robot recordings"). `pbrl-data inspect run.mcap` lists the topics and
+    /// fields to map.
+    #[arg(long, conflicts_with = "from")]
+    pub map: Option<PathBuf>,
     /// Output flavour (default: from the output name). d4rl-hdf5, minari and lire-pickle
     /// export one pbrl store to the formats other tools load; converting the export back
     /// gives the store's episodes bit for bit (D4RL and LiRE keep no episode sources).
@@ -146,10 +152,16 @@ pub fn run(args: ConvertArgs, quiet: bool) -> Result<()> {
         episode_len: args.episode_len,
         chunk_rows: Some(args.chunk_rows),
     };
+    let map = match &args.map {
+        Some(p) => Some(pbrl_ingest::robot::RobotMap::read(p)?),
+        None => None,
+    };
     let mut sources: Vec<(PathBuf, Box<dyn Source>)> = Vec::new();
     for input in &args.inputs {
-        let src = open_source(input, args.from.map(Format::from), &opts)
-            .with_context(|| format!("failed to read '{}'", input.display()))?;
+        let src: Box<dyn Source> = match &map {
+            Some(m) => Box::new(pbrl_ingest::robot::RobotLogSource::open(input, m, &opts).with_context(|| format!("failed to read '{}' with map '{}'", input.display(), args.map.as_ref().expect("map given").display()))?),
+            None => open_source(input, args.from.map(Format::from), &opts).with_context(|| format!("failed to read '{}'", input.display()))?,
+        };
         if let Some((first_path, first)) = sources.first() {
             if src.dims() != first.dims() {
                 bail!(

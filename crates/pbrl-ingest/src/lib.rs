@@ -28,6 +28,8 @@ pub mod lire;
 pub mod mcap_log;
 pub mod npz;
 pub mod pickle;
+pub mod robot;
+pub mod ros2msg;
 pub mod store;
 
 pub use pbrl_store::{Episode, SourceInfo};
@@ -88,6 +90,8 @@ pub enum Format {
     Mcap,
     /// pbrl Parquet store.
     Parquet,
+    /// A robot recording in MCAP (ROS 2 CDR or JSON messages), read through a topic map.
+    McapRecording,
 }
 
 impl Format {
@@ -100,6 +104,7 @@ impl Format {
             Format::Minari => "minari",
             Format::Mcap => "mcap",
             Format::Parquet => "parquet",
+            Format::McapRecording => "mcap-recording",
         }
     }
 
@@ -247,6 +252,7 @@ pub fn open_source(path: &Path, format: Option<Format>, opts: &IngestOptions) ->
         Format::D4rlHdf5 => Box::new(hdf5_formats::D4rlSource::open(path, opts)?),
         Format::Minari => Box::new(hdf5_formats::MinariSource::open(path, opts)?),
         Format::Mcap | Format::Parquet => Box::new(store::StoreSource::open(path, format, opts)?),
+        Format::McapRecording => return Err(Error::format(path, "a robot recording is read through a topic map (convert --map MAP.toml)")),
     })
 }
 

@@ -1,0 +1,415 @@
+//! Robot recordings (ROS 2 bags in MCAP, Foxglove JSON logs) into episodes, by a topic map.
+//!
+//! A map (TOML, `--map robot.toml`) says which message fields make a step:
+//!
+//! ```toml
+//! env = "robot:arm"                 # recorded in the manifest (optional)
+//! [tick]                            # a step at every message of one topic ...
+//! topic = "/cmd_vel"
+//! # rate_hz = 10.0                  # ... or on a clock, from the first message
+//! [[obs]]                           # concatenated, in order
+//! topic = "/joint_states"
+//! field = "position"                # a dotted path to a number or an array of numbers
+//! [[obs]]
+//! topic = "/joint_states"
+//! field = "velocity"
+//! [[action]]
+//! topic = "/cmd_vel"
+//! field = "linear.x"
+//! [reward]                          # optional: 0 where the map has none
+//! topic = "/reward"
+//! field = "data"
+//! [align]
+//! max_staleness_ms = 50.0           # a field's value older than this at a tick is stale
+//! on_stale = "split"                # end the episode there ("drop": skip the tick)
+//! [episodes]
+//! gap_ms = 1000.0                   # ticks further apart than this start a new episode
+//! ```
+//!
+//! **Alignment, exactly**: messages are taken in the file's order by `log_time`. At a tick at
+//! time τ (the tick topic's message's `log_time`, after that message itself is taken in; or
+//! `t0 + k / rate_hz`, emitted before the first message later than it), each field takes the
+//! last message of its topic with `log_time ≤ τ`; if there is none or it is more than
+//! `max_staleness_ms` old, the tick is stale. Step t of an episode is tick t: `obs` and
+//! `action` from it, `next_obs` from tick t + 1, so an episode of n ticks has n − 1 steps and
+//! ends truncated (a recording has no true terminal). An episode ends at the end of a file,
+//! at a stale tick (`on_stale = "split"`), at a gap of more than `gap_ms` between ticks, and
+//! where the clock goes back (a message older than the one before it). Episodes of one tick
+//! give no step and are counted in the source's notes.
+//!
+//! Decoders: `cdr` messages by their `ros2msg` schema text ([`crate::ros2msg`]); `json`
+//! messages as JSON. Memory: one episode's rows and the last message of each mapped topic.
+use crate::ros2msg::{MsgDefs, Value};
+use crate::{Error, Format, IngestOptions, Result, Sink, Source, SourceInfo};
+use pbrl_store::Episode;
+use serde::Deserialize;
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+/// A topic map.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotMap {
+    /// Environment id for the manifest.
+    #[serde(default)]
+    pub env: Option<String>,
+    /// When a step is taken.
+    pub tick: Tick,
+    /// The observation's fields, concatenated in order.
+    pub obs: Vec<FieldRef>,
+    /// The action's fields, concatenated in order.
+    pub action: Vec<FieldRef>,
+    /// The reward's field (one number), if the recording has one.
+    #[serde(default)]
+    pub reward: Option<FieldRef>,
+    /// Alignment of the other topics to the tick.
+    #[serde(default)]
+    pub align: Align,
+    /// Episode splits.
+    #[serde(default)]
+    pub episodes: Episodes,
+}
+
+/// When a step is taken.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Tick {
+    /// At every message of this topic.
+    pub topic: Option<String>,
+    /// Or at this rate from the first message.
+    pub rate_hz: Option<f64>,
+}
+
+/// One field of one topic.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FieldRef {
+    /// Topic.
+    pub topic: String,
+    /// Dotted path to a number or an array of numbers (`position`, `linear.x`, `pose.position`
+    /// is refused: a message, not numbers).
+    pub field: String,
+}
+
+/// Alignment rule.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Align {
+    /// A value older than this at a tick is stale.
+    #[serde(default = "default_staleness")]
+    pub max_staleness_ms: f64,
+    /// What a stale tick does.
+    #[serde(default)]
+    pub on_stale: OnStale,
+}
+
+impl Default for Align {
+    fn default() -> Self {
+        Align { max_staleness_ms: default_staleness(), on_stale: OnStale::Split }
+    }
+}
+
+fn default_staleness() -> f64 {
+    100.0
+}
+
+/// What a stale tick does.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum OnStale {
+    /// The episode ends before it.
+    #[default]
+    Split,
+    /// It is skipped.
+    Drop,
+}
+
+/// Episode splits beyond the file's end.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Episodes {
+    /// Ticks further apart than this start a new episode.
+    #[serde(default = "default_gap")]
+    pub gap_ms: f64,
+}
+
+impl Default for Episodes {
+    fn default() -> Self {
+        Episodes { gap_ms: default_gap() }
+    }
+}
+
+fn default_gap() -> f64 {
+    1000.0
+}
+
+impl RobotMap {
+    /// Reads and checks a map file.
+    pub fn read(path: &Path) -> Result<RobotMap> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let map: RobotMap = toml::from_str(&text).map_err(|e| Error::format(path, format!("not a topic map: {}", e.to_string().lines().next().unwrap_or(""))))?;
+        match (&map.tick.topic, map.tick.rate_hz) {
+            (Some(_), None) => {}
+            (None, Some(r)) if r.is_finite() && r > 0.0 => {}
+            _ => return Err(Error::format(path, "[tick] needs exactly one of topic or rate_hz (a positive number)")),
+        }
+        if map.obs.is_empty() || map.action.is_empty() {
+            return Err(Error::format(path, "the map needs at least one [[obs]] and one [[action]] field"));
+        }
+        if !(map.align.max_staleness_ms.is_finite() && map.align.max_staleness_ms >= 0.0 && map.episodes.gap_ms.is_finite() && map.episodes.gap_ms > 0.0) {
+            return Err(Error::format(path, "max_staleness_ms must be >= 0 and gap_ms > 0"));
+        }
+        Ok(map)
+    }
+
+    fn fields(&self) -> impl Iterator<Item = (&'static str, &FieldRef)> {
+        self.obs.iter().map(|f| ("obs", f)).chain(self.action.iter().map(|f| ("action", f))).chain(self.reward.iter().map(|f| ("reward", f)))
+    }
+}
+
+enum Decoder {
+    Cdr(Box<MsgDefs>),
+    Json,
+}
+
+impl Decoder {
+    fn decode(&self, data: &[u8]) -> std::result::Result<Value, String> {
+        match self {
+            Decoder::Cdr(d) => d.decode(data),
+            Decoder::Json => serde_json::from_slice::<serde_json::Value>(data).map(from_json).map_err(|e| format!("not JSON: {e}")),
+        }
+    }
+}
+
+fn from_json(v: serde_json::Value) -> Value {
+    match v {
+        serde_json::Value::Number(n) => Value::Num(n.as_f64().unwrap_or(f64::NAN)),
+        serde_json::Value::Bool(b) => Value::Num(b as u8 as f64),
+        serde_json::Value::String(s) => Value::Str(s),
+        serde_json::Value::Array(a) => Value::Seq(a.into_iter().map(from_json).collect()),
+        serde_json::Value::Object(o) => Value::Msg(o.into_iter().map(|(k, v)| (k, from_json(v))).collect()),
+        serde_json::Value::Null => Value::Seq(Vec::new()),
+    }
+}
+
+/// One step's values before they become a transition.
+struct Row {
+    obs: Vec<f32>,
+    action: Vec<f32>,
+    reward: f32,
+}
+
+/// A recording opened with its map.
+pub struct RobotLogSource {
+    path: PathBuf,
+    map: RobotMap,
+    label: String,
+    dims: (usize, usize),
+    topics: Vec<String>,
+}
+
+impl RobotLogSource {
+    /// Opens `path` with `map`; the widths come from the first complete tick.
+    pub fn open(path: &Path, map: &RobotMap, opts: &IngestOptions) -> Result<RobotLogSource> {
+        let mut s = RobotLogSource { path: path.to_path_buf(), map: map.clone(), label: opts.label_for(path), dims: (0, 0), topics: Vec::new() };
+        let mut first: Option<(usize, usize)> = None;
+        s.walk(&mut |row| {
+            first = Some((row.obs.len(), row.action.len()));
+            false
+        })?;
+        s.dims = first.ok_or_else(|| Error::format(path, "no tick has every mapped field (a log with no tick, or every value stale: see the map's [tick] and max_staleness_ms)"))?;
+        Ok(s)
+    }
+
+    /// Runs the alignment over the file, handing each tick's row to `on_row` (`None`: an
+    /// episode boundary). Stops when `on_row` returns false.
+    fn walk(&mut self, on_row: &mut dyn FnMut(&Row) -> bool) -> Result<()> {
+        self.walk_with(&mut |r| match r {
+            Some(row) => on_row(row),
+            None => true,
+        })
+    }
+
+    fn walk_with(&mut self, emit: &mut dyn FnMut(Option<&Row>) -> bool) -> Result<()> {
+        let path = self.path.clone();
+        let file = std::fs::File::open(&path).map_err(|e| Error::io(&path, e))?;
+        // SAFETY: the file is only read.
+        let bytes = unsafe { memmap2::Mmap::map(&file) }.map_err(|e| Error::io(&path, e))?;
+        let map = &self.map;
+        let wanted: Vec<&str> = map.fields().map(|(_, f)| f.topic.as_str()).chain(map.tick.topic.as_deref()).collect();
+        let mut decoders: HashMap<u16, Option<Decoder>> = HashMap::new();
+        let mut last: HashMap<String, (u64, Value)> = HashMap::new();
+        let mut seen_topics: Vec<String> = Vec::new();
+        let stale_ns = (map.align.max_staleness_ms * 1e6) as u64;
+        let gap_ns = (map.episodes.gap_ms * 1e6) as u64;
+        let (mut prev_time, mut prev_tick): (Option<u64>, Option<u64>) = (None, None);
+        let mut next_clock: Option<u64> = None;
+        let period = map.tick.rate_hz.map(|r| (1e9 / r) as u64);
+        let stream = mcap::MessageStream::new(&bytes).map_err(|e| Error::format(&path, format!("not a readable MCAP file: {e}")))?;
+        // one tick at time τ: the row, or why there is none
+        let row_at = |tau: u64, last: &HashMap<String, (u64, Value)>| -> Result<Option<Row>> {
+            let mut row = Row { obs: Vec::new(), action: Vec::new(), reward: 0.0 };
+            for (part, f) in map.fields() {
+                let Some((t, v)) = last.get(&f.topic) else { return Ok(None) };
+                if tau - t > stale_ns {
+                    return Ok(None);
+                }
+                let x = v.at(&f.field).ok_or_else(|| Error::format(&path, format!("topic '{}' has no field '{}' (its fields: {})", f.topic, f.field, v.field_names().join(", "))))?;
+                let nums = x.numbers().ok_or_else(|| Error::format(&path, format!("topic '{}' field '{}' is not a number or an array of numbers", f.topic, f.field)))?;
+                match part {
+                    "obs" => row.obs.extend(nums.iter().map(|&n| n as f32)),
+                    "action" => row.action.extend(nums.iter().map(|&n| n as f32)),
+                    _ => {
+                        if nums.len() != 1 {
+                            return Err(Error::format(&path, format!("the reward field '{}' of topic '{}' holds {} numbers, not one", f.field, f.topic, nums.len())));
+                        }
+                        row.reward = nums[0] as f32;
+                    }
+                }
+            }
+            Ok(Some(row))
+        };
+        // a tick at τ: a boundary first where the ticks jump, then the row or the stale rule
+        let tick = |tau: u64, last: &HashMap<String, (u64, Value)>, prev_tick: &mut Option<u64>, emit: &mut dyn FnMut(Option<&Row>) -> bool| -> Result<bool> {
+            if prev_tick.is_some_and(|p| tau < p || tau - p > gap_ns) && !emit(None) {
+                return Ok(false);
+            }
+            *prev_tick = Some(tau);
+            match row_at(tau, last)? {
+                Some(row) => Ok(emit(Some(&row))),
+                None if map.align.on_stale == OnStale::Split => Ok(emit(None)),
+                None => Ok(true),
+            }
+        };
+        for m in stream {
+            let m = m.map_err(|e| Error::format(&path, format!("corrupt MCAP file: {e}")))?;
+            let c = &m.channel;
+            if !seen_topics.contains(&c.topic) {
+                seen_topics.push(c.topic.clone());
+            }
+            if prev_time.is_some_and(|p| m.log_time < p) && !emit(None) {
+                return Ok(()); // the clock went back: a new episode
+            }
+            prev_time = Some(m.log_time);
+            if let Some(p) = period {
+                let first = *next_clock.get_or_insert(m.log_time);
+                let mut tau = first;
+                while tau < m.log_time {
+                    if !tick(tau, &last, &mut prev_tick, emit)? {
+                        return Ok(());
+                    }
+                    tau += p;
+                }
+                next_clock = Some(tau);
+            }
+            if !wanted.contains(&c.topic.as_str()) {
+                continue;
+            }
+            let dec = decoders.entry(c.id).or_insert_with(|| match (c.message_encoding.as_str(), c.schema.as_ref()) {
+                ("cdr", Some(s)) if s.encoding == "ros2msg" => MsgDefs::parse(&s.name, &String::from_utf8_lossy(&s.data)).ok().map(|d| Decoder::Cdr(Box::new(d))),
+                ("json", _) => Some(Decoder::Json),
+                _ => None,
+            });
+            let Some(dec) = dec else {
+                let why = match c.schema.as_ref() {
+                    Some(s) if s.encoding == "ros2msg" => MsgDefs::parse(&s.name, &String::from_utf8_lossy(&s.data)).err().unwrap_or_default(),
+                    Some(s) => format!("message encoding '{}' with schema encoding '{}' is not decoded here (cdr with ros2msg, and json, are)", c.message_encoding, s.encoding),
+                    None => format!("message encoding '{}' without a schema is not decoded here", c.message_encoding),
+                };
+                return Err(Error::format(&path, format!("topic '{}' does not decode: {why}", c.topic)));
+            };
+            let v = dec.decode(&m.data).map_err(|e| Error::format(&path, format!("topic '{}' message at log_time {}: {e}", c.topic, m.log_time)))?;
+            last.insert(c.topic.clone(), (m.log_time, v));
+            if map.tick.topic.as_deref() == Some(c.topic.as_str()) && !tick(m.log_time, &last, &mut prev_tick, emit)? {
+                return Ok(());
+            }
+        }
+        self.topics = seen_topics;
+        for topic in map.fields().map(|(_, f)| &f.topic).chain(map.tick.topic.iter()) {
+            if !self.topics.contains(topic) {
+                return Err(Error::format(&path, format!("the map's topic '{topic}' is not in the recording (its topics: {})", self.topics.join(", "))));
+            }
+        }
+        emit(None);
+        Ok(())
+    }
+}
+
+impl Source for RobotLogSource {
+    fn dims(&self) -> (usize, usize) {
+        self.dims
+    }
+
+    fn env(&self) -> Option<String> {
+        self.map.env.clone()
+    }
+
+    fn format(&self) -> Format {
+        Format::McapRecording
+    }
+
+    fn stream(&mut self, first_episode_id: u64, sink: &mut Sink<'_>) -> Result<SourceInfo> {
+        let (od, ad) = self.dims;
+        let path = self.path.clone();
+        let label = self.label.clone();
+        let mut rows: Vec<Row> = Vec::new();
+        let (mut next_id, mut transitions, mut short) = (first_episode_id, 0u64, 0u64);
+        let mut failure: Option<Error> = None;
+        let mut flush = |rows: &mut Vec<Row>, next_id: &mut u64, transitions: &mut u64, short: &mut u64| -> Result<()> {
+            if rows.len() < 2 {
+                *short += rows.len().min(1) as u64;
+                rows.clear();
+                return Ok(());
+            }
+            let mut ep = Episode::new(*next_id, label.clone(), od, ad);
+            let n = rows.len() - 1;
+            for t in 0..n {
+                ep.push_step(&rows[t].obs, &rows[t].action, rows[t].reward, &rows[t + 1].obs, false, t + 1 == n, None);
+            }
+            *next_id += 1;
+            *transitions += n as u64;
+            rows.clear();
+            sink(ep).map_err(Error::from)
+        };
+        self.walk_with(&mut |r| {
+            let result = match r {
+                Some(row) if row.obs.len() != od || row.action.len() != ad => Err(Error::format(&path, format!("a tick's obs/action widths {}/{} differ from the first tick's {od}/{ad} (a mapped array changed its length)", row.obs.len(), row.action.len()))),
+                Some(row) => {
+                    rows.push(Row { obs: row.obs.clone(), action: row.action.clone(), reward: row.reward });
+                    Ok(())
+                }
+                None => flush(&mut rows, &mut next_id, &mut transitions, &mut short),
+            };
+            match result {
+                Ok(()) => true,
+                Err(e) => {
+                    failure = Some(e);
+                    false
+                }
+            }
+        })?;
+        if let Some(e) = failure {
+            return Err(e);
+        }
+        flush(&mut rows, &mut next_id, &mut transitions, &mut short)?;
+        if next_id == first_episode_id {
+            return Err(Error::format(&path, format!("no two consecutive ticks have every mapped field, so there is no step ({short} single ticks): see the map's [tick] and max_staleness_ms")));
+        }
+        let mut notes = Vec::new();
+        if short > 0 {
+            notes.push(format!("{short} episodes of a single tick gave no step"));
+        }
+        if self.map.reward.is_none() {
+            notes.push("no reward in the map: reward 0".into());
+        }
+        Ok(SourceInfo {
+            path: path.display().to_string(),
+            sha256: String::new(),
+            format: Format::McapRecording.name().into(),
+            boundaries: Some(format!("topic map: tick {}, staleness {} ms ({:?}), gap {} ms", self.map.tick.topic.clone().unwrap_or_else(|| format!("{} Hz", self.map.tick.rate_hz.unwrap_or(0.0))), self.map.align.max_staleness_ms, self.map.align.on_stale, self.map.episodes.gap_ms)),
+            episodes: next_id - first_episode_id,
+            transitions,
+            notes,
+        })
+    }
+}
