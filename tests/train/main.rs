@@ -915,7 +915,7 @@ fn experiment_rejects_bad_plans_in_one_line() {
     for (plan, expect) in [
         (TINY_PLAN.replace("steps = 200", "steps = 250"), "must be a multiple of eval_every"),
         (TINY_PLAN.replace("parallel = 2", "paralel = 2"), "unknown field `paralel`"),
-        (TINY_PLAN.replace("\"iql\", \"pvo\"", "\"iql\", \"sac\""), "algorithm 'sac' is neither an algorithm (iql, pvo, xql, td3bc, appo, pac, ipl) nor a [[variant]] name"),
+        (TINY_PLAN.replace("\"iql\", \"pvo\"", "\"iql\", \"sac\""), "algorithm 'sac' is neither an algorithm (iql, pvo, xql, td3bc, appo, pac, ipl, dppo) nor a [[variant]] name"),
         (TINY_PLAN.replace("collect = { recipe = \"medium-expert\", episodes = 6, seed = 0 }", "store = \"nowhere\""), "does not exist"),
         (TINY_PLAN.replace("recipe = \"medium-expert\"", "recipe = \"sac-replay\""), "takes steps, not episodes"),
         (TINY_PLAN.replace("recipe = \"medium-expert\", episodes = 6", "recipe = \"sac-replay\""), "needs steps"),
