@@ -10,7 +10,10 @@ here from the messages written.
   definitions as the schema text (ros2msg, CDR), as `ros2 bag record` stores them;
 * ros2_jump.mcap (mcap-ros2-support): the same two topics for 1 s, whose clock jumps back by
   0.3 s after 0.6 s (a restarted clock), as a recorder whose time source was reset writes it;
-* json.mcap (mcap): /odom as JSON messages with a jsonschema schema, 20 Hz.
+* json.mcap (mcap): /odom as JSON messages with a jsonschema schema, 20 Hz;
+* foxglove.mcap (mcap-protobuf-support, Foxglove's published protobuf schemas from
+  foxglove-schemas-protobuf): /tip (foxglove.PoseInFrame, 20 Hz) and /target
+  (foxglove.Point3InFrame, 10 Hz), protobuf messages with FileDescriptorSet schemas.
 Times are fixed, so the bytes are the same on every run (the writers stamp no clock).
 """
 import argparse
@@ -119,11 +122,48 @@ def json_log(path):
     }
 
 
+def foxglove(path):
+    from foxglove_schemas_protobuf.Point3InFrame_pb2 import Point3InFrame
+    from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+    from mcap_protobuf.writer import Writer
+
+    t0 = 1_700_000_000_000_000_000
+    times = {"/tip": [], "/target": []}
+    events = [(t0 + i * 50_000_000, "/tip", i) for i in range(40)] + [(t0 + i * 100_000_000 + 10_000_000, "/target", i) for i in range(20)]
+    events.sort()
+    with open(path, "wb") as f:
+        w = Writer(f)
+        for t, topic, i in events:
+            if topic == "/tip":
+                m = PoseInFrame(frame_id="base")
+                m.timestamp.FromNanoseconds(t)
+                m.pose.position.x, m.pose.position.y, m.pose.position.z = 0.01 * i, -0.005 * i, 0.3
+                m.pose.orientation.w = 1.0
+            else:
+                m = Point3InFrame(frame_id="base")
+                m.timestamp.FromNanoseconds(t)
+                m.point.x, m.point.y = 0.02 * i, 0.1
+            w.write_message(topic=topic, message=m, log_time=t, publish_time=t)
+            times[topic].append(t)
+        w.finish()
+    return {
+        "topics": {
+            "/tip": {"schema": "foxglove.PoseInFrame", "schema_encoding": "protobuf", "message_encoding": "protobuf", "messages": len(times["/tip"]),
+                     "fields": [["timestamp", "google.protobuf.Timestamp"], ["frame_id", "string"], ["pose", "foxglove.Pose"]]},
+            "/target": {"schema": "foxglove.Point3InFrame", "schema_encoding": "protobuf", "message_encoding": "protobuf", "messages": len(times["/target"]),
+                        "fields": [["timestamp", "google.protobuf.Timestamp"], ["frame_id", "string"], ["point", "foxglove.Point3"]]},
+        },
+        "start_ns": min(min(v) for v in times.values()),
+        "end_ns": max(max(v) for v in times.values()),
+        "rates_hz": {k: (len(v) - 1) / ((max(v) - min(v)) / 1e9) for k, v in times.items()},
+    }
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.parse_args()
     OUT.mkdir(parents=True, exist_ok=True)
-    expected = {"ros2.mcap": ros2(OUT / "ros2.mcap"), "ros2_jump.mcap": ros2(OUT / "ros2_jump.mcap", jump=True), "json.mcap": json_log(OUT / "json.mcap")}
+    expected = {"ros2.mcap": ros2(OUT / "ros2.mcap"), "ros2_jump.mcap": ros2(OUT / "ros2_jump.mcap", jump=True), "json.mcap": json_log(OUT / "json.mcap"), "foxglove.mcap": foxglove(OUT / "foxglove.mcap")}
     (OUT / "expected.json").write_text(json.dumps(expected, indent=1) + "\n")
     print("wrote", ", ".join(sorted(p.name for p in OUT.iterdir())), f"({sum(p.stat().st_size for p in OUT.iterdir()) / 1e3:.1f} kB)")
 

@@ -46,6 +46,7 @@ sys.path.insert(0, 'tools')
 from check_store import read_store
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
+from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoders
 rec, mapfile, store = sys.argv[1:4]
 m = tomllib.load(open(mapfile, 'rb'))
 stale, gap = m.get('align', {}).get('max_staleness_ms', 100.0) * 1e6, m.get('episodes', {}).get('gap_ms', 1000.0) * 1e6
@@ -55,7 +56,12 @@ def get(msg, path):
         name, _, idx = p.partition('[')
         msg = msg[name] if isinstance(msg, dict) else getattr(msg, name)
         if idx: msg = msg[int(idx.rstrip(']'))]
-    return list(msg) if hasattr(msg, '__len__') else [msg]
+    return flat(msg)
+def flat(x):
+    if hasattr(x, 'DESCRIPTOR'): return [v for f in x.DESCRIPTOR.fields for v in flat(getattr(x, f.name))]
+    if hasattr(x, '__slots__') and not isinstance(x, (str, bytes)): return [v for k in x.__slots__ for v in flat(getattr(x, k))]
+    if hasattr(x, '__len__') and not isinstance(x, (str, bytes)): return [v for i in x for v in flat(i)]
+    return [x]
 eps, cur, last, prev_t, prev_tick = [], [], {}, None, None
 def end():
     global cur
@@ -74,7 +80,7 @@ def tick(tau):
     cur.append(row)
 rate = m['tick'].get('rate_hz'); clock = None
 with open(rec, 'rb') as fh:
-    for schema, channel, message, decoded in make_reader(fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages(log_time_order=False):
+    for schema, channel, message, decoded in make_reader(fh, decoder_factories=[DecoderFactory(), ProtobufDecoders()]).iter_decoded_messages(log_time_order=False):
         t = message.log_time
         if prev_t is not None and t < prev_t: end()
         prev_t = t
@@ -118,6 +124,9 @@ fn recordings_convert_by_a_topic_map_as_the_alignment_rule_says() {
         ("drop", "ros2.mcap", format!("[tick]\nrate_hz = 50.0\n{STATES}[align]\nmax_staleness_ms = 15.0\non_stale = \"drop\"\n"), "[97]"),
         // a clock set back: a new episode where it goes back
         ("jump", "ros2_jump.mcap", format!("[tick]\ntopic = \"/cmd_vel\"\n{JOINTS}[align]\nmax_staleness_ms = 15.0\n"), "[5, 3]"),
+        // Foxglove protobuf messages, decoded from the file's descriptors; a message of numbers
+        // (pose.position: x, y, z) as a field
+        ("foxglove", "foxglove.mcap", "[tick]\ntopic = \"/target\"\n[[obs]]\ntopic = \"/tip\"\nfield = \"pose.position\"\n[[obs]]\ntopic = \"/tip\"\nfield = \"pose.orientation\"\n[[action]]\ntopic = \"/target\"\nfield = \"point\"\n[align]\nmax_staleness_ms = 60.0\n".to_string(), "[19]"),
     ] {
         let mapf = write_map(d, &format!("{name}.toml"), &map);
         let out = d.join(name);

@@ -28,6 +28,7 @@ pub mod lire;
 pub mod mcap_log;
 pub mod npz;
 pub mod pickle;
+pub mod protobuf_msg;
 pub mod robot;
 pub mod ros2msg;
 pub mod store;

@@ -37,8 +37,10 @@
 //! where the clock goes back (a message older than the one before it). Episodes of one tick
 //! give no step and are counted in the source's notes.
 //!
-//! Decoders: `cdr` messages by their `ros2msg` schema text ([`crate::ros2msg`]); `json`
-//! messages as JSON. Memory: one episode's rows and the last message of each mapped topic.
+//! Decoders: `cdr` messages by their `ros2msg` schema text ([`crate::ros2msg`]); `protobuf`
+//! messages by reflection from the schema's `FileDescriptorSet` ([`crate::protobuf_msg`]);
+//! `json` messages as JSON. A field may name a message whose fields are all numbers
+//! (`pose.position`: x, y, z). Memory: one episode's rows and the last message of each mapped topic.
 use crate::ros2msg::{MsgDefs, Value};
 use crate::{Error, Format, IngestOptions, Result, Sink, Source, SourceInfo};
 use pbrl_store::Episode;
@@ -169,6 +171,7 @@ impl RobotMap {
 
 enum Decoder {
     Cdr(Box<MsgDefs>),
+    Protobuf(Box<crate::protobuf_msg::ProtoDefs>),
     Json,
 }
 
@@ -176,6 +179,7 @@ impl Decoder {
     fn decode(&self, data: &[u8]) -> std::result::Result<Value, String> {
         match self {
             Decoder::Cdr(d) => d.decode(data),
+            Decoder::Protobuf(d) => d.decode(data),
             Decoder::Json => serde_json::from_slice::<serde_json::Value>(data).map(from_json).map_err(|e| format!("not JSON: {e}")),
         }
     }
@@ -307,13 +311,15 @@ impl RobotLogSource {
             }
             let dec = decoders.entry(c.id).or_insert_with(|| match (c.message_encoding.as_str(), c.schema.as_ref()) {
                 ("cdr", Some(s)) if s.encoding == "ros2msg" => MsgDefs::parse(&s.name, &String::from_utf8_lossy(&s.data)).ok().map(|d| Decoder::Cdr(Box::new(d))),
+                ("protobuf", Some(s)) if s.encoding == "protobuf" => crate::protobuf_msg::ProtoDefs::parse(&s.name, &s.data).ok().map(|d| Decoder::Protobuf(Box::new(d))),
                 ("json", _) => Some(Decoder::Json),
                 _ => None,
             });
             let Some(dec) = dec else {
                 let why = match c.schema.as_ref() {
                     Some(s) if s.encoding == "ros2msg" => MsgDefs::parse(&s.name, &String::from_utf8_lossy(&s.data)).err().unwrap_or_default(),
-                    Some(s) => format!("message encoding '{}' with schema encoding '{}' is not decoded here (cdr with ros2msg, and json, are)", c.message_encoding, s.encoding),
+                    Some(s) if s.encoding == "protobuf" => crate::protobuf_msg::ProtoDefs::parse(&s.name, &s.data).err().unwrap_or_default(),
+                    Some(s) => format!("message encoding '{}' with schema encoding '{}' is not decoded here (cdr with ros2msg, protobuf, and json are)", c.message_encoding, s.encoding),
                     None => format!("message encoding '{}' without a schema is not decoded here", c.message_encoding),
                 };
                 return Err(Error::format(&path, format!("topic '{}' does not decode: {why}", c.topic)));

@@ -51,8 +51,8 @@ impl Value {
         Some(v)
     }
 
-    /// The numbers of a number or of an array of numbers (nested arrays flattened), `None`
-    /// for strings and messages.
+    /// The numbers of a number, of an array of numbers, or of a message whose fields are all
+    /// numbers (a `Vector3`: x, y, z in order), flattened; `None` where a string is inside.
     pub fn numbers(&self) -> Option<Vec<f64>> {
         match self {
             Value::Num(x) => Some(vec![*x]),
@@ -63,7 +63,14 @@ impl Value {
                 }
                 Some(out)
             }
-            _ => None,
+            Value::Msg(fields) => {
+                let mut out = Vec::new();
+                for (_, v) in fields {
+                    out.extend(v.numbers()?);
+                }
+                Some(out)
+            }
+            Value::Str(_) => None,
         }
     }
 
@@ -377,7 +384,7 @@ mod tests {
         }
         let v = defs.decode(&b).unwrap();
         assert_eq!(v.at("angular.y"), Some(&Value::Num(5.0)));
-        assert_eq!(v.at("linear").unwrap().numbers(), None);
+        assert_eq!(v.at("linear").unwrap().numbers(), Some(vec![1.0, 2.0, 3.0]));
         assert!(MsgDefs::parse("a/msg/B", "Missing m\n").unwrap_err().contains("a/Missing"));
     }
 }
