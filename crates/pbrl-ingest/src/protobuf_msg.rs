@@ -15,7 +15,7 @@ use std::collections::HashMap;
 #[derive(Debug, Clone)]
 struct Field {
     number: u32,
-    name: String,
+    name: std::sync::Arc<str>,
     ty: Type,
     /// Full name of a message type (no leading dot).
     message: Option<String>,
@@ -36,7 +36,7 @@ fn collect(prefix: &str, m: &DescriptorProto, out: &mut HashMap<String, Vec<Fiel
         .iter()
         .map(|f| Field {
             number: f.number() as u32,
-            name: f.name().to_string(),
+            name: f.name().into(),
             ty: f.r#type(),
             message: f.type_name.as_deref().filter(|t| !t.is_empty()).map(|t| t.trim_start_matches('.').to_string()),
             repeated: f.label() == Label::Repeated,

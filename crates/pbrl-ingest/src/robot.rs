@@ -191,7 +191,7 @@ fn from_json(v: serde_json::Value) -> Value {
         serde_json::Value::Bool(b) => Value::Num(b as u8 as f64),
         serde_json::Value::String(s) => Value::Str(s),
         serde_json::Value::Array(a) => Value::Seq(a.into_iter().map(from_json).collect()),
-        serde_json::Value::Object(o) => Value::Msg(o.into_iter().map(|(k, v)| (k, from_json(v))).collect()),
+        serde_json::Value::Object(o) => Value::Msg(o.into_iter().map(|(k, v)| (k.into(), from_json(v))).collect()),
         serde_json::Value::Null => Value::Seq(Vec::new()),
     }
 }

@@ -11,6 +11,7 @@
 //! and the ROS 2 `.msg` grammar (design.ros2.org "Interface definition"); `wstring` is not
 //! read.
 use std::collections::HashMap;
+use std::sync::Arc;
 
 /// A decoded value.
 #[derive(Debug, Clone, PartialEq)]
@@ -21,8 +22,9 @@ pub enum Value {
     Str(String),
     /// An array or sequence.
     Seq(Vec<Value>),
-    /// A nested message: its fields in order.
-    Msg(Vec<(String, Value)>),
+    /// A nested message: its fields in order (names shared with the definitions: decoding
+    /// allocates no name).
+    Msg(Vec<(Arc<str>, Value)>),
 }
 
 impl Value {
@@ -37,7 +39,7 @@ impl Value {
             };
             if !name.is_empty() {
                 v = match v {
-                    Value::Msg(fields) => &fields.iter().find(|(k, _)| k == name)?.1,
+                    Value::Msg(fields) => &fields.iter().find(|(k, _)| &**k == name)?.1,
                     _ => return None,
                 };
             }
@@ -77,7 +79,7 @@ impl Value {
     /// The field names of a message, for error messages.
     pub fn field_names(&self) -> Vec<String> {
         match self {
-            Value::Msg(fields) => fields.iter().map(|(k, _)| k.clone()).collect(),
+            Value::Msg(fields) => fields.iter().map(|(k, _)| k.to_string()).collect(),
             _ => Vec::new(),
         }
     }
@@ -142,7 +144,7 @@ enum Shape {
 
 #[derive(Debug, Clone)]
 struct Field {
-    name: String,
+    name: Arc<str>,
     ty: Ty,
     shape: Shape,
 }
@@ -219,7 +221,7 @@ impl MsgDefs {
                 } else {
                     Ty::Msg(format!("{pkg}/{base}"))
                 };
-                fields.push(Field { name: fname.to_string(), ty: t, shape });
+                fields.push(Field { name: fname.into(), ty: t, shape });
             }
             types.insert(name.clone(), fields);
         }
