@@ -40,7 +40,7 @@
 //! Decoders: `cdr` messages by their `ros2msg` schema text ([`crate::ros2msg`]); `protobuf`
 //! messages by reflection from the schema's `FileDescriptorSet` ([`crate::protobuf_msg`]);
 //! `json` messages as JSON. A field may name a message whose fields are all numbers
-//! (`pose.position`: x, y, z). Memory: one episode's rows and the last message of each mapped topic.
+//! (`pose.position`: x, y, z). Memory: the reader's block of the file, one episode's rows and the last message of each mapped topic.
 use crate::ros2msg::{MsgDefs, Value};
 use crate::{Error, Format, IngestOptions, Result, Sink, Source, SourceInfo};
 use pbrl_store::Episode;
@@ -236,9 +236,7 @@ impl RobotLogSource {
 
     fn walk_with(&mut self, emit: &mut dyn FnMut(Option<&Row>) -> bool) -> Result<()> {
         let path = self.path.clone();
-        let file = std::fs::File::open(&path).map_err(|e| Error::io(&path, e))?;
-        // SAFETY: the file is only read.
-        let bytes = unsafe { memmap2::Mmap::map(&file) }.map_err(|e| Error::io(&path, e))?;
+        let mut file = std::fs::File::open(&path).map_err(|e| Error::io(&path, e))?;
         let map = &self.map;
         let wanted: Vec<&str> = map.fields().map(|(_, f)| f.topic.as_str()).chain(map.tick.topic.as_deref()).collect();
         let mut decoders: HashMap<u16, Option<Decoder>> = HashMap::new();
@@ -249,7 +247,24 @@ impl RobotLogSource {
         let (mut prev_time, mut prev_tick): (Option<u64>, Option<u64>) = (None, None);
         let mut next_clock: Option<u64> = None;
         let period = map.tick.rate_hz.map(|r| (1e9 / r) as u64);
-        let stream = mcap::MessageStream::new(&bytes).map_err(|e| Error::format(&path, format!("not a readable MCAP file: {e}")))?;
+        // streamed from the file in blocks (the mcap crate's sans-io reader): memory does not
+        // grow with the recording, as it would with the whole file mapped
+        let mut reader = mcap::sans_io::MessageReader::new();
+        let mut next_message = || -> Option<Result<mcap::Message<'static>>> {
+            loop {
+                match reader.next_event()? {
+                    Ok(mcap::sans_io::MessageReadEvent::ReadRequest(n)) => {
+                        let buf = reader.insert(n.max(1 << 16));
+                        match std::io::Read::read(&mut file, buf) {
+                            Ok(k) => reader.notify_read(k),
+                            Err(e) => return Some(Err(Error::io(&path, e))),
+                        }
+                    }
+                    Ok(mcap::sans_io::MessageReadEvent::Message(m)) => return Some(Ok(m)),
+                    Err(e) => return Some(Err(Error::format(&path, format!("not a readable MCAP file: {e}")))),
+                }
+            }
+        };
         // one tick at time τ: the row, or why there is none
         let row_at = |tau: u64, last: &HashMap<String, (u64, Value)>| -> Result<Option<Row>> {
             let mut row = Row { obs: Vec::new(), action: Vec::new(), reward: 0.0 };
@@ -285,8 +300,8 @@ impl RobotLogSource {
                 None => Ok(true),
             }
         };
-        for m in stream {
-            let m = m.map_err(|e| Error::format(&path, format!("corrupt MCAP file: {e}")))?;
+        while let Some(m) = next_message() {
+            let m = m?;
             let c = &m.channel;
             if !seen_topics.contains(&c.topic) {
                 seen_topics.push(c.topic.clone());
