@@ -21,9 +21,10 @@ use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
 /// Offline preference-based RL data tooling: convert the field's logs (LiRE pickles, IPL npz,
-/// D4RL and Minari HDF5) into pbrl trajectory stores (Parquet or MCAP) and back out, inspect,
-/// query and filter them, collect Meta-World datasets, mix expert and random data, and
-/// sample labelled segment pairs.
+/// D4RL and Minari HDF5, ROS 2 / Foxglove MCAP recordings by a topic map) into pbrl trajectory
+/// stores (Parquet or MCAP) and back out, inspect, query and filter them, collect Meta-World
+/// datasets, mix expert and random data, sample labelled segment pairs, and let people label
+/// pairs in the browser.
 #[derive(Parser)]
 #[command(name = "pbrl-data", version, about, long_about = None, propagate_version = true, after_help = "Stores and preference sets may be in a bucket wherever a path is taken: s3://BUCKET/PATH (gs://, az://, http(s):// read-only), configured from the environment as the AWS tools are (AWS_ENDPOINT_URL, AWS_ACCESS_KEY_ID, AWS_SECRET_ACCESS_KEY, AWS_REGION). The upstream formats (pickles, npz, HDF5) are read from local paths.")]
 struct Cli {

@@ -19,8 +19,8 @@ use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
 /// Offline preference-based RL on pbrl stores: reward models from preference labels (an MLP
-/// ensemble by Bradley-Terry), PVO and the paper's baselines (IQL, XQL, TD3+BC, APPO, PAC)
-/// on them, SAC replay-buffer collection, evaluation in the simulators (Meta-World, DeepMind
+/// ensemble or the Preference Transformer, by Bradley-Terry), PVO and the paper's baselines
+/// (IQL, IPL, DPPO, XQL, TD3+BC, APPO, PAC) on them, SAC replay-buffer collection, evaluation in the simulators (Meta-World, DeepMind
 /// Control) and experiment grids with their reports.
 #[derive(Parser)]
 #[command(name = "pbrl", version, about, long_about = None, propagate_version = true)]

@@ -23,7 +23,9 @@ use std::path::PathBuf;
 
 #[derive(Subcommand)]
 pub(crate) enum Train {
-    /// Reward-model ensemble by Bradley-Terry MLE on a preference set (paper Table 7).
+    /// A reward model by Bradley-Terry MLE on a preference set: the MLP ensemble (paper
+    /// Table 7), the Preference Transformer (--model transformer) or DPPO's predictor
+    /// (--model dppo).
     Reward(reward::RewardArgs),
     /// PVO (paper §3.4): Q by the value alignment loss on unlabelled segment pairs, V by
     /// expectile regression, π by AWR; streaming replay capped by --memory, checkpoints, --resume.
