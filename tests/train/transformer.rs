@@ -89,6 +89,13 @@ fn dppo_ranks_windows_by_its_predictor_and_resumes_exactly() {
     let last = lines(&long).pop().unwrap();
     let (top, bottom) = (last["distance_top_half"].as_f64().unwrap(), last["distance_bottom_half"].as_f64().unwrap());
     assert!(top < bottom, "better-scored windows at distance {top}, worse at {bottom}");
+    // its policy export is what `pbrl eval` runs in the simulator; --eval logs during training
+    let r = super::eval_report(long.as_os_str(), "2");
+    assert!((0.0..=1.0).contains(&r["success_rate"].as_f64().unwrap()) && r["episodes"].as_u64() == Some(2), "{r}");
+    let evald = d.join("evald");
+    ok("pbrl", &[&"train", &"dppo", &"--store", &store, &"--reward", &pred, &"-o", &evald, &"--steps", &"40", &"--hidden", &"32,32", &"--windows", &"16", &"--threads", &"1", &"--eval", &"metaworld:drawer-open-v3", &"--eval-every", &"20", &"--eval-episodes", &"1", &"-q"]);
+    let evals = lines(&evald).into_iter().filter(|l| l.get("eval_success").is_some()).count();
+    assert_eq!(evals, 2, "an evaluation at steps 20 and 40");
     // an MLP ensemble scores steps, not windows
     let rm = d.join("r.safetensors");
     ok("pbrl", &[&"train", &"reward", &"--store", &store, &"--prefs", &prefs, &"-o", &rm, &"--epochs", &"2", &"--threads", &"1", &"-q"]);
