@@ -403,13 +403,8 @@ pub fn train(model: &PreferenceTransformer, a: &Segments, b: &Segments, y: &Tens
         return Err(Error::Invalid("--batch and --epochs must be at least 1".into()));
     }
     let mut rng = Rng::new(cfg.seed);
-    let n_hold = ((n as f64) * cfg.holdout).floor() as usize;
-    let mut order: Vec<i64> = (0..n as i64).collect();
-    for i in 0..n_hold {
-        let j = i + rng.below((n - i) as u64) as usize;
-        order.swap(i, j);
-    }
-    let (hold, train_idx) = order.split_at(n_hold);
+    let (hold, train_idx) = crate::reward::holdout_split(n, cfg.holdout, &mut rng);
+    let (hold, train_idx) = (hold.as_slice(), train_idx.as_slice());
     let sel = |idx: &[i64]| Tensor::from_slice(idx).to_device(model.device);
     let pick = |s: &Segments, idx: &Tensor| Segments { obs: s.obs.index_select(0, idx), action: s.action.index_select(0, idx), timestep: s.timestep.index_select(0, idx), mask: s.mask.index_select(0, idx) };
     let ti = sel(train_idx);

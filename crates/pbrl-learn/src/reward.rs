@@ -199,6 +199,20 @@ pub struct RewardReport {
     pub heldout_rows: Vec<u64>,
 }
 
+/// The held-out split of `n` pairs, shared by every reward model: the first
+/// `floor(n · holdout)` of a partial Fisher–Yates shuffle by `rng` are held out. Returns
+/// `(held_out, train)` as row positions.
+pub fn holdout_split(n: usize, holdout: f64, rng: &mut Rng) -> (Vec<i64>, Vec<i64>) {
+    let n_hold = ((n as f64) * holdout).floor() as usize;
+    let mut order: Vec<i64> = (0..n as i64).collect();
+    for i in 0..n_hold {
+        let j = i + rng.below((n - i) as u64) as usize;
+        order.swap(i, j);
+    }
+    let train = order.split_off(n_hold);
+    (order, train)
+}
+
 /// Trains `ens` on `pairs`; `on_epoch(member, epoch, mean_loss)` is called after each epoch.
 pub fn train(ens: &RewardEnsemble, pairs: &PairTensors, cfg: &RewardConfig, on_epoch: &mut dyn FnMut(usize, usize, f64)) -> Result<RewardReport> {
     let n = pairs.y.size()[0] as usize;
@@ -209,14 +223,8 @@ pub fn train(ens: &RewardEnsemble, pairs: &PairTensors, cfg: &RewardConfig, on_e
         return Err(Error::Invalid("--batch and --epochs must be at least 1".into()));
     }
     let mut rng = Rng::new(cfg.seed);
-    let n_hold = ((n as f64) * cfg.holdout).floor() as usize;
-    let mut order: Vec<i64> = (0..n as i64).collect();
-    for i in 0..n_hold {
-        let j = i + rng.below((n - i) as u64) as usize;
-        order.swap(i, j);
-    }
-    let (hold, train_idx) = order.split_at(n_hold);
-    let train_idx = train_idx.to_vec();
+    let (hold, train_idx) = holdout_split(n, cfg.holdout, &mut rng);
+    let hold = hold.as_slice();
     let sel = |idx: &[i64]| Tensor::from_slice(idx).to_device(ens.device);
     let (xt, yt) = (pairs.x.index_select(0, &sel(&train_idx)), pairs.y.index_select(0, &sel(&train_idx)));
     let mut final_loss = Vec::new();
