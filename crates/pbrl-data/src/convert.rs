@@ -19,6 +19,9 @@ pub enum FromFormat {
     Mcap,
     /// pbrl Parquet store directory.
     Parquet,
+    /// LeRobot dataset directory (meta/info.json, data/chunk-*/*.parquet; format v2.1 or
+    /// v3.0): obs = the numeric observation.* features, reward = next.reward.
+    Lerobot,
 }
 
 impl From<FromFormat> for Format {
@@ -30,6 +33,7 @@ impl From<FromFormat> for Format {
             FromFormat::Minari => Format::Minari,
             FromFormat::Mcap => Format::Mcap,
             FromFormat::Parquet => Format::Parquet,
+            FromFormat::Lerobot => Format::LeRobot,
         }
     }
 }
@@ -50,6 +54,10 @@ pub enum ToFormat {
     /// Export a store to a LiRE-style pickled dict of numpy arrays (dones = terminations,
     /// timeouts = other episode ends, success).
     LirePickle,
+    /// Export a store to a LeRobot v3.0 dataset directory (meta/info.json, meta/episodes,
+    /// meta/tasks.parquet, meta/stats.json, data/chunk-*/file-*.parquet) that
+    /// LeRobotDataset(repo_id, root=OUT) loads; tasks are the episodes' source labels.
+    Lerobot,
 }
 
 impl ToFormat {
@@ -60,6 +68,7 @@ impl ToFormat {
             ToFormat::D4rlHdf5 => Some(pbrl_export::ExportFormat::D4rlHdf5),
             ToFormat::Minari => Some(pbrl_export::ExportFormat::Minari),
             ToFormat::LirePickle => Some(pbrl_export::ExportFormat::LirePickle),
+            ToFormat::Lerobot => Some(pbrl_export::ExportFormat::LeRobot),
         }
     }
 }
@@ -99,6 +108,10 @@ pub struct ConvertArgs {
     /// directory's name, which must then look like NAME-vN).
     #[arg(long)]
     pub dataset_id: Option<String>,
+    /// Frames per second for --to lerobot (default: the rate the store records, as a store
+    /// converted from LeRobot does; otherwise 30, with a note).
+    #[arg(long)]
+    pub fps: Option<f64>,
     /// Environment id recorded in the manifest, e.g. metaworld:drawer-open-v3 or dmc:walker-walk.
     #[arg(long)]
     pub env: Option<String>,
@@ -146,6 +159,9 @@ pub fn run(args: ConvertArgs, quiet: bool) -> Result<()> {
     if args.dataset_id.is_some() {
         bail!("--dataset-id is only for --to minari");
     }
+    if args.fps.is_some() {
+        bail!("--fps is only for --to lerobot");
+    }
     let opts = IngestOptions {
         source_label: args.source.clone(),
         env: args.env.clone(),
@@ -180,7 +196,7 @@ pub fn run(args: ConvertArgs, quiet: bool) -> Result<()> {
     let kind = match args.to {
         Some(ToFormat::Parquet) => StoreKind::Parquet,
         Some(ToFormat::Mcap) => StoreKind::Mcap,
-        Some(ToFormat::D4rlHdf5 | ToFormat::Minari | ToFormat::LirePickle) => unreachable!("exports return above"),
+        Some(ToFormat::D4rlHdf5 | ToFormat::Minari | ToFormat::LirePickle | ToFormat::Lerobot) => unreachable!("exports return above"),
         None => StoreKind::for_output(&args.output),
     };
     let mut wopts = StoreWriterOptions::new(obs_dim, action_dim)
@@ -291,13 +307,16 @@ fn export(args: &ConvertArgs, format: pbrl_export::ExportFormat, quiet: bool) ->
     if args.dataset_id.is_some() && format != pbrl_export::ExportFormat::Minari {
         bail!("--dataset-id is only for --to minari");
     }
+    if args.fps.is_some() && format != pbrl_export::ExportFormat::LeRobot {
+        bail!("--fps is only for --to lerobot");
+    }
     if matches!(args.from, Some(f) if !matches!(f, FromFormat::Mcap | FromFormat::Parquet)) {
         bail!("{}: --to {} exports a pbrl store; convert the input into a store first", input.display(), format.name());
     }
     let reader = pbrl_store::StoreReader::open(input).with_context(|| format!("failed to read '{}' (--to {} exports a pbrl store)", input.display(), format.name()))?;
     let bar = transitions_bar(quiet || args.json, None);
     bar.set_message(format!("export {}", format.name()));
-    let opts = pbrl_export::ExportOptions { force: args.force, dataset_id: args.dataset_id.clone() };
+    let opts = pbrl_export::ExportOptions { force: args.force, dataset_id: args.dataset_id.clone(), fps: args.fps };
     let mut progress = |done: u64, total: u64| {
         if bar.length() != Some(total) {
             bar.set_length(total);

@@ -5,6 +5,7 @@
 //! |---|---|---|
 //! | [`ExportFormat::D4rlHdf5`] | one HDF5 file with the root datasets CORL and d3rlpy read (`observations`, `actions`, `rewards`, `next_observations`, `terminals`, `timeouts`) and `infos/success` | episode sources and ids |
 //! | [`ExportFormat::Minari`] | a Minari 0.5 dataset directory (`data/metadata.json`, `data/main_data.hdf5` with `episode_{i}` groups) | episodes whose `next_obs[t] != obs[t+1]` inside them (refused: Minari keeps `T + 1` observations) |
+//! | [`ExportFormat::LeRobot`] | a LeRobot v3.0 dataset directory (`meta/info.json`, `meta/episodes/`, `meta/tasks.parquet`, `meta/stats.json`, `data/chunk-*/file-*.parquet`) as `LeRobotDataset` loads it | each episode's last next observation; episodes with `next_obs[t] != obs[t+1]` inside them (refused); `sim_state` |
 //! | [`ExportFormat::LirePickle`] | a pickle of a dict of numpy arrays (`observations`, `actions`, `next_observations`, `rewards`, `dones` = true terminations, `timeouts` = other episode ends, `success`) as LiRE loads it | episode sources and ids |
 //!
 //! Every writer streams the store one episode at a time (the pickle once per array), writes
@@ -17,6 +18,7 @@ use std::path::{Path, PathBuf};
 
 mod d4rl;
 pub mod labels;
+pub mod lerobot;
 mod lire;
 mod minari;
 
@@ -29,6 +31,8 @@ pub enum ExportFormat {
     Minari,
     /// LiRE / Choi et al. pickled replay buffer.
     LirePickle,
+    /// LeRobot dataset directory (format v3.0).
+    LeRobot,
 }
 
 impl ExportFormat {
@@ -38,6 +42,7 @@ impl ExportFormat {
             ExportFormat::D4rlHdf5 => "d4rl-hdf5",
             ExportFormat::Minari => "minari",
             ExportFormat::LirePickle => "lire-pickle",
+            ExportFormat::LeRobot => "lerobot",
         }
     }
 
@@ -45,7 +50,7 @@ impl ExportFormat {
     /// store's transitions).
     pub fn passes(self, has_success: bool) -> u64 {
         match self {
-            ExportFormat::D4rlHdf5 | ExportFormat::Minari => 1,
+            ExportFormat::D4rlHdf5 | ExportFormat::Minari | ExportFormat::LeRobot => 1,
             // One pass per array.
             ExportFormat::LirePickle => 6 + u64::from(has_success),
         }
@@ -99,6 +104,8 @@ pub struct ExportOptions {
     pub force: bool,
     /// Minari `dataset_id` (default `pbrl/NAME` with NAME the output directory's name).
     pub dataset_id: Option<String>,
+    /// LeRobot frame rate (default: the one the store records, else [`lerobot::DEFAULT_FPS`]).
+    pub fps: Option<f64>,
 }
 
 /// Progress callback: transitions processed so far and the total (over every pass).
@@ -117,6 +124,7 @@ pub fn export(reader: &StoreReader, store: &Path, format: ExportFormat, dest: &P
         ExportFormat::D4rlHdf5 => d4rl::write(&mut pass, out.path(), has_success)?,
         ExportFormat::Minari => minari::write(&mut pass, out.path(), dest, opts, has_success)?,
         ExportFormat::LirePickle => lire::write(&mut pass, out.path(), has_success)?,
+        ExportFormat::LeRobot => lerobot::write(&mut pass, out.path(), opts, has_success)?,
     };
     out.commit()?;
     Ok(ExportSummary { path: dest.display().to_string(), ..summary })

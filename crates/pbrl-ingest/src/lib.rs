@@ -7,6 +7,7 @@
 //! | IPL-style flat `.npz` logs | [`npz`] | `done` (one leading dummy entry per episode) |
 //! | D4RL HDF5 | [`hdf5_formats`] | `terminals` / `timeouts` |
 //! | Minari dataset directories | [`hdf5_formats`] | `episode_{id}` groups |
+//! | LeRobot dataset directories (v2.1, v3.0) | [`lerobot`] | `episode_index` |
 //! | pbrl stores (Parquet, MCAP) | [`store`] | the episode index |
 //!
 //! Every reader is a [`Source`]: opening one reads only headers (widths, counts), then
@@ -24,6 +25,7 @@
 
 pub mod hdf5_formats;
 pub mod labels;
+pub mod lerobot;
 pub mod lire;
 pub mod mcap_log;
 pub mod npz;
@@ -93,6 +95,8 @@ pub enum Format {
     Parquet,
     /// A robot recording in MCAP (ROS 2 CDR or JSON messages), read through a topic map.
     McapRecording,
+    /// LeRobot dataset directory (`meta/info.json`, Parquet frames).
+    LeRobot,
 }
 
 impl Format {
@@ -106,6 +110,7 @@ impl Format {
             Format::Mcap => "mcap",
             Format::Parquet => "parquet",
             Format::McapRecording => "mcap-recording",
+            Format::LeRobot => "lerobot",
         }
     }
 
@@ -126,7 +131,10 @@ impl Format {
             if path.join("data").join("main_data.hdf5").is_file() {
                 return Ok(Format::Minari);
             }
-            return Err(Error::format(path, "directory is neither a pbrl Parquet store nor a Minari dataset (no manifest.json, no data/main_data.hdf5)"));
+            if lerobot::is_lerobot_dir(path) {
+                return Ok(Format::LeRobot);
+            }
+            return Err(Error::format(path, "directory is neither a pbrl Parquet store, a Minari dataset nor a LeRobot dataset (no manifest.json, data/main_data.hdf5 or meta/info.json)"));
         }
         let mut head = [0u8; 8];
         let mut f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
@@ -253,6 +261,7 @@ pub fn open_source(path: &Path, format: Option<Format>, opts: &IngestOptions) ->
         Format::D4rlHdf5 => Box::new(hdf5_formats::D4rlSource::open(path, opts)?),
         Format::Minari => Box::new(hdf5_formats::MinariSource::open(path, opts)?),
         Format::Mcap | Format::Parquet => Box::new(store::StoreSource::open(path, format, opts)?),
+        Format::LeRobot => Box::new(lerobot::LeRobotSource::open(path, opts)?),
         Format::McapRecording => return Err(Error::format(path, "a robot recording is read through a topic map (convert --map MAP.toml)")),
     })
 }
@@ -299,6 +308,15 @@ pub fn sha256_file(path: &Path) -> Result<String> {
             let bytes = pbrl_store::object::ObjectLocation::parse(path)?.read(pbrl_store::parquet_store::MANIFEST_FILE)?;
             return Ok(sha256_hex(&bytes));
         }
+    } else if path.is_dir() && lerobot::is_lerobot_dir(path) {
+        // a LeRobot dataset: its info.json, then its frame files in order
+        let mut h = sha2::Sha256::new();
+        let info = path.join("meta").join("info.json");
+        for f in std::iter::once(info).chain(lerobot::data_files(path)?) {
+            let mut r = std::fs::File::open(&f).map_err(|e| Error::io(&f, e))?;
+            std::io::copy(&mut r, &mut h).map_err(|e| Error::io(&f, e))?;
+        }
+        return Ok(hex(&h.finalize()));
     } else if path.is_dir() {
         let minari = path.join("data").join("main_data.hdf5");
         if minari.is_file() { minari } else { path.join("manifest.json") }

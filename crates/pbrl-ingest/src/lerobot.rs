@@ -1,0 +1,532 @@
+//! LeRobot dataset directories, the layout of Hugging Face's `lerobot` (format v3.0, as
+//! `lerobot` 0.4 writes it, and the earlier v2.1):
+//!
+//! - `meta/info.json`: `fps`, `codebase_version` and `features`, each `{dtype, shape, names}`;
+//! - `data/chunk-NNN/file-NNN.parquet` (v3.0, many episodes per file) or
+//!   `data/chunk-NNN/episode_NNNNNN.parquet` (v2.1): one row per frame, with
+//!   `episode_index`, `frame_index` and a column per feature;
+//! - `meta/tasks.parquet` (v3.0) or `meta/tasks.jsonl` (v2.1): the task strings.
+//!
+//! A frame is one step: its observation is the concatenation of every numeric
+//! `observation.*` feature in `info.json` order (the manifest's `lerobot.obs_features` keeps
+//! the layout, so `convert --to lerobot` splits it again), its action the `action` feature,
+//! its reward `next.reward` (0 where the dataset has none), `next.done` on the last frame
+//! a true terminal (otherwise the episode is cut, `truncated`), `next.success` the per-step
+//! success where present. LeRobot keeps one state per frame and no state after the last
+//! frame, so an episode of `T` frames gives `T` transitions with `next_obs[t] = obs[t + 1]`
+//! and, for the last, `next_obs = obs`: nothing recorded is dropped, and an export back
+//! gives every frame's state and action unchanged. The episode's source label is its task
+//! (the first task of its first frame) unless `--source-label` says otherwise.
+//!
+//! Image and video features are listed in the manifest (`lerobot.camera_features`) but not
+//! carried into the store.
+//!
+//! Streaming: the data files are read in order, a batch of rows at a time; memory is one
+//! episode plus one batch.
+use crate::{Error, Format, IngestOptions, Result, Sink, Source, SourceInfo};
+use arrow_array::{Array, ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, Float64Array, Int32Array, Int64Array, LargeListArray, ListArray, RecordBatch, StringArray, LargeStringArray};
+use arrow_schema::DataType;
+use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+use parquet::arrow::ProjectionMask;
+use pbrl_store::Episode;
+use std::path::{Path, PathBuf};
+
+/// The `codebase_version`s whose layout is read.
+pub const READ_VERSIONS: &[&str] = &["v2.0", "v2.1", "v3.0"];
+
+/// Rows decoded per batch.
+const BATCH_ROWS: usize = 8192;
+
+/// Whether `path` is a LeRobot dataset directory (it has `meta/info.json`).
+pub fn is_lerobot_dir(path: &Path) -> bool {
+    path.join("meta").join("info.json").is_file()
+}
+
+/// One numeric feature of `info.json`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Feature {
+    /// The feature's key (`observation.state`).
+    pub name: String,
+    /// Its dtype as `info.json` states it (`float32`, ...).
+    pub dtype: String,
+    /// Its shape.
+    pub shape: Vec<usize>,
+    /// Its dimension names, where given (`info.json`'s `names`, kept as written).
+    #[serde(default, skip_serializing_if = "serde_json::Value::is_null")]
+    pub names: serde_json::Value,
+}
+
+impl Feature {
+    /// Numbers per frame.
+    pub fn width(&self) -> usize {
+        self.shape.iter().product()
+    }
+}
+
+/// The parts of `meta/info.json` a reader needs.
+#[derive(Debug, Clone)]
+pub struct Info {
+    /// `codebase_version`.
+    pub version: String,
+    /// Frames per second.
+    pub fps: f64,
+    /// `robot_type`, where given.
+    pub robot_type: Option<String>,
+    /// The numeric `observation.*` features, in `info.json` order.
+    pub obs: Vec<Feature>,
+    /// The `action` feature.
+    pub action: Feature,
+    /// Whether `next.reward`, `next.done` and `next.success` are present.
+    pub has_reward: bool,
+    /// See `has_reward`.
+    pub has_done: bool,
+    /// See `has_reward`.
+    pub has_success: bool,
+    /// Image and video features (not carried).
+    pub cameras: Vec<String>,
+    /// `total_frames`, where stated.
+    pub total_frames: Option<u64>,
+}
+
+fn is_numeric(dtype: &str) -> bool {
+    matches!(dtype, "float32" | "float64" | "float16" | "int64" | "int32" | "int16" | "int8" | "uint8" | "bool")
+}
+
+/// Reads and checks `meta/info.json` of the dataset at `root`.
+pub fn read_info(root: &Path) -> Result<Info> {
+    let path = root.join("meta").join("info.json");
+    let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
+    let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| Error::format(&path, format!("not JSON: {e}")))?;
+    let version = v["codebase_version"].as_str().ok_or_else(|| Error::format(&path, "no 'codebase_version'"))?.to_string();
+    if !READ_VERSIONS.contains(&version.as_str()) {
+        return Err(Error::format(&path, format!("LeRobot codebase_version '{version}' is not read (read: {})", READ_VERSIONS.join(", "))));
+    }
+    let fps = v["fps"].as_f64().filter(|f| *f > 0.0).ok_or_else(|| Error::format(&path, "no positive 'fps'"))?;
+    let features = v["features"].as_object().ok_or_else(|| Error::format(&path, "no 'features' object"))?;
+    let mut obs = Vec::new();
+    let mut action = None;
+    let mut cameras = Vec::new();
+    for (name, f) in features {
+        let dtype = f["dtype"].as_str().ok_or_else(|| Error::format(&path, format!("feature '{name}' has no dtype")))?.to_string();
+        if matches!(dtype.as_str(), "image" | "video") {
+            cameras.push(name.clone());
+            continue;
+        }
+        let shape: Vec<usize> = f["shape"]
+            .as_array()
+            .and_then(|s| s.iter().map(|d| d.as_u64().map(|d| d as usize)).collect::<Option<Vec<_>>>())
+            .ok_or_else(|| Error::format(&path, format!("feature '{name}' has no shape of whole numbers")))?;
+        let feature = Feature { name: name.clone(), dtype: dtype.clone(), shape, names: f["names"].clone() };
+        if name == "action" {
+            if !is_numeric(&dtype) {
+                return Err(Error::format(&path, format!("feature 'action' has dtype {dtype}, not a number type")));
+            }
+            action = Some(feature);
+        } else if name.starts_with("observation.") && is_numeric(&dtype) {
+            obs.push(feature);
+        }
+    }
+    let names: Vec<&String> = features.keys().collect();
+    let action = action.ok_or_else(|| Error::format(&path, format!("no 'action' feature (features: {})", crate::name_list(&names))))?;
+    if obs.is_empty() {
+        return Err(Error::format(&path, format!("no numeric 'observation.*' feature (features: {})", crate::name_list(&names))));
+    }
+    let has = |k: &str| features.contains_key(k);
+    Ok(Info {
+        version,
+        fps,
+        robot_type: v["robot_type"].as_str().map(str::to_string),
+        obs,
+        action,
+        has_reward: has("next.reward"),
+        has_done: has("next.done"),
+        has_success: has("next.success"),
+        cameras,
+        total_frames: v["total_frames"].as_u64(),
+    })
+}
+
+/// The dataset's frame files in order (`data/*/*.parquet`, sorted by chunk then file).
+pub fn data_files(root: &Path) -> Result<Vec<PathBuf>> {
+    let data = root.join("data");
+    let mut files = Vec::new();
+    let chunks = std::fs::read_dir(&data).map_err(|e| Error::io(&data, e))?;
+    for chunk in chunks {
+        let chunk = chunk.map_err(|e| Error::io(&data, e))?.path();
+        if !chunk.is_dir() {
+            continue;
+        }
+        for f in std::fs::read_dir(&chunk).map_err(|e| Error::io(&chunk, e))? {
+            let f = f.map_err(|e| Error::io(&chunk, e))?.path();
+            if f.extension().is_some_and(|e| e == "parquet") {
+                files.push(f);
+            }
+        }
+    }
+    files.sort();
+    if files.is_empty() {
+        return Err(Error::format(&data, "no parquet files under data/*/"));
+    }
+    Ok(files)
+}
+
+/// The task strings by task index (`meta/tasks.parquet`, or v2.1's `meta/tasks.jsonl`).
+pub fn read_tasks(root: &Path) -> Result<Vec<(i64, String)>> {
+    let meta = root.join("meta");
+    let jsonl = meta.join("tasks.jsonl");
+    if jsonl.is_file() {
+        let text = std::fs::read_to_string(&jsonl).map_err(|e| Error::io(&jsonl, e))?;
+        let mut tasks = Vec::new();
+        for (i, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()) {
+            let v: serde_json::Value = serde_json::from_str(line).map_err(|e| Error::format(&jsonl, format!("line {}: {e}", i + 1)))?;
+            match (v["task_index"].as_i64(), v["task"].as_str()) {
+                (Some(k), Some(t)) => tasks.push((k, t.to_string())),
+                _ => return Err(Error::format(&jsonl, format!("line {}: no task_index and task", i + 1))),
+            }
+        }
+        return Ok(tasks);
+    }
+    let path = meta.join("tasks.parquet");
+    if !path.is_file() {
+        return Ok(Vec::new());
+    }
+    let file = std::fs::File::open(&path).map_err(|e| Error::io(&path, e))?;
+    let reader = ParquetRecordBatchReaderBuilder::try_new(file).and_then(|b| b.build()).map_err(|e| Error::format(&path, e.to_string()))?;
+    let mut tasks = Vec::new();
+    for batch in reader {
+        let batch = batch.map_err(|e| Error::format(&path, e.to_string()))?;
+        let index = batch.column_by_name("task_index").ok_or_else(|| Error::format(&path, "no 'task_index' column"))?;
+        let index = ints(index, "task_index", &path)?;
+        // pandas writes the frame's index (the task strings) as a column named after it
+        let text = ["task", "__index_level_0__"]
+            .iter()
+            .find_map(|n| batch.column_by_name(n))
+            .or_else(|| batch.columns().iter().find(|c| matches!(c.data_type(), DataType::Utf8 | DataType::LargeUtf8)))
+            .ok_or_else(|| Error::format(&path, "no column of task strings"))?;
+        for (i, k) in index.into_iter().enumerate() {
+            tasks.push((k, string_at(text, i).unwrap_or_default()));
+        }
+    }
+    Ok(tasks)
+}
+
+fn string_at(col: &ArrayRef, i: usize) -> Option<String> {
+    if let Some(s) = col.as_any().downcast_ref::<StringArray>() {
+        return (!s.is_null(i)).then(|| s.value(i).to_string());
+    }
+    col.as_any().downcast_ref::<LargeStringArray>().and_then(|s| (!s.is_null(i)).then(|| s.value(i).to_string()))
+}
+
+/// A column of whole numbers (`episode_index`, `frame_index`, `task_index`).
+fn ints(col: &ArrayRef, name: &str, path: &Path) -> Result<Vec<i64>> {
+    if col.null_count() > 0 {
+        return Err(Error::format(path, format!("column '{name}' has null values")));
+    }
+    if let Some(a) = col.as_any().downcast_ref::<Int64Array>() {
+        return Ok(a.values().to_vec());
+    }
+    if let Some(a) = col.as_any().downcast_ref::<Int32Array>() {
+        return Ok(a.values().iter().map(|&v| v as i64).collect());
+    }
+    Err(Error::format(path, format!("column '{name}' is {}, not int64", col.data_type())))
+}
+
+/// Flat numbers of a primitive array, as f32 (each value's nearest f32; f32 columns exactly).
+fn flat_numbers(values: &dyn Array, name: &str, path: &Path) -> Result<Vec<f32>> {
+    if values.null_count() > 0 {
+        return Err(Error::format(path, format!("column '{name}' has null values")));
+    }
+    let any = values.as_any();
+    if let Some(a) = any.downcast_ref::<Float32Array>() {
+        return Ok(a.values().to_vec());
+    }
+    if let Some(a) = any.downcast_ref::<Float64Array>() {
+        return Ok(a.values().iter().map(|&v| v as f32).collect());
+    }
+    if let Some(a) = any.downcast_ref::<Int64Array>() {
+        return Ok(a.values().iter().map(|&v| v as f32).collect());
+    }
+    if let Some(a) = any.downcast_ref::<Int32Array>() {
+        return Ok(a.values().iter().map(|&v| v as f32).collect());
+    }
+    if let Some(a) = any.downcast_ref::<BooleanArray>() {
+        return Ok((0..a.len()).map(|i| if a.value(i) { 1.0 } else { 0.0 }).collect());
+    }
+    let cast = arrow_cast::cast(values, &DataType::Float32).map_err(|_| Error::format(path, format!("column '{name}' holds {}, not numbers", values.data_type())))?;
+    flat_numbers(cast.as_ref(), name, path)
+}
+
+/// `rows * width` numbers of a feature column: a list column (fixed or not) whose every row
+/// holds `width` numbers, or, for `width == 1`, a column of scalars.
+pub(crate) fn feature_rows(col: &ArrayRef, width: usize, name: &str, path: &Path) -> Result<Vec<f32>> {
+    let rows = col.len();
+    let (values, offsets): (ArrayRef, Option<Vec<usize>>) = match col.data_type() {
+        DataType::FixedSizeList(_, n) => {
+            let l = col.as_any().downcast_ref::<FixedSizeListArray>().expect("type checked");
+            if *n as usize != width {
+                return Err(Error::format(path, format!("column '{name}' holds {n} numbers per frame, info.json's shape says {width}")));
+            }
+            let start = l.offset() * width;
+            (l.values().slice(start, rows * width), None)
+        }
+        DataType::List(_) => {
+            let l = col.as_any().downcast_ref::<ListArray>().expect("type checked");
+            (l.values().clone(), Some(l.value_offsets().iter().map(|&o| o as usize).collect()))
+        }
+        DataType::LargeList(_) => {
+            let l = col.as_any().downcast_ref::<LargeListArray>().expect("type checked");
+            (l.values().clone(), Some(l.value_offsets().iter().map(|&o| o as usize).collect()))
+        }
+        _ if width == 1 => return flat_numbers(col.as_ref(), name, path),
+        other => return Err(Error::format(path, format!("column '{name}' is {other}, not a list of {width} numbers"))),
+    };
+    if col.null_count() > 0 {
+        return Err(Error::format(path, format!("column '{name}' has null rows")));
+    }
+    match offsets {
+        None => flat_numbers(values.as_ref(), name, path),
+        Some(off) => {
+            if let Some(r) = (0..rows).find(|&r| off[r + 1] - off[r] != width) {
+                return Err(Error::format(path, format!("column '{name}' row {r} holds {} numbers, info.json's shape says {width}", off[r + 1] - off[r])));
+            }
+            let (a, b) = (off[0], off[rows]);
+            flat_numbers(values.slice(a, b - a).as_ref(), name, path)
+        }
+    }
+}
+
+/// An opened LeRobot dataset directory.
+pub struct LeRobotSource {
+    root: PathBuf,
+    info: Info,
+    files: Vec<PathBuf>,
+    tasks: Vec<(i64, String)>,
+    label: Option<String>,
+    default_label: String,
+}
+
+impl LeRobotSource {
+    /// Reads `meta/` and lists the data files.
+    pub fn open(root: &Path, opts: &IngestOptions) -> Result<Self> {
+        let info = read_info(root)?;
+        let files = data_files(root)?;
+        let tasks = read_tasks(root)?;
+        let default_label = root.file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "lerobot".into());
+        Ok(LeRobotSource { root: root.to_path_buf(), info, files, tasks, label: opts.source_label.clone(), default_label })
+    }
+
+    /// The dataset's `info.json` as read.
+    pub fn info(&self) -> &Info {
+        &self.info
+    }
+
+    fn obs_dim(&self) -> usize {
+        self.info.obs.iter().map(Feature::width).sum()
+    }
+
+    fn task_label(&self, task_index: Option<i64>) -> String {
+        if let Some(l) = &self.label {
+            return l.clone();
+        }
+        task_index
+            .and_then(|k| self.tasks.iter().find(|(i, _)| *i == k))
+            .map(|(_, t)| t.clone())
+            .unwrap_or_else(|| self.default_label.clone())
+    }
+}
+
+/// The frames of the episode being read.
+#[derive(Default)]
+struct Frames {
+    episode_index: Option<i64>,
+    next_frame: i64,
+    task_index: Option<i64>,
+    obs: Vec<f32>,
+    action: Vec<f32>,
+    reward: Vec<f32>,
+    done: Vec<bool>,
+    success: Vec<bool>,
+}
+
+impl Source for LeRobotSource {
+    fn dims(&self) -> (usize, usize) {
+        (self.obs_dim(), self.info.action.width())
+    }
+
+    fn format(&self) -> Format {
+        Format::LeRobot
+    }
+
+    fn manifest_extra(&self) -> serde_json::Map<String, serde_json::Value> {
+        let mut m = serde_json::Map::new();
+        m.insert(
+            "lerobot".into(),
+            serde_json::json!({
+                "codebase_version": self.info.version,
+                "fps": self.info.fps,
+                "robot_type": self.info.robot_type,
+                "obs_features": self.info.obs,
+                "action_feature": self.info.action,
+                "camera_features": self.info.cameras,
+            }),
+        );
+        m
+    }
+
+    fn stream(&mut self, first_episode_id: u64, sink: &mut Sink<'_>) -> Result<SourceInfo> {
+        let (od, ad) = self.dims();
+        let mut wanted: Vec<String> = self.info.obs.iter().map(|f| f.name.clone()).collect();
+        wanted.extend(["action", "episode_index", "frame_index"].map(String::from));
+        for (has, k) in [(self.info.has_reward, "next.reward"), (self.info.has_done, "next.done"), (self.info.has_success, "next.success"), (!self.tasks.is_empty(), "task_index")] {
+            if has {
+                wanted.push(k.into());
+            }
+        }
+        let mut cur = Frames::default();
+        let (mut next_id, mut transitions, mut last_episode) = (first_episode_id, 0u64, None::<(i64, PathBuf)>);
+        let files = self.files.clone();
+        for path in &files {
+            let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+            let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| Error::format(path, format!("not a readable parquet file: {e}")))?;
+            let schema = builder.parquet_schema();
+            let roots: Vec<String> = builder.schema().fields().iter().map(|f| f.name().clone()).collect();
+            if let Some(missing) = wanted.iter().find(|w| !roots.contains(w)) {
+                return Err(Error::format(path, format!("no column '{missing}' (info.json lists it; columns: {})", crate::name_list(&roots))));
+            }
+            let indices: Vec<usize> = wanted.iter().map(|w| roots.iter().position(|r| r == w).expect("checked")).collect();
+            let mask = ProjectionMask::roots(schema, indices);
+            let reader = builder.with_projection(mask).with_batch_size(BATCH_ROWS).build().map_err(|e| Error::format(path, e.to_string()))?;
+            for batch in reader {
+                let batch = batch.map_err(|e| Error::format(path, format!("cannot decode: {e}")))?;
+                self.take_batch(&batch, path, &mut cur, &mut |frames: &mut Frames| {
+                    let e = frames.episode_index.expect("an episode with frames has an index");
+                    if let Some((prev, prev_path)) = &last_episode {
+                        if e <= *prev {
+                            return Err(Error::format(path, format!("episode_index {e} comes after episode {prev} (in {}); frames must be stored in episode order", prev_path.display())));
+                        }
+                    }
+                    last_episode = Some((e, path.clone()));
+                    transitions += frames.reward.len() as u64;
+                    let ep = self.episode(next_id, frames, od, ad)?;
+                    next_id += 1;
+                    sink(ep).map_err(Error::from)
+                })?;
+            }
+        }
+        if cur.episode_index.is_some() {
+            let path = files.last().expect("at least one data file").clone();
+            if let Some((prev, _)) = &last_episode {
+                let e = cur.episode_index.expect("checked");
+                if e <= *prev {
+                    return Err(Error::format(&path, format!("episode_index {e} comes after episode {prev}; frames must be stored in episode order")));
+                }
+            }
+            transitions += cur.reward.len() as u64;
+            let ep = self.episode(next_id, &mut cur, od, ad)?;
+            next_id += 1;
+            sink(ep)?;
+        }
+        let mut notes = Vec::new();
+        if !self.info.has_reward {
+            notes.push("no next.reward feature: reward 0".into());
+        }
+        if !self.info.cameras.is_empty() {
+            notes.push(format!("camera features not carried: {}", self.info.cameras.join(", ")));
+        }
+        if let Some(total) = self.info.total_frames {
+            if total != transitions {
+                return Err(Error::format(&self.root.join("meta").join("info.json"), format!("total_frames is {total}, the data files hold {transitions} frames")));
+            }
+        }
+        Ok(SourceInfo {
+            path: self.root.display().to_string(),
+            sha256: String::new(),
+            format: Format::LeRobot.name().into(),
+            boundaries: Some("episode_index".into()),
+            episodes: next_id - first_episode_id,
+            transitions,
+            notes,
+        })
+    }
+}
+
+impl LeRobotSource {
+    /// Appends a batch's frames to `cur`, handing every episode that ends inside it to `done`.
+    fn take_batch(&self, batch: &RecordBatch, path: &Path, cur: &mut Frames, done: &mut dyn FnMut(&mut Frames) -> Result<()>) -> Result<()> {
+        let n = batch.num_rows();
+        let col = |name: &str| batch.column_by_name(name).expect("projected");
+        let obs: Vec<Vec<f32>> = self.info.obs.iter().map(|f| feature_rows(col(&f.name), f.width(), &f.name, path)).collect::<Result<_>>()?;
+        let action = feature_rows(col("action"), self.info.action.width(), "action", path)?;
+        let episode = ints(col("episode_index"), "episode_index", path)?;
+        let frame = ints(col("frame_index"), "frame_index", path)?;
+        let reward = if self.info.has_reward { Some(feature_rows(col("next.reward"), 1, "next.reward", path)?) } else { None };
+        let flags = |name: &str| -> Result<Vec<bool>> { Ok(feature_rows(col(name), 1, name, path)?.into_iter().map(|v| v != 0.0).collect()) };
+        let done_flags = if self.info.has_done { Some(flags("next.done")?) } else { None };
+        let success = if self.info.has_success { Some(flags("next.success")?) } else { None };
+        let task = if self.tasks.is_empty() { None } else { Some(ints(col("task_index"), "task_index", path)?) };
+        if let Some(r) = &reward {
+            if let Some(i) = r.iter().position(|v| !v.is_finite()) {
+                return Err(Error::format(path, format!("next.reward is {} at episode {} frame {}", r[i], episode[i], frame[i])));
+            }
+        }
+        for (f, values) in self.info.obs.iter().zip(&obs) {
+            let w = f.width();
+            if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+                return Err(Error::format(path, format!("{} is {} at episode {} frame {}", f.name, values[i], episode[i / w], frame[i / w])));
+            }
+        }
+        let aw = self.info.action.width();
+        if let Some(i) = action.iter().position(|v| !v.is_finite()) {
+            return Err(Error::format(path, format!("action is {} at episode {} frame {}", action[i], episode[i / aw], frame[i / aw])));
+        }
+        for r in 0..n {
+            if cur.episode_index != Some(episode[r]) {
+                if cur.episode_index.is_some() {
+                    done(cur)?;
+                }
+                *cur = Frames { episode_index: Some(episode[r]), task_index: task.as_ref().map(|t| t[r]), ..Frames::default() };
+            }
+            if frame[r] != cur.next_frame {
+                return Err(Error::format(path, format!("episode {} jumps from frame {} to frame {} (frames must be stored in order, from 0)", episode[r], cur.next_frame - 1, frame[r])));
+            }
+            cur.next_frame += 1;
+            if let Some(d) = &done_flags {
+                if cur.done.last() == Some(&true) {
+                    return Err(Error::format(path, format!("episode {} has next.done set at frame {}, before its last frame", episode[r], frame[r] - 1)));
+                }
+                cur.done.push(d[r]);
+            }
+            for (f, values) in self.info.obs.iter().zip(&obs) {
+                let w = f.width();
+                cur.obs.extend_from_slice(&values[r * w..(r + 1) * w]);
+            }
+            cur.action.extend_from_slice(&action[r * aw..(r + 1) * aw]);
+            cur.reward.push(reward.as_ref().map_or(0.0, |v| v[r]));
+            if let Some(s) = &success {
+                cur.success.push(s[r]);
+            }
+        }
+        Ok(())
+    }
+
+    fn episode(&self, id: u64, f: &mut Frames, od: usize, ad: usize) -> Result<Episode> {
+        let t = f.reward.len();
+        let terminated = f.done.last().copied().unwrap_or(false);
+        let mut ep = Episode::new(id, self.task_label(f.task_index), od, ad);
+        ep.obs = std::mem::take(&mut f.obs);
+        ep.action = std::mem::take(&mut f.action);
+        ep.reward = std::mem::take(&mut f.reward);
+        let mut next = Vec::with_capacity(t * od);
+        next.extend_from_slice(&ep.obs[od.min(ep.obs.len())..]);
+        next.extend_from_slice(&ep.obs[(t - 1) * od..]);
+        ep.next_obs = next;
+        let (term, trunc) = crate::end_flags(t, terminated, !terminated);
+        ep.terminated = term;
+        ep.truncated = trunc;
+        if self.info.has_success {
+            ep.success = Some(std::mem::take(&mut f.success));
+        }
+        *f = Frames::default();
+        Ok(ep)
+    }
+}
