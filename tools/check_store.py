@@ -189,6 +189,49 @@ def minari_expected(path, first_id):
     return out, "episode-groups"
 
 
+def lerobot_expected(path, first_id):
+    """A LeRobot dataset directory read with pyarrow alone: the numeric observation.* features
+    concatenated in info.json order, the last frame's next observation its own state, the
+    episode's task its source."""
+    import json
+    import pyarrow.parquet as pq
+
+    root = Path(path)
+    info = json.loads((root / "meta" / "info.json").read_text())
+    feats = info["features"]
+    obs_keys = [k for k, f in feats.items() if k.startswith("observation.") and f["dtype"] not in ("image", "video")]
+    tasks = {}
+    if (root / "meta" / "tasks.jsonl").exists():
+        for line in (root / "meta" / "tasks.jsonl").read_text().splitlines():
+            if line.strip():
+                t = json.loads(line)
+                tasks[t["task_index"]] = t["task"]
+    elif (root / "meta" / "tasks.parquet").exists():
+        tt = pq.read_table(root / "meta" / "tasks.parquet").to_pydict()
+        text = tt.get("task", tt.get("__index_level_0__"))
+        tasks = {int(i): str(t) for t, i in zip(text, tt["task_index"])}
+    cols = obs_keys + ["action", "episode_index", "frame_index"] + [k for k in ("next.reward", "next.done", "next.success", "task_index") if k in feats]
+    files = sorted((root / "data").glob("*/*.parquet"))
+    t = __import__("pyarrow").concat_tables([pq.read_table(f, columns=cols) for f in files]).to_pydict()
+    n = len(t["episode_index"])
+    as2d = lambda k: np.asarray([np.atleast_1d(v) for v in t[k]], dtype=F32).reshape(n, -1)
+    obs = np.concatenate([as2d(k) for k in obs_keys], axis=1)
+    act = as2d("action")
+    rew = np.asarray(t["next.reward"], F32) if "next.reward" in t else np.zeros(n, F32)
+    done = np.asarray(t["next.done"], bool) if "next.done" in t else np.zeros(n, bool)
+    ep = np.asarray(t["episode_index"])
+    out = []
+    for e in sorted(set(ep.tolist())):
+        i = np.flatnonzero(ep == e)
+        o = obs[i]
+        nxt = np.concatenate([o[1:], o[-1:]])
+        term = bool(done[i][-1])
+        succ = np.asarray(t["next.success"], bool)[i] if "next.success" in t else None
+        source = tasks.get(t["task_index"][i[0]], root.name) if "task_index" in t and tasks else root.name
+        out.append(episode(first_id + len(out), source, o, act[i], rew[i], nxt, term, not term, succ))
+    return out, "episode_index"
+
+
 def mcap_messages(path):
     from mcap.reader import make_reader
     from mcap_protobuf.decoder import DecoderFactory
@@ -336,6 +379,8 @@ def compare(args):
             eps, sem = minari_expected(path, first)
         elif args.format == "mcap":
             eps, sem = mcap_expected(path, first)
+        elif args.format == "lerobot":
+            eps, sem = lerobot_expected(path, first)
         else:
             raise SystemExit(f"unknown format {args.format}")
         if args.source:

@@ -8,7 +8,8 @@
 #   * libtorch from the PyPI torch wheel in tools/.venv-libtorch (for pbrl-learn / pbrl;
 #     CUDA=1 adds the CUDA libraries its GPU backend needs, for `--device cuda`);
 #   * Ray in tools/.venv-ray (pbrl experiment --ray and its test), moto's S3 server in
-#     tools/.venv-s3 (the object-storage tests);
+#     tools/.venv-s3 (the object-storage tests); LEROBOT=1 (tools/test.sh sets it) LeRobot's
+#     dataset package in tools/.venv-lerobot (the LeRobot tests);
 #   * the release build of the workspace.
 # Re-running it does only what is missing.
 set -euo pipefail
@@ -59,6 +60,22 @@ install_reqs tools/.venv-s3 tools/requirements-s3.txt --no-deps
 if [ "${CUDA:-0}" = 1 ]; then
   # libtorch_cuda.so's libraries (≈ 3 GB); the binaries load that backend on `--device cuda`
   install_reqs tools/.venv-libtorch tools/requirements-libtorch-cuda.txt --no-deps
+fi
+if [ "${LEROBOT:-0}" = 1 ]; then
+  # LeRobot's dataset package (lerobot-dataset, ≈ 1.1 GB) in tools/.venv-lerobot, for
+  # tools/make_lerobot_fixture.py and tools/lerobot_check.py (the LeRobot tests load our
+  # exports with it). It imports torch, which is tools/.venv-libtorch's through a .pth file;
+  # `import torch` loads libtorch_cuda.so, so it needs the CUDA libraries too (≈ 3 GB, the
+  # same install as CUDA=1; no GPU is used).
+  install_reqs tools/.venv-libtorch tools/requirements-libtorch-cuda.txt --no-deps
+  lerobot_venv=tools/.venv-lerobot
+  [ -x "$lerobot_venv/bin/python" ] || python3 -m venv "$lerobot_venv"
+  lerobot_py=$("$lerobot_venv/bin/python" -c 'import sys; print("python%d.%d" % sys.version_info[:2])')
+  lerobot_torch="$PWD/tools/.venv-libtorch/lib/$lerobot_py/site-packages"
+  if [ ! -d "$lerobot_torch/torch" ]; then log "no torch for $lerobot_py in tools/.venv-libtorch"; exit 1; fi
+  lerobot_pth="$lerobot_venv/lib/$lerobot_py/site-packages/pbrl-libtorch.pth"
+  [ "$(cat "$lerobot_pth" 2>/dev/null)" = "$lerobot_torch" ] || echo "$lerobot_torch" > "$lerobot_pth"
+  install_reqs "$lerobot_venv" tools/requirements-lerobot.txt --no-deps
 fi
 if [ "${FIXTURES:-0}" = 1 ]; then
   install_reqs "$venv" tools/requirements-fixtures.txt

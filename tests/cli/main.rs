@@ -9,6 +9,7 @@ mod collect_mix;
 mod convert;
 mod export;
 mod failures;
+mod lerobot;
 mod memory;
 mod mutation;
 mod pairs;

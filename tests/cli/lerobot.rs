@@ -1,0 +1,230 @@
+//! LeRobot datasets in and out. fixtures/lerobot/pick was written by the `lerobot-dataset`
+//! package's own writer (tools/make_lerobot_fixture.py; pick.json holds the frames it was
+//! fed); exports are loaded back by its `LeRobotDataset` (tools/lerobot_check.py in
+//! tools/.venv-lerobot), and stores are checked against tools/check_store.py's reading of
+//! the dataset with pyarrow alone.
+use crate::util::*;
+use std::path::{Path, PathBuf};
+
+fn lerobot_python() -> PathBuf {
+    let p = root().join("tools/.venv-lerobot/bin/python");
+    assert!(p.exists(), "{} not found: run tools/setup.sh first", p.display());
+    p
+}
+
+/// The frames `LeRobotDataset` loads from `dataset`, as tools/lerobot_check.py writes them.
+fn load_in_lerobot(dataset: &Path, out: &Path) -> serde_json::Value {
+    let o = std::process::Command::new(lerobot_python())
+        .current_dir(root())
+        .env("HF_HUB_OFFLINE", "1")
+        .env("HF_DATASETS_OFFLINE", "1")
+        .env("HF_HOME", out.parent().unwrap().join("hf-home"))
+        .args(["tools/lerobot_check.py".as_ref(), dataset.as_os_str(), out.as_os_str()])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "LeRobotDataset did not load {}: {}", dataset.display(), String::from_utf8_lossy(&o.stderr));
+    serde_json::from_str(&std::fs::read_to_string(out).unwrap()).unwrap()
+}
+
+fn frames(v: &serde_json::Value) -> &Vec<serde_json::Value> {
+    v.as_array().or_else(|| v["frames"].as_array()).expect("a list of frames")
+}
+
+#[test]
+fn lerobot_datasets_come_in_as_pyarrow_reads_them() {
+    let dir = tmp();
+    let pick = fixture("lerobot/pick");
+    for name in ["store", "store.mcap"] {
+        let s = dir.path().join(name);
+        let j: serde_json::Value = serde_json::from_slice(&ok(&[&"convert", &pick, &"-o", &s, &"--json"]).stdout).unwrap();
+        assert_eq!((j["output"]["episodes"].as_u64(), j["output"]["transitions"].as_u64()), (Some(3), Some(98)), "{j}");
+        assert_eq!(j["inputs"][0]["format"], "lerobot");
+        assert!(j["inputs"][0]["notes"].to_string().contains("observation.images.wrist"), "the camera feature left out is said: {j}");
+        check_store(&[&"compare", &"--store", &s, &"--format", &"lerobot", &pick]);
+    }
+    // The manifest keeps the features' layout and names.
+    let r = pbrl_store::StoreReader::open(&dir.path().join("store")).unwrap();
+    let l = &r.manifest().extra["lerobot"];
+    assert_eq!(l["fps"], 10.0);
+    assert_eq!(l["robot_type"], "so100");
+    assert_eq!(l["obs_features"][0]["name"], "observation.state");
+    assert_eq!(l["obs_features"][0]["names"][5], "gripper.pos");
+    assert_eq!(l["action_feature"]["names"], serde_json::json!(["dx", "dy"]));
+    // Sources are the tasks, in the fixture's own order of episodes.
+    let sources: Vec<String> = r.index().iter().map(|e| e.source.clone()).collect();
+    let want: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(fixture("lerobot/pick.json")).unwrap()).unwrap();
+    let tasks: Vec<&str> = want["episodes"].as_array().unwrap().iter().map(|e| e["tasks"][0].as_str().unwrap()).collect();
+    assert_eq!(sources, tasks, "episode tasks");
+
+    // The same dataset in the v2.1 layout (one file per episode, tasks.jsonl), as the v3.0
+    // converter of lerobot reads it: the same store.
+    let v21 = dir.path().join("pick-v21");
+    py(
+        r#"
+import json, os, shutil, sys, pyarrow.parquet as pq, pyarrow.compute as pc
+src, dst = sys.argv[1], sys.argv[2]
+os.makedirs(dst + '/meta'); os.makedirs(dst + '/data/chunk-000')
+t = pq.read_table(src + '/data/chunk-000/file-000.parquet').drop_columns(['observation.images.wrist'])
+for e in range(3):
+    pq.write_table(t.filter(pc.equal(t['episode_index'], e)), dst + f'/data/chunk-000/episode_{e:06d}.parquet')
+info = json.load(open(src + '/meta/info.json'))
+info['codebase_version'] = 'v2.1'
+del info['features']['observation.images.wrist']
+json.dump(info, open(dst + '/meta/info.json', 'w'))
+tt = pq.read_table(src + '/meta/tasks.parquet').to_pydict()
+with open(dst + '/meta/tasks.jsonl', 'w') as f:
+    for i, task in zip(tt['task_index'], tt['__index_level_0__']):
+        print(json.dumps({'task_index': i, 'task': task}), file=f)
+"#,
+        &[&pick, &v21],
+    );
+    let s21 = dir.path().join("store-v21");
+    ok(&[&"convert", &v21, &"-o", &s21]);
+    check_store(&[&"compare", &"--store", &s21, &"--format", &"lerobot", &v21]);
+    let read = |s: &Path| pbrl_store::StoreReader::open(s).unwrap().episodes().unwrap().map(|e| e.unwrap()).collect::<Vec<_>>();
+    assert_eq!(read(&s21), read(&dir.path().join("store")));
+}
+
+#[test]
+fn lerobot_exports_load_in_lerobot_and_come_back_unchanged() {
+    let dir = tmp();
+    let pick = fixture("lerobot/pick");
+    let store = dir.path().join("store");
+    ok(&[&"convert", &pick, &"-o", &store]);
+    let out = dir.path().join("pick-out");
+    let j: serde_json::Value = serde_json::from_slice(&ok(&[&"convert", &store, &"-o", &out, &"--to", &"lerobot", &"--json"]).stdout).unwrap();
+    assert_eq!(j["output"]["dropped"], serde_json::json!([]), "a store read from LeRobot loses nothing going back: {j}");
+    // Every frame LeRobotDataset loads equals what the fixture's writer was fed.
+    let got = load_in_lerobot(&out, &dir.path().join("out.json"));
+    let want: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(fixture("lerobot/pick.json")).unwrap()).unwrap();
+    assert_eq!(frames(&got).len(), 98);
+    assert_eq!(frames(&got), frames(&want), "frames differ from the fixture's");
+    assert_eq!(got["fps"], 10);
+    // Converted in again: the same episodes as the first store, bit for bit.
+    let back = dir.path().join("back");
+    ok(&[&"convert", &out, &"-o", &back]);
+    check_store(&[&"compare", &"--store", &back, &"--format", &"lerobot", &out]);
+    let read = |s: &Path| {
+        let r = pbrl_store::StoreReader::open(s).unwrap();
+        r.episodes().unwrap().map(|e| e.unwrap()).collect::<Vec<_>>()
+    };
+    assert_eq!(read(&back), read(&store));
+}
+
+#[test]
+fn any_store_exports_to_lerobot_with_its_statistics() {
+    let dir = tmp();
+    // IPL's Meta-World log: success flags, a true termination and time-limit ends
+    let store = dir.path().join("store");
+    ok(&[&"convert", &fixture("ipl/mw_drawer_open.npz"), &"-o", &store, &"--env", &"metaworld:drawer-open-v3"]);
+    let out = dir.path().join("mw");
+    let j: serde_json::Value = serde_json::from_slice(&ok(&[&"convert", &store, &"-o", &out, &"--to", &"lerobot", &"--fps", &"80", &"--json"]).stdout).unwrap();
+    let got = load_in_lerobot(&out, &dir.path().join("out.json"));
+    let r = pbrl_store::StoreReader::open(&store).unwrap();
+    let eps: Vec<_> = r.episodes().unwrap().map(|e| e.unwrap()).collect();
+    let f = frames(&got);
+    assert_eq!(f.len() as u64, r.manifest().transitions);
+    assert_eq!(got["fps"], 80);
+    let mut k = 0;
+    let mut lost = 0;
+    for (e, ep) in eps.iter().enumerate() {
+        for t in 0..ep.len() {
+            let fr = &f[k];
+            k += 1;
+            assert_eq!((fr["episode_index"].as_u64(), fr["frame_index"].as_u64()), (Some(e as u64), Some(t as u64)));
+            let floats = |v: &serde_json::Value| v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap() as f32).collect::<Vec<f32>>();
+            assert_eq!(floats(&fr["state"]), ep.obs[t * ep.obs_dim..(t + 1) * ep.obs_dim]);
+            assert_eq!(floats(&fr["action"]), ep.action[t * ep.action_dim..(t + 1) * ep.action_dim]);
+            assert_eq!(fr["reward"].as_f64().unwrap() as f32, ep.reward[t]);
+            assert_eq!(fr["done"].as_bool().unwrap(), ep.terminated[t]);
+        }
+        let d = ep.obs_dim;
+        lost += usize::from(ep.next_obs[(ep.len() - 1) * d..] != ep.obs[(ep.len() - 1) * d..]);
+    }
+    assert!(lost > 0);
+    assert!(j["output"]["dropped"].to_string().contains(&format!("{lost} episodes' last next observation")), "{j}");
+    // meta/stats.json against numpy over every frame (the quantiles are lerobot's way of
+    // aggregating: the count-weighted mean of the episodes' own quantiles).
+    let check = py(
+        r#"
+import json, sys, numpy as np, pyarrow.parquet as pq, glob
+root = sys.argv[1]
+stats = json.load(open(root + '/meta/stats.json'))
+t = pq.read_table(sorted(glob.glob(root + '/data/*/*.parquet'))).to_pydict()
+ep = np.asarray(t['episode_index'])
+for key in ('observation.state', 'action', 'next.reward'):
+    x = np.asarray(t[key], dtype=np.float64).reshape(len(ep), -1)
+    s = stats[key]
+    assert np.allclose(s['mean'], x.mean(0), rtol=1e-9, atol=1e-12), key
+    assert np.allclose(s['std'], x.std(0), rtol=1e-7, atol=1e-9), key
+    assert np.array_equal(np.asarray(s['min']), x.min(0)) and np.array_equal(np.asarray(s['max']), x.max(0)), key
+    assert s['count'] == [len(ep)], key
+    q = sum(np.quantile(x[ep == e], 0.9, axis=0) * (ep == e).sum() for e in np.unique(ep)) / len(ep)
+    assert np.allclose(s['q90'], q, rtol=1e-9, atol=1e-12), key
+print('ok')
+"#,
+        &[&out],
+    );
+    assert_eq!(check.trim(), "ok");
+}
+
+#[test]
+fn bad_lerobot_inputs_fail_in_one_line_and_leave_nothing() {
+    let dir = tmp();
+    let pick = fixture("lerobot/pick");
+    // Broken copies of the fixture, each made with pyarrow / json.
+    let make = |name: &str, code: &str| -> PathBuf {
+        let d = dir.path().join(name);
+        py(&format!("import shutil, sys, json, pyarrow as pa, pyarrow.parquet as pq\nshutil.copytree(sys.argv[1], sys.argv[2])\nroot = sys.argv[2]\ninfo_p = root + '/meta/info.json'\ndata_p = root + '/data/chunk-000/file-000.parquet'\n{code}"), &[&pick, &d]);
+        d
+    };
+    let edit_info = |edit: &str| format!("info = json.load(open(info_p))\n{edit}\njson.dump(info, open(info_p, 'w'))");
+    let edit_data = |edit: &str| format!("t = pq.read_table(data_p)\n{edit}\npq.write_table(t, data_p)");
+    let cases: Vec<(PathBuf, &str)> = vec![
+        (make("no-action", &edit_info("del info['features']['action']")), "no 'action' feature"),
+        (make("old-version", &edit_info("info['codebase_version'] = 'v1.6'")), "codebase_version 'v1.6' is not read"),
+        (make("frames-count", &edit_info("info['total_frames'] = 99")), "total_frames is 99"),
+        (make("no-reward-column", &edit_data("t = t.drop_columns(['next.reward'])")), "no column 'next.reward'"),
+        (make("wide-state", &edit_info("info['features']['observation.state']['shape'] = [7]")), "holds 6 numbers per frame"),
+        (
+            make("frame-jump", &edit_data("fi = t.column('frame_index').to_pylist(); fi[5] = 6\nt = t.set_column(t.schema.get_field_index('frame_index'), 'frame_index', pa.array(fi, pa.int64()))")),
+            "jumps from frame 4 to frame 6",
+        ),
+        (
+            make("nan", &edit_data("r = t.column('next.reward').to_pylist(); r[3] = float('nan')\nt = t.set_column(t.schema.get_field_index('next.reward'), 'next.reward', pa.array(r, pa.float32()))")),
+            "next.reward is NaN at episode 0 frame 3",
+        ),
+        (make("cut", "b = open(data_p, 'rb').read(); open(data_p, 'wb').write(b[: len(b) // 2])"), "not a readable parquet file"),
+        (make("no-data", "shutil.rmtree(root + '/data'); import os; os.mkdir(root + '/data')"), "no parquet files"),
+    ];
+    let out_dir = dir.path().join("out");
+    std::fs::create_dir(&out_dir).unwrap();
+    for (input, expect) in &cases {
+        let r = pbrl_data(&[&"convert", input, &"-o", &out_dir.join("store")]);
+        let stderr = String::from_utf8_lossy(&r.stderr).into_owned();
+        let lines: Vec<&str> = stderr.lines().filter(|l| !l.trim().is_empty()).collect();
+        assert_eq!(r.status.code(), Some(1), "{}: {stderr}", input.display());
+        assert_eq!(lines.len(), 1, "one line expected: {stderr}");
+        assert!(lines[0].contains(expect), "'{expect}' not in: {stderr}");
+        assert!(lines[0].contains(&input.file_name().unwrap().to_string_lossy().into_owned()), "the input is named: {stderr}");
+        let left: Vec<_> = std::fs::read_dir(&out_dir).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert!(left.is_empty(), "left behind by {stderr}: {left:?}");
+    }
+    // --fps belongs to the export
+    let r = pbrl_data(&[&"convert", &pick, &"-o", &out_dir.join("store"), &"--fps", &"10"]);
+    assert_eq!(r.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&r.stderr).contains("--fps is only for --to lerobot"));
+    // a store whose next observations break inside an episode cannot be written as frames
+    let gap = dir.path().join("gap.hdf5");
+    py(
+        "import h5py,numpy as np,sys\nr=np.random.default_rng(0)\nwith h5py.File(sys.argv[1],'w') as f:\n  f['observations']=r.normal(size=(20,3)).astype('f4')\n  f['next_observations']=r.normal(size=(20,3)).astype('f4')\n  f['actions']=r.normal(size=(20,2)).astype('f4')\n  f['rewards']=r.normal(size=20).astype('f4')\n  f['terminals']=np.zeros(20,bool)\n  t=np.zeros(20,bool); t[9]=t[19]=True; f['timeouts']=t",
+        &[&gap],
+    );
+    let gap_store = dir.path().join("gap-store");
+    ok(&[&"convert", &gap, &"-o", &gap_store]);
+    let r = pbrl_data(&[&"convert", &gap_store, &"-o", &out_dir.join("gap"), &"--to", &"lerobot"]);
+    let stderr = String::from_utf8_lossy(&r.stderr).into_owned();
+    assert_eq!(r.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("next_obs at step 0 differs") && stderr.lines().count() == 1, "{stderr}");
+    assert!(std::fs::read_dir(&out_dir).unwrap().next().is_none(), "nothing left behind");
+}
