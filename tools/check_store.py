@@ -302,6 +302,9 @@ def read_parquet_store(store):
     # store contract version 2: the simulator state at s_t, where the manifest says so
     need(("sim_state" in cols) == bool(manifest.get("sim_state")), "sim_state column and manifest disagree")
     states = mat("sim_state", manifest["sim_state"]["dim"]) if manifest.get("sim_state") else None
+    # version 3: one encoded camera frame per step
+    need(("frame" in cols) == bool(manifest.get("frames")), "frame column and manifest disagree")
+    frames = cols["frame"].to_pylist() if manifest.get("frames") else None
     eps, row = [], 0
     for m in index:
         n = m["length"]
@@ -317,6 +320,8 @@ def read_parquet_store(store):
         )
         if states is not None:
             e["sim_state"] = states[sl]
+        if frames is not None:
+            e["frames"] = frames[row : row + n]
         eps.append(e)
         row += n
     need(row == len(rew), f"index covers {row} rows, the transitions hold {len(rew)}")
@@ -352,6 +357,9 @@ def read_mcap_store(store):
             sd = manifest["sim_state"]["dim"]
             need(all(len(t.sim_state) == sd for t in ts), f"episode {m['episode_id']}: sim_state widths differ from {sd}")
             eps[-1]["sim_state"] = np.array([t.sim_state for t in ts], F32).reshape(n, sd)
+        if manifest.get("frames"):
+            need(all(t.HasField("frame") for t in ts), f"episode {m['episode_id']}: a step without its frame")
+            eps[-1]["frames"] = [t.frame for t in ts]
         row += n
     need(row == len(trans), f"index covers {row} transitions, the file holds {len(trans)}")
     return manifest, index, eps

@@ -5,7 +5,10 @@ use prost::Message;
 use std::path::PathBuf;
 
 fn main() {
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../schemas");
+    // The manifest directory of this build, read when the script runs: `env!` would bake in
+    // the checkout the script was compiled in, and a target directory shared by two checkouts
+    // then compiles one's schema into the other.
+    let root = PathBuf::from(std::env::var("CARGO_MANIFEST_DIR").expect("cargo sets CARGO_MANIFEST_DIR")).join("../../schemas");
     let proto = root.join("pbrl/v1/trajectory.proto");
     println!("cargo:rerun-if-changed={}", proto.display());
     let fds = protox::Compiler::new([&root])

@@ -42,6 +42,15 @@ fn lerobot_datasets_come_in_as_pyarrow_reads_them() {
         assert!(j["inputs"][0]["notes"].to_string().contains("observation.images.wrist"), "the camera feature left out is said: {j}");
         check_store(&[&"compare", &"--store", &s, &"--format", &"lerobot", &pick]);
     }
+    // The image feature is the store's frames: the PNG bytes lerobot wrote, frame for frame.
+    let same = py(
+        "import sys, glob, pyarrow.parquet as pq\nsys.path.insert(0, 'tools')\nfrom check_store import read_store\n_, _, eps = read_store(sys.argv[2])\nimg = pq.read_table(sys.argv[1] + '/data/chunk-000/file-000.parquet', columns=['observation.images.wrist']).column(0).to_pylist()\ngot = [f for e in eps for f in e['frames']]\nprint(len(got), got == [i['bytes'] for i in img])",
+        &[&pick, &dir.path().join("store")],
+    );
+    assert_eq!(same.trim(), "98 True");
+    let m = pbrl_store::StoreReader::open(&dir.path().join("store.mcap")).unwrap();
+    assert_eq!(m.manifest().frames, Some(pbrl_store::Frames { encoding: "png".into(), source: "observation.images.wrist".into() }));
+    assert_eq!(m.manifest().version, 3);
     // The manifest keeps the features' layout and names.
     let r = pbrl_store::StoreReader::open(&dir.path().join("store")).unwrap();
     let l = &r.manifest().extra["lerobot"];
@@ -82,7 +91,11 @@ with open(dst + '/meta/tasks.jsonl', 'w') as f:
     ok(&[&"convert", &v21, &"-o", &s21]);
     check_store(&[&"compare", &"--store", &s21, &"--format", &"lerobot", &v21]);
     let read = |s: &Path| pbrl_store::StoreReader::open(s).unwrap().episodes().unwrap().map(|e| e.unwrap()).collect::<Vec<_>>();
-    assert_eq!(read(&s21), read(&dir.path().join("store")));
+    let mut v30 = read(&dir.path().join("store"));
+    for e in &mut v30 {
+        e.frames = None; // the v2.1 copy was made without its image feature
+    }
+    assert_eq!(read(&s21), v30);
 }
 
 #[test]
@@ -93,7 +106,8 @@ fn lerobot_exports_load_in_lerobot_and_come_back_unchanged() {
     ok(&[&"convert", &pick, &"-o", &store]);
     let out = dir.path().join("pick-out");
     let j: serde_json::Value = serde_json::from_slice(&ok(&[&"convert", &store, &"-o", &out, &"--to", &"lerobot", &"--json"]).stdout).unwrap();
-    assert_eq!(j["output"]["dropped"], serde_json::json!([]), "a store read from LeRobot loses nothing going back: {j}");
+    // a store read from LeRobot loses nothing going back but its camera frames (not written)
+    assert_eq!(j["output"]["dropped"], serde_json::json!(["the frame column (camera frames are not written to LeRobot by this build)"]), "{j}");
     // Every frame LeRobotDataset loads equals what the fixture's writer was fed.
     let got = load_in_lerobot(&out, &dir.path().join("out.json"));
     let want: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(fixture("lerobot/pick.json")).unwrap()).unwrap();
@@ -108,7 +122,12 @@ fn lerobot_exports_load_in_lerobot_and_come_back_unchanged() {
         let r = pbrl_store::StoreReader::open(s).unwrap();
         r.episodes().unwrap().map(|e| e.unwrap()).collect::<Vec<_>>()
     };
-    assert_eq!(read(&back), read(&store));
+    let mut first = read(&store);
+    assert!(first.iter().all(|e| e.frames.as_ref().is_some_and(|f| f.len() == e.len())), "the image feature came in as frames");
+    for e in &mut first {
+        e.frames = None;
+    }
+    assert_eq!(read(&back), first);
 }
 
 #[test]

@@ -219,6 +219,10 @@ pub fn run(args: ConvertArgs, quiet: bool) -> Result<()> {
     let first_state = sources[0].1.sim_state();
     let keep_states = first_state.is_some() && sources.iter().all(|(_, s)| s.sim_state() == first_state);
     wopts = wopts.with_sim_state(if keep_states { first_state } else { None });
+    // and camera frames, when every input has them in one encoding
+    let first_frames = sources[0].1.frames();
+    let keep_frames = first_frames.is_some() && sources.iter().all(|(_, s)| s.frames().map(|f| f.encoding) == first_frames.as_ref().map(|f| f.encoding.clone()));
+    wopts = wopts.with_frames(if keep_frames { first_frames } else { None });
     let mut writer = StoreWriter::create_kind(&args.output, kind, wopts)
         .with_context(|| format!("failed to create '{}'", args.output.display()))?;
 
@@ -244,6 +248,9 @@ pub fn run(args: ConvertArgs, quiet: bool) -> Result<()> {
             bar.inc(ep.len() as u64);
             if !keep_states {
                 ep.sim_state = None;
+            }
+            if !keep_frames {
+                ep.frames = None;
             }
             writer.write_episode(&ep)
         };

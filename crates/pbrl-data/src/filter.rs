@@ -62,7 +62,7 @@ pub fn run(args: FilterArgs, quiet: bool) -> Result<()> {
         bail!("{shown}: the predicate matches no episode ({})", args.predicate);
     }
     let m = reader.manifest();
-    let mut opts = StoreWriterOptions::new(m.obs_dim, m.action_dim).with_env(m.env.clone()).with_force(args.force).with_allow_non_finite(true).with_sources(m.sources.clone()).with_sim_state(m.sim_state.clone());
+    let mut opts = StoreWriterOptions::new(m.obs_dim, m.action_dim).with_env(m.env.clone()).with_force(args.force).with_allow_non_finite(true).with_sources(m.sources.clone()).with_sim_state(m.sim_state.clone()).with_frames(m.frames.clone());
     opts.extra = m.extra.clone();
     let mut filters = opts.extra.remove("filters").and_then(|v| v.as_array().cloned()).unwrap_or_default();
     filters.push(serde_json::json!({

@@ -432,6 +432,9 @@ pub(crate) fn write(pass: &mut Pass<'_>, tmp: &Path, opts: &ExportOptions, has_s
     if m.sim_state.is_some() {
         dropped.push("the sim_state column (LeRobot has no simulator states)".into());
     }
+    if m.frames.is_some() {
+        dropped.push("the frame column (camera frames are not written to LeRobot by this build)".into());
+    }
     Ok(ExportSummary { format: ExportFormat::LeRobot.name(), path: String::new(), episodes: episodes as u64, transitions: index as u64, success: has_success, dropped })
 }
 

@@ -18,8 +18,10 @@
 //! gives every frame's state and action unchanged. The episode's source label is its task
 //! (the first task of its first frame) unless `--source-label` says otherwise.
 //!
-//! Image and video features are listed in the manifest (`lerobot.camera_features`) but not
-//! carried into the store.
+//! The first `image` feature (PNG or JPEG bytes inside the frame rows) becomes the store's
+//! per-step camera frames, which the labelling page shows as a segment's clip; other image
+//! features and `video` features (frames inside MP4 files, which this build does not decode)
+//! are listed in the manifest (`lerobot.camera_features`) but not carried.
 //!
 //! Streaming: the data files are read in order, a batch of rows at a time; memory is one
 //! episode plus one batch.
@@ -82,8 +84,10 @@ pub struct Info {
     pub has_done: bool,
     /// See `has_reward`.
     pub has_success: bool,
-    /// Image and video features (not carried).
+    /// Image and video features.
     pub cameras: Vec<String>,
+    /// The image feature carried as the store's frames (the first `image` feature).
+    pub image: Option<String>,
     /// `total_frames`, where stated.
     pub total_frames: Option<u64>,
 }
@@ -106,9 +110,13 @@ pub fn read_info(root: &Path) -> Result<Info> {
     let mut obs = Vec::new();
     let mut action = None;
     let mut cameras = Vec::new();
+    let mut image = None;
     for (name, f) in features {
         let dtype = f["dtype"].as_str().ok_or_else(|| Error::format(&path, format!("feature '{name}' has no dtype")))?.to_string();
         if matches!(dtype.as_str(), "image" | "video") {
+            if dtype == "image" && image.is_none() {
+                image = Some(name.clone());
+            }
             cameras.push(name.clone());
             continue;
         }
@@ -142,6 +150,7 @@ pub fn read_info(root: &Path) -> Result<Info> {
         has_done: has("next.done"),
         has_success: has("next.success"),
         cameras,
+        image,
         total_frames: v["total_frames"].as_u64(),
     })
 }
@@ -295,6 +304,21 @@ pub(crate) fn feature_rows(col: &ArrayRef, width: usize, name: &str, path: &Path
     }
 }
 
+/// The encoded images of an `image` feature column (`struct<bytes, path>`, as `datasets`
+/// stores an `Image`), one per row.
+fn image_bytes(col: &ArrayRef, name: &str, path: &Path) -> Result<Vec<Vec<u8>>> {
+    let s = col.as_any().downcast_ref::<arrow_array::StructArray>().ok_or_else(|| Error::format(path, format!("column '{name}' is {}, not an image struct<bytes, path>", col.data_type())))?;
+    let b = s.column_by_name("bytes").ok_or_else(|| Error::format(path, format!("column '{name}' has no 'bytes' field (images stored by path are not read)")))?;
+    let rows: Option<Vec<Vec<u8>>> = if let Some(a) = b.as_any().downcast_ref::<arrow_array::BinaryArray>() {
+        (0..a.len()).map(|i| (s.is_valid(i) && a.is_valid(i)).then(|| a.value(i).to_vec())).collect()
+    } else if let Some(a) = b.as_any().downcast_ref::<arrow_array::LargeBinaryArray>() {
+        (0..a.len()).map(|i| (s.is_valid(i) && a.is_valid(i)).then(|| a.value(i).to_vec())).collect()
+    } else {
+        return Err(Error::format(path, format!("column '{name}' field 'bytes' is {}, not binary", b.data_type())));
+    };
+    rows.ok_or_else(|| Error::format(path, format!("column '{name}' has a frame without image bytes (images stored by path are not read)")))
+}
+
 /// An opened LeRobot dataset directory.
 pub struct LeRobotSource {
     root: PathBuf,
@@ -303,6 +327,8 @@ pub struct LeRobotSource {
     tasks: Vec<(i64, String)>,
     label: Option<String>,
     default_label: String,
+    /// The encoding of the first frame of the image feature carried.
+    frame_encoding: Option<&'static str>,
 }
 
 impl LeRobotSource {
@@ -312,12 +338,32 @@ impl LeRobotSource {
         let files = data_files(root)?;
         let tasks = read_tasks(root)?;
         let default_label = root.file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "lerobot".into());
-        Ok(LeRobotSource { root: root.to_path_buf(), info, files, tasks, label: opts.source_label.clone(), default_label })
+        let mut s = LeRobotSource { root: root.to_path_buf(), info, files, tasks, label: opts.source_label.clone(), default_label, frame_encoding: None };
+        if let Some(name) = s.info.image.clone() {
+            s.frame_encoding = Some(s.first_frame_encoding(&name)?);
+        }
+        Ok(s)
     }
 
     /// The dataset's `info.json` as read.
     pub fn info(&self) -> &Info {
         &self.info
+    }
+
+    /// The encoding of the image feature's first frame (every frame must share it).
+    fn first_frame_encoding(&self, name: &str) -> Result<&'static str> {
+        let path = &self.files[0];
+        let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+        let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| Error::format(path, format!("not a readable parquet file: {e}")))?;
+        let Some(i) = builder.schema().fields().iter().position(|f| f.name() == name) else {
+            return Err(Error::format(path, format!("no column '{name}' (info.json lists it)")));
+        };
+        let mask = ProjectionMask::roots(builder.parquet_schema(), [i]);
+        let mut reader = builder.with_projection(mask).with_batch_size(1).build().map_err(|e| Error::format(path, e.to_string()))?;
+        let batch = reader.next().ok_or_else(|| Error::format(path, "no frames"))?.map_err(|e| Error::format(path, format!("cannot decode: {e}")))?;
+        let frames = image_bytes(batch.column(0), name, path)?;
+        let first = frames.first().ok_or_else(|| Error::format(path, "no frames"))?;
+        pbrl_store::frame_encoding(first).ok_or_else(|| Error::format(path, format!("'{name}' at the first frame is neither PNG nor JPEG")))
     }
 
     fn obs_dim(&self) -> usize {
@@ -346,6 +392,7 @@ struct Frames {
     reward: Vec<f32>,
     done: Vec<bool>,
     success: Vec<bool>,
+    frames: Vec<Vec<u8>>,
 }
 
 impl Source for LeRobotSource {
@@ -355,6 +402,10 @@ impl Source for LeRobotSource {
 
     fn format(&self) -> Format {
         Format::LeRobot
+    }
+
+    fn frames(&self) -> Option<pbrl_store::Frames> {
+        Some(pbrl_store::Frames { encoding: self.frame_encoding?.into(), source: self.info.image.clone()? })
     }
 
     fn manifest_extra(&self) -> serde_json::Map<String, serde_json::Value> {
@@ -377,6 +428,9 @@ impl Source for LeRobotSource {
         let (od, ad) = self.dims();
         let mut wanted: Vec<String> = self.info.obs.iter().map(|f| f.name.clone()).collect();
         wanted.extend(["action", "episode_index", "frame_index"].map(String::from));
+        if let Some(image) = &self.info.image {
+            wanted.push(image.clone());
+        }
         for (has, k) in [(self.info.has_reward, "next.reward"), (self.info.has_done, "next.done"), (self.info.has_success, "next.success"), (!self.tasks.is_empty(), "task_index")] {
             if has {
                 wanted.push(k.into());
@@ -430,8 +484,12 @@ impl Source for LeRobotSource {
         if !self.info.has_reward {
             notes.push("no next.reward feature: reward 0".into());
         }
-        if !self.info.cameras.is_empty() {
-            notes.push(format!("camera features not carried: {}", self.info.cameras.join(", ")));
+        let left: Vec<&String> = self.info.cameras.iter().filter(|c| Some(*c) != self.info.image.as_ref()).collect();
+        if !left.is_empty() {
+            notes.push(format!("camera features not carried: {}", crate::name_list(&left)));
+        }
+        if let Some(image) = &self.info.image {
+            notes.push(format!("'{image}' kept as the store's frames"));
         }
         if let Some(total) = self.info.total_frames {
             if total != transitions {
@@ -464,6 +522,15 @@ impl LeRobotSource {
         let done_flags = if self.info.has_done { Some(flags("next.done")?) } else { None };
         let success = if self.info.has_success { Some(flags("next.success")?) } else { None };
         let task = if self.tasks.is_empty() { None } else { Some(ints(col("task_index"), "task_index", path)?) };
+        let mut images = match &self.info.image {
+            Some(name) => Some(image_bytes(col(name), name, path)?),
+            None => None,
+        };
+        if let (Some(images), Some(enc)) = (&images, self.frame_encoding) {
+            if let Some(i) = images.iter().position(|b| pbrl_store::frame_encoding(b) != Some(enc)) {
+                return Err(Error::format(path, format!("'{}' at episode {} frame {} is not {enc} like the first frame (a store keeps frames in one encoding)", self.info.image.as_deref().unwrap_or(""), episode[i], frame[i])));
+            }
+        }
         if let Some(r) = &reward {
             if let Some(i) = r.iter().position(|v| !v.is_finite()) {
                 return Err(Error::format(path, format!("next.reward is {} at episode {} frame {}", r[i], episode[i], frame[i])));
@@ -505,6 +572,9 @@ impl LeRobotSource {
             if let Some(s) = &success {
                 cur.success.push(s[r]);
             }
+            if let Some(im) = images.as_mut() {
+                cur.frames.push(std::mem::take(&mut im[r]));
+            }
         }
         Ok(())
     }
@@ -525,6 +595,9 @@ impl LeRobotSource {
         ep.truncated = trunc;
         if self.info.has_success {
             ep.success = Some(std::mem::take(&mut f.success));
+        }
+        if self.info.image.is_some() {
+            ep.frames = Some(std::mem::take(&mut f.frames));
         }
         *f = Frames::default();
         Ok(ep)

@@ -231,6 +231,11 @@ pub trait Source {
     fn sim_state(&self) -> Option<pbrl_store::SimState> {
         None
     }
+    /// The per-step camera frames the input carries (a store's `frame` column, a recording's
+    /// image topic, a LeRobot image feature).
+    fn frames(&self) -> Option<pbrl_store::Frames> {
+        None
+    }
     /// Streams every episode to `sink`, numbering them from `first_episode_id` (stores
     /// read as the first input keep their ids). Returns what was taken, for the manifest.
     fn stream(&mut self, first_episode_id: u64, sink: &mut Sink<'_>) -> Result<SourceInfo>;

@@ -81,7 +81,8 @@ impl ProtoDefs {
             return Value::Seq(Vec::new());
         }
         match (f.ty, &f.message) {
-            (Type::String | Type::Bytes, _) => Value::Str(String::new()),
+            (Type::String, _) => Value::Str(String::new()),
+            (Type::Bytes, _) => Value::Bytes(Vec::new()),
             (Type::Message, Some(m)) if depth < 16 => Value::Msg(self.messages[m].iter().map(|g| (g.name.clone(), self.default_of(g, depth + 1))).collect()),
             (Type::Message, _) => Value::Msg(Vec::new()),
             _ => Value::Num(0.0),
@@ -108,7 +109,8 @@ impl ProtoDefs {
                         let run = delimited(b)?;
                         self.message(f.message.as_deref().expect("checked at parse"), run, depth + 1)?
                     }
-                    (Type::String | Type::Bytes, 2) => Value::Str(String::from_utf8_lossy(delimited(b)?).into_owned()),
+                    (Type::String, 2) => Value::Str(String::from_utf8_lossy(delimited(b)?).into_owned()),
+                    (Type::Bytes, 2) => Value::Bytes(delimited(b)?.to_vec()),
                     (t, w) => Value::Num(scalar(t, w, b)?),
                 })
             };

@@ -19,6 +19,9 @@
 //! [reward]                          # optional: 0 where the map has none
 //! topic = "/reward"
 //! field = "data"
+//! [frames]                          # optional: a camera's compressed images, one per step
+//! topic = "/camera/image/compressed" # sensor_msgs/msg/CompressedImage, foxglove.CompressedImage
+//! field = "data"                    # (the default) JPEG or PNG bytes
 //! [align]
 //! max_staleness_ms = 50.0           # a field's value older than this at a tick is stale
 //! on_stale = "split"                # end the episode there ("drop": skip the tick)
@@ -64,6 +67,9 @@ pub struct RobotMap {
     /// The reward's field (one number), if the recording has one.
     #[serde(default)]
     pub reward: Option<FieldRef>,
+    /// A camera's images, kept as the store's per-step frames (aligned as every field is).
+    #[serde(default)]
+    pub frames: Option<FramesRef>,
     /// Alignment of the other topics to the tick.
     #[serde(default)]
     pub align: Align,
@@ -91,6 +97,21 @@ pub struct FieldRef {
     /// Dotted path to a number or an array of numbers (`position`, `linear.x`, `pose.position`
     /// is refused: a message, not numbers).
     pub field: String,
+}
+
+/// The image field of a camera topic.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FramesRef {
+    /// Topic.
+    pub topic: String,
+    /// The field holding the encoded image (JPEG or PNG bytes).
+    #[serde(default = "default_frame_field")]
+    pub field: String,
+}
+
+fn default_frame_field() -> String {
+    "data".into()
 }
 
 /// Alignment rule.
@@ -167,6 +188,11 @@ impl RobotMap {
     fn fields(&self) -> impl Iterator<Item = (&'static str, &FieldRef)> {
         self.obs.iter().map(|f| ("obs", f)).chain(self.action.iter().map(|f| ("action", f))).chain(self.reward.iter().map(|f| ("reward", f)))
     }
+
+    /// Every topic the map reads.
+    fn topics(&self) -> impl Iterator<Item = &String> {
+        self.fields().map(|(_, f)| &f.topic).chain(self.frames.iter().map(|f| &f.topic)).chain(self.tick.topic.iter())
+    }
 }
 
 enum Decoder {
@@ -201,6 +227,7 @@ struct Row {
     obs: Vec<f32>,
     action: Vec<f32>,
     reward: f32,
+    frame: Option<Vec<u8>>,
 }
 
 /// A recording opened with its map.
@@ -210,17 +237,22 @@ pub struct RobotLogSource {
     label: String,
     dims: (usize, usize),
     topics: Vec<String>,
+    /// The encoding of the first tick's frame, where the map has frames.
+    frame_encoding: Option<&'static str>,
 }
 
 impl RobotLogSource {
     /// Opens `path` with `map`; the widths come from the first complete tick.
     pub fn open(path: &Path, map: &RobotMap, opts: &IngestOptions) -> Result<RobotLogSource> {
-        let mut s = RobotLogSource { path: path.to_path_buf(), map: map.clone(), label: opts.label_for(path), dims: (0, 0), topics: Vec::new() };
+        let mut s = RobotLogSource { path: path.to_path_buf(), map: map.clone(), label: opts.label_for(path), dims: (0, 0), topics: Vec::new(), frame_encoding: None };
         let mut first: Option<(usize, usize)> = None;
+        let mut encoding = None;
         s.walk(&mut |row| {
             first = Some((row.obs.len(), row.action.len()));
+            encoding = row.frame.as_deref().and_then(pbrl_store::frame_encoding);
             false
         })?;
+        s.frame_encoding = encoding;
         s.dims = first.ok_or_else(|| Error::format(path, "no tick has every mapped field (a log with no tick, or every value stale: see the map's [tick] and max_staleness_ms)"))?;
         Ok(s)
     }
@@ -238,7 +270,7 @@ impl RobotLogSource {
         let path = self.path.clone();
         let mut file = std::fs::File::open(&path).map_err(|e| Error::io(&path, e))?;
         let map = &self.map;
-        let wanted: Vec<&str> = map.fields().map(|(_, f)| f.topic.as_str()).chain(map.tick.topic.as_deref()).collect();
+        let wanted: Vec<&str> = map.topics().map(String::as_str).collect();
         let mut decoders: HashMap<u16, Option<Decoder>> = HashMap::new();
         let mut last: HashMap<String, (u64, Value)> = HashMap::new();
         let mut seen_topics: Vec<String> = Vec::new();
@@ -267,7 +299,19 @@ impl RobotLogSource {
         };
         // one tick at time τ: the row, or why there is none
         let row_at = |tau: u64, last: &HashMap<String, (u64, Value)>| -> Result<Option<Row>> {
-            let mut row = Row { obs: Vec::new(), action: Vec::new(), reward: 0.0 };
+            let mut row = Row { obs: Vec::new(), action: Vec::new(), reward: 0.0, frame: None };
+            if let Some(f) = &map.frames {
+                let Some((t, v)) = last.get(&f.topic) else { return Ok(None) };
+                if tau - t > stale_ns {
+                    return Ok(None);
+                }
+                let x = v.at(&f.field).ok_or_else(|| Error::format(&path, format!("topic '{}' has no field '{}' (its fields: {})", f.topic, f.field, v.field_names().join(", "))))?;
+                let bytes = x.bytes().ok_or_else(|| Error::format(&path, format!("topic '{}' field '{}' is not a run of bytes (an encoded image)", f.topic, f.field)))?;
+                if pbrl_store::frame_encoding(&bytes).is_none() {
+                    return Err(Error::format(&path, format!("topic '{}' field '{}' at log_time {t} is neither a JPEG nor a PNG image (first bytes {:02x?}); raw images are not kept as frames", f.topic, f.field, &bytes[..bytes.len().min(4)])));
+                }
+                row.frame = Some(bytes);
+            }
             for (part, f) in map.fields() {
                 let Some((t, v)) = last.get(&f.topic) else { return Ok(None) };
                 if tau - t > stale_ns {
@@ -346,7 +390,7 @@ impl RobotLogSource {
             }
         }
         self.topics = seen_topics;
-        for topic in map.fields().map(|(_, f)| &f.topic).chain(map.tick.topic.iter()) {
+        for topic in map.topics() {
             if !self.topics.contains(topic) {
                 return Err(Error::format(&path, format!("the map's topic '{topic}' is not in the recording (its topics: {})", self.topics.join(", "))));
             }
@@ -369,10 +413,16 @@ impl Source for RobotLogSource {
         Format::McapRecording
     }
 
+    fn frames(&self) -> Option<pbrl_store::Frames> {
+        let f = self.map.frames.as_ref()?;
+        Some(pbrl_store::Frames { encoding: self.frame_encoding?.into(), source: format!("{}.{}", f.topic, f.field) })
+    }
+
     fn stream(&mut self, first_episode_id: u64, sink: &mut Sink<'_>) -> Result<SourceInfo> {
         let (od, ad) = self.dims;
         let path = self.path.clone();
         let label = self.label.clone();
+        let encoding = self.frame_encoding;
         let mut rows: Vec<Row> = Vec::new();
         let (mut next_id, mut transitions, mut short) = (first_episode_id, 0u64, 0u64);
         let mut failure: Option<Error> = None;
@@ -387,6 +437,9 @@ impl Source for RobotLogSource {
             for t in 0..n {
                 ep.push_step(&rows[t].obs, &rows[t].action, rows[t].reward, &rows[t + 1].obs, false, t + 1 == n, None);
             }
+            if encoding.is_some() {
+                ep.frames = Some(rows[..n].iter_mut().map(|r| r.frame.take().unwrap_or_default()).collect());
+            }
             *next_id += 1;
             *transitions += n as u64;
             rows.clear();
@@ -395,8 +448,12 @@ impl Source for RobotLogSource {
         self.walk_with(&mut |r| {
             let result = match r {
                 Some(row) if row.obs.len() != od || row.action.len() != ad => Err(Error::format(&path, format!("a tick's obs/action widths {}/{} differ from the first tick's {od}/{ad} (a mapped array changed its length)", row.obs.len(), row.action.len()))),
+                Some(row) if encoding.is_some() && row.frame.as_deref().and_then(pbrl_store::frame_encoding) != encoding => Err(Error::format(
+                    &path,
+                    format!("a tick's frame is {}, the first tick's is {} (a store keeps frames in one encoding)", row.frame.as_deref().and_then(pbrl_store::frame_encoding).unwrap_or("missing"), encoding.unwrap_or("")),
+                )),
                 Some(row) => {
-                    rows.push(Row { obs: row.obs.clone(), action: row.action.clone(), reward: row.reward });
+                    rows.push(Row { obs: row.obs.clone(), action: row.action.clone(), reward: row.reward, frame: row.frame.clone() });
                     Ok(())
                 }
                 None => flush(&mut rows, &mut next_id, &mut transitions, &mut short),

@@ -22,6 +22,9 @@ pub enum Value {
     Str(String),
     /// An array or sequence.
     Seq(Vec<Value>),
+    /// A run of bytes: a CDR `uint8[]` / `byte[]` sequence, a protobuf `bytes` field (an
+    /// image's encoded data).
+    Bytes(Vec<u8>),
     /// A nested message: its fields in order (names shared with the definitions: decoding
     /// allocates no name).
     Msg(Vec<(Arc<str>, Value)>),
@@ -46,7 +49,7 @@ impl Value {
             if let Some(i) = index {
                 v = match v {
                     Value::Seq(items) => items.get(i)?,
-                    _ => return None,
+                    _ => return None, // (a byte run is a whole: map it, not one of its bytes)
                 };
             }
         }
@@ -72,7 +75,22 @@ impl Value {
                 }
                 Some(out)
             }
+            Value::Bytes(b) => Some(b.iter().map(|&x| f64::from(x)).collect()),
             Value::Str(_) => None,
+        }
+    }
+
+    /// The bytes of a byte run, of a base64 string (how JSON carries bytes: Foxglove's JSON
+    /// schemas mark them `contentEncoding: base64`), or of an array of numbers in 0..=255.
+    pub fn bytes(&self) -> Option<Vec<u8>> {
+        match self {
+            Value::Bytes(b) => Some(b.clone()),
+            Value::Str(s) => base64_decode(s),
+            Value::Seq(items) => items.iter().map(|i| match i {
+                Value::Num(x) if x.fract() == 0.0 && (0.0..=255.0).contains(x) => Some(*x as u8),
+                _ => None,
+            }).collect(),
+            _ => None,
         }
     }
 
@@ -83,6 +101,30 @@ impl Value {
             _ => Vec::new(),
         }
     }
+}
+
+/// Standard base64 (RFC 4648, with or without padding); `None` on any other character.
+pub fn base64_decode(s: &str) -> Option<Vec<u8>> {
+    let mut out = Vec::with_capacity(s.len() / 4 * 3);
+    let (mut acc, mut bits) = (0u32, 0u32);
+    for c in s.bytes().filter(|c| !c.is_ascii_whitespace()) {
+        let v = match c {
+            b'A'..=b'Z' => c - b'A',
+            b'a'..=b'z' => c - b'a' + 26,
+            b'0'..=b'9' => c - b'0' + 52,
+            b'+' => 62,
+            b'/' => 63,
+            b'=' => break,
+            _ => return None,
+        };
+        acc = (acc << 6) | u32::from(v);
+        bits += 6;
+        if bits >= 8 {
+            bits -= 8;
+            out.push((acc >> bits) as u8);
+        }
+    }
+    Some(out)
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -269,7 +311,10 @@ impl MsgDefs {
                     if n > r.data.len() {
                         return Err(format!("{name}.{}: a sequence of {n} elements in a message of {} bytes", f.name, r.data.len()));
                     }
-                    if let Ty::Prim(p) = f.ty {
+                    if let Ty::Prim(Prim::U8) = f.ty {
+                        // a byte run (an image's data): kept as bytes
+                        Value::Bytes(r.take(n)?.to_vec())
+                    } else if let Ty::Prim(p) = f.ty {
                         // numbers in bulk: one alignment, then back to back
                         r.align(p.size());
                         Value::Seq((0..n).map(|_| r.prim(p).map(Value::Num)).collect::<Result<_, _>>()?)

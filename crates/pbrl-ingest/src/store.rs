@@ -52,6 +52,10 @@ impl Source for StoreSource {
         self.reader.manifest().sim_state.clone()
     }
 
+    fn frames(&self) -> Option<pbrl_store::Frames> {
+        self.reader.manifest().frames.clone()
+    }
+
     fn stream(&mut self, first_episode_id: u64, sink: &mut Sink<'_>) -> Result<SourceInfo> {
         // The first input keeps its episode ids, so a store converts to the other flavour
         // unchanged; later inputs are renumbered after the ones already written.

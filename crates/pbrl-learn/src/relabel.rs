@@ -38,7 +38,7 @@ pub fn relabel(store: &StoreReader, store_name: &str, model: &RewardModel, model
         progress(0, ep.len() as u64);
     }
     let scaling = stats.scaling(scale);
-    let mut opts = StoreWriterOptions::new(m.obs_dim, m.action_dim).with_env(m.env.clone()).with_force(force).with_allow_non_finite(true).with_sources(m.sources.clone()).with_sim_state(m.sim_state.clone());
+    let mut opts = StoreWriterOptions::new(m.obs_dim, m.action_dim).with_env(m.env.clone()).with_force(force).with_allow_non_finite(true).with_sources(m.sources.clone()).with_sim_state(m.sim_state.clone()).with_frames(m.frames.clone());
     opts.extra = m.extra.clone();
     opts.extra.insert(
         "relabel".into(),

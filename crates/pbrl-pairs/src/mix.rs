@@ -82,7 +82,10 @@ pub fn mix(inputs: &[MixInput<'_>], seed: u64, out: &Path, force: bool) -> Resul
     // simulator states travel when every input records them the same way
     let states = m0.sim_state.clone().filter(|s| inputs.iter().all(|i| i.reader.manifest().sim_state.as_ref() == Some(s)));
     let keep_states = states.is_some();
-    let mut opts = opts.with_sim_state(states);
+    // and so do camera frames
+    let frames = m0.frames.clone().filter(|f| inputs.iter().all(|i| i.reader.manifest().frames.as_ref() == Some(f)));
+    let keep_frames = frames.is_some();
+    let mut opts = opts.with_sim_state(states).with_frames(frames);
     opts.extra.insert("mixture".into(), serde_json::json!({ "seed": seed, "trajectories": total, "inputs": composition }));
     let mut w = StoreWriter::create(out, opts)?;
     let mut next_id = 0u64;
@@ -91,6 +94,9 @@ pub fn mix(inputs: &[MixInput<'_>], seed: u64, out: &Path, force: bool) -> Resul
             let mut ep = inp.reader.read_episode_at(pos)?;
             if !keep_states {
                 ep.sim_state = None;
+            }
+            if !keep_frames {
+                ep.frames = None;
             }
             ep.episode_id = next_id;
             next_id += 1;

@@ -157,7 +157,7 @@ impl Tables {
                 if mentions(sql, "transitions") {
                     let dir = tempfile::Builder::new().prefix(".pbrl-query-").tempdir().map_err(|e| Error::Write { path: std::env::temp_dir(), message: e.to_string() })?;
                     let copy = dir.path().join("store");
-                    let opts = pbrl_store::StoreWriterOptions::new(obs_dim, action_dim).with_allow_non_finite(true).with_compression(pbrl_store::Compression::None).with_sim_state(reader.manifest().sim_state.clone());
+                    let opts = pbrl_store::StoreWriterOptions::new(obs_dim, action_dim).with_allow_non_finite(true).with_compression(pbrl_store::Compression::None).with_sim_state(reader.manifest().sim_state.clone()).with_frames(reader.manifest().frames.clone());
                     let mut w = pbrl_store::StoreWriter::create_kind(&copy, StoreKind::Parquet, opts)?;
                     for ep in reader.episodes()? {
                         w.write_episode(&ep?)?;

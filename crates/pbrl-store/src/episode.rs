@@ -28,6 +28,9 @@ pub struct Episode {
     /// `len() * dim` simulator states (the state at s_t), in stores with a `sim_state`
     /// column ([`crate::SimState`]).
     pub sim_state: Option<Vec<f32>>,
+    /// `len()` encoded camera frames (the image at s_t), in stores with a `frame` column
+    /// ([`crate::Frames`]).
+    pub frames: Option<Vec<Vec<u8>>>,
 }
 
 impl Episode {
@@ -46,6 +49,7 @@ impl Episode {
             truncated: Vec::new(),
             success: None,
             sim_state: None,
+            frames: None,
         }
     }
 

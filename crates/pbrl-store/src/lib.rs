@@ -39,7 +39,7 @@ mod stats;
 pub use atomic::{check_output_path, remove_pending_outputs, DirLock, TempOutput};
 pub use episode::{Episode, EpisodeMeta};
 pub use error::{excerpt, one_line, Error, Result, EXCERPT_MAX_CHARS};
-pub use manifest::{Manifest, SimState, SourceInfo, WriterInfo, FORMAT_NAME, FORMAT_VERSION, OLDEST_FORMAT_VERSION};
+pub use manifest::{frame_encoding, Frames, Manifest, SimState, SourceInfo, WriterInfo, FORMAT_NAME, FORMAT_VERSION, FRAME_ENCODINGS, OLDEST_FORMAT_VERSION};
 pub use stats::ObsStats;
 
 use std::path::{Path, PathBuf};
@@ -161,6 +161,8 @@ pub struct StoreWriterOptions {
     pub extra: serde_json::Map<String, serde_json::Value>,
     /// The per-step simulator state column: every episode then carries `sim_state`.
     pub sim_state: Option<SimState>,
+    /// The per-step camera frame column: every episode then carries `frames`.
+    pub frames: Option<Frames>,
 }
 
 impl StoreWriterOptions {
@@ -178,7 +180,13 @@ impl StoreWriterOptions {
             sources: Vec::new(),
             extra: serde_json::Map::new(),
             sim_state: None,
+            frames: None,
         }
+    }
+    /// Gives the store a per-step camera frame column (see [`Frames`]).
+    pub fn with_frames(mut self, frames: Option<Frames>) -> Self {
+        self.frames = frames;
+        self
     }
     /// Gives the store a per-step simulator state column (see [`SimState`]).
     pub fn with_sim_state(mut self, sim_state: Option<SimState>) -> Self {
@@ -247,6 +255,7 @@ pub(crate) fn validate_episode(ep: &Episode, opts: &StoreWriterOptions) -> Resul
         ("action", ep.action.len(), n * opts.action_dim),
         ("terminated", ep.terminated.len(), n),
         ("sim_state", ep.sim_state.as_ref().map_or(0, Vec::len), opts.sim_state.as_ref().map_or(0, |s| n * s.dim)),
+        ("frames", ep.frames.as_ref().map_or(0, Vec::len), if opts.frames.is_some() { n } else { 0 }),
         ("truncated", ep.truncated.len(), n),
     ];
     for (field, found, expected) in checks {

@@ -4,9 +4,10 @@ use std::path::Path;
 
 /// Value of the manifest's `format` field.
 pub const FORMAT_NAME: &str = "pbrl-trajectory";
-/// Store contract version this crate writes for a store with a `sim_state` column; a store
-/// without one is written as version 1, byte for byte as before that column existed.
-pub const FORMAT_VERSION: u32 = 2;
+/// Store contract version this crate writes for a store with a `frame` column (3) ; a store
+/// with a `sim_state` column and no frames is written as version 2, a store with neither as
+/// version 1, byte for byte as before those columns existed.
+pub const FORMAT_VERSION: u32 = 3;
 /// Oldest store contract version this crate reads.
 pub const OLDEST_FORMAT_VERSION: u32 = 1;
 
@@ -22,6 +23,30 @@ pub struct SimState {
     pub kind: String,
     /// The named parts, in order, with their lengths (summing to `dim`).
     pub layout: Vec<(String, usize)>,
+}
+
+/// What the optional per-step `frame` column of a store holds: one camera image per step
+/// (the image at s_t), kept encoded as it was recorded. Store contract version 3.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Frames {
+    /// `jpeg` or `png`: how every frame is encoded.
+    pub encoding: String,
+    /// Where the frames came from (the recording's topic, the dataset's feature).
+    pub source: String,
+}
+
+/// The frame encodings a store may hold.
+pub const FRAME_ENCODINGS: &[&str] = &["jpeg", "png"];
+
+/// The encoding of an image by its first bytes (`jpeg`: `FF D8 FF`, `png`: its signature).
+pub fn frame_encoding(bytes: &[u8]) -> Option<&'static str> {
+    if bytes.starts_with(&[0xFF, 0xD8, 0xFF]) {
+        Some("jpeg")
+    } else if bytes.starts_with(b"\x89PNG\r\n\x1a\n") {
+        Some("png")
+    } else {
+        None
+    }
 }
 
 /// What a store holds and where it came from.
@@ -52,6 +77,9 @@ pub struct Manifest {
     /// The per-step simulator state column, where the store has one.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sim_state: Option<SimState>,
+    /// The per-step camera frame column, where the store has one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frames: Option<Frames>,
     /// Fields added by later tools (mixture composition, collection recipe, ...).
     #[serde(flatten)]
     pub extra: serde_json::Map<String, serde_json::Value>,
@@ -115,19 +143,24 @@ impl Manifest {
                 return Err(Error::format(path, format!("manifest sim_state is inconsistent (dim {}, layout {:?}, store version {})", s.dim, s.layout, m.version)));
             }
         }
+        if let Some(f) = &m.frames {
+            if m.version < 3 || !FRAME_ENCODINGS.contains(&f.encoding.as_str()) {
+                return Err(Error::format(path, format!("manifest frames are inconsistent (encoding '{}', store version {})", crate::excerpt(&f.encoding), m.version)));
+            }
+        }
         if m.obs_mean.len() != m.obs_dim || m.obs_std.len() != m.obs_dim {
             return Err(Error::format(path, "manifest obs_mean/obs_std do not match obs_dim"));
         }
         Ok(m)
     }
 
-    /// The contract version a store with this manifest is written as: 2 with a `sim_state`
-    /// column, 1 without (so that such stores stay what they were).
-    pub fn version_for(sim_state: Option<&SimState>) -> u32 {
-        if sim_state.is_some() {
-            FORMAT_VERSION
-        } else {
-            OLDEST_FORMAT_VERSION
+    /// The contract version a store is written as: 3 with a `frame` column, 2 with a
+    /// `sim_state` column only, 1 with neither (so that such stores stay what they were).
+    pub fn version_for(sim_state: Option<&SimState>, frames: Option<&Frames>) -> u32 {
+        match (sim_state, frames) {
+            (_, Some(_)) => FORMAT_VERSION,
+            (Some(_), None) => 2,
+            (None, None) => OLDEST_FORMAT_VERSION,
         }
     }
 

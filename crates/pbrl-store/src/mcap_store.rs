@@ -194,6 +194,10 @@ impl McapStoreWriter {
             if let (Some(s), Some(d)) = (&ep.sim_state, self.opts.sim_state.as_ref().map(|s| s.dim)) {
                 m.sim_state.extend_from_slice(&s[t * d..(t + 1) * d]);
             }
+            m.frame = match (&ep.frames, &self.opts.frames) {
+                (Some(f), Some(_)) => Some(f[t].clone()),
+                _ => None,
+            };
             m.encode(&mut self.chunk.bytes).expect("Vec grows as needed");
             let row = first_row + t as u64;
             let header = MessageHeader { channel_id: self.transition_channel, sequence: self.sequence, log_time: row, publish_time: row };
@@ -252,7 +256,7 @@ impl McapStoreWriter {
         let (obs_mean, obs_std) = self.stats.mean_std();
         let manifest = Manifest {
             format: FORMAT_NAME.into(),
-            version: Manifest::version_for(self.opts.sim_state.as_ref()),
+            version: Manifest::version_for(self.opts.sim_state.as_ref(), self.opts.frames.as_ref()),
             obs_dim: self.opts.obs_dim,
             action_dim: self.opts.action_dim,
             env: self.opts.env.clone(),
@@ -264,6 +268,7 @@ impl McapStoreWriter {
             writer: WriterInfo::default(),
             extra: self.opts.extra.clone(),
             sim_state: self.opts.sim_state.clone(),
+            frames: self.opts.frames.clone(),
         };
         let metadata = Metadata {
             name: DATASET_METADATA.into(),
@@ -595,6 +600,10 @@ impl McapStoreReader {
             }
             ep.sim_state.get_or_insert_with(Vec::new).extend_from_slice(&t.sim_state);
         }
+        if self.manifest.frames.is_some() {
+            let frame = t.frame.ok_or_else(|| Error::format(&self.path, format!("episode {} step {} has no frame (the manifest says the store has frames)", t.episode_id, t.step)))?;
+            ep.frames.get_or_insert_with(Vec::new).push(frame);
+        }
         Ok(())
     }
 
@@ -624,6 +633,7 @@ fn placeholder_manifest() -> Manifest {
         writer: WriterInfo { tool: "unknown".into(), version: String::new() },
         extra: Default::default(),
         sim_state: None,
+        frames: None,
     }
 }
 

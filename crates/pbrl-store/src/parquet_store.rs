@@ -49,12 +49,12 @@ const PAGE_ROWS: usize = 512;
 
 /// Arrow schema of `transitions/*.parquet` for the given widths.
 pub fn transition_schema(obs_dim: usize, action_dim: usize) -> SchemaRef {
-    transition_schema_with(obs_dim, action_dim, None)
+    transition_schema_with(obs_dim, action_dim, None, false)
 }
 
-/// Arrow schema of `transitions/*.parquet`, with the `sim_state` column last when the store
-/// has one (contract version 2).
-pub fn transition_schema_with(obs_dim: usize, action_dim: usize, sim_state_dim: Option<usize>) -> SchemaRef {
+/// Arrow schema of `transitions/*.parquet`, with the `sim_state` column (contract version 2)
+/// and then the `frame` column (version 3, binary) when the store has them.
+pub fn transition_schema_with(obs_dim: usize, action_dim: usize, sim_state_dim: Option<usize>, frames: bool) -> SchemaRef {
     let list = |n: usize| DataType::FixedSizeList(Arc::new(Field::new("item", DataType::Float32, false)), n as i32);
     let mut fields = vec![
         Field::new("episode_id", DataType::UInt64, false),
@@ -69,6 +69,9 @@ pub fn transition_schema_with(obs_dim: usize, action_dim: usize, sim_state_dim: 
     ];
     if let Some(d) = sim_state_dim {
         fields.push(Field::new("sim_state", list(d), false));
+    }
+    if frames {
+        fields.push(Field::new("frame", DataType::Binary, false));
     }
     Arc::new(Schema::new(fields))
 }
@@ -126,6 +129,7 @@ struct GroupBuffer {
     truncated: Vec<bool>,
     success: Vec<Option<bool>>,
     sim_state: Vec<f32>,
+    frames: Vec<Vec<u8>>,
 }
 
 impl GroupBuffer {
@@ -150,9 +154,12 @@ impl GroupBuffer {
         if let Some(s) = &ep.sim_state {
             self.sim_state.extend_from_slice(s);
         }
+        if let Some(f) = &ep.frames {
+            self.frames.extend(f.iter().cloned());
+        }
     }
 
-    fn take_batch(&mut self, schema: &SchemaRef, obs_dim: usize, action_dim: usize, sim_state_dim: Option<usize>) -> RecordBatch {
+    fn take_batch(&mut self, schema: &SchemaRef, obs_dim: usize, action_dim: usize, sim_state_dim: Option<usize>, frames: bool) -> RecordBatch {
         let b = std::mem::take(self);
         let list = |values: Vec<f32>, n: usize| -> ArrayRef {
             let item = Arc::new(Field::new("item", DataType::Float32, false));
@@ -171,6 +178,9 @@ impl GroupBuffer {
         ];
         if let Some(d) = sim_state_dim {
             columns.push(list(b.sim_state, d));
+        }
+        if frames {
+            columns.push(Arc::new(arrow_array::BinaryArray::from_iter_values(b.frames.iter())));
         }
         RecordBatch::try_new(schema.clone(), columns).expect("columns match the transition schema")
     }
@@ -350,7 +360,7 @@ impl ParquetStoreWriter {
     pub fn try_new(path: &Path, opts: StoreWriterOptions) -> Result<Self> {
         let out = TempOutput::new(path, opts.force)?;
         std::fs::create_dir_all(out.path().join(TRANSITIONS_DIR)).map_err(|e| Error::io(out.path(), e))?;
-        let schema = transition_schema_with(opts.obs_dim, opts.action_dim, opts.sim_state.as_ref().map(|s| s.dim));
+        let schema = transition_schema_with(opts.obs_dim, opts.action_dim, opts.sim_state.as_ref().map(|s| s.dim), opts.frames.is_some());
         let props = writer_properties(opts.compression);
         let encoder = GroupEncoder::new(&schema, &props).map_err(|e| Error::parquet(out.path(), e))?;
         Ok(ParquetStoreWriter {
@@ -398,7 +408,7 @@ impl ParquetStoreWriter {
         if self.buf.rows() == 0 {
             return Ok(());
         }
-        let batch = self.buf.take_batch(&self.schema, self.opts.obs_dim, self.opts.action_dim, self.opts.sim_state.as_ref().map(|s| s.dim));
+        let batch = self.buf.take_batch(&self.schema, self.opts.obs_dim, self.opts.action_dim, self.opts.sim_state.as_ref().map(|s| s.dim), self.opts.frames.is_some());
         let rows = batch.num_rows() as u64;
         self.encoder.submit(self.place.row_groups as usize, batch).map_err(|e| Error::parquet(self.out.path(), e))?;
         self.in_flight.push_back(rows);
@@ -481,7 +491,7 @@ impl ParquetStoreWriter {
         let (obs_mean, obs_std) = self.stats.mean_std();
         let manifest = Manifest {
             format: FORMAT_NAME.into(),
-            version: Manifest::version_for(self.opts.sim_state.as_ref()),
+            version: Manifest::version_for(self.opts.sim_state.as_ref(), self.opts.frames.as_ref()),
             obs_dim: self.opts.obs_dim,
             action_dim: self.opts.action_dim,
             env: self.opts.env.clone(),
@@ -493,6 +503,7 @@ impl ParquetStoreWriter {
             writer: WriterInfo::default(),
             extra: self.opts.extra.clone(),
             sim_state: self.opts.sim_state.clone(),
+            frames: self.opts.frames.clone(),
         };
         let mpath = root.join(MANIFEST_FILE);
         std::fs::write(&mpath, manifest.to_json()).map_err(|e| Error::io(&mpath, e))?;
@@ -678,7 +689,7 @@ impl ParquetStoreReader {
                 // small have the index too, with big pages).
                 let options = ArrowReaderOptions::new().with_offset_index_policy(PageIndexPolicy::Optional);
                 let meta = ArrowReaderMetadata::load(&f, options).map_err(|e| Error::parquet(&path, e))?;
-                let expected = transition_schema_with(manifest.obs_dim, manifest.action_dim, manifest.sim_state.as_ref().map(|s| s.dim));
+                let expected = transition_schema_with(manifest.obs_dim, manifest.action_dim, manifest.sim_state.as_ref().map(|s| s.dim), manifest.frames.is_some());
                 if meta.schema().fields() != expected.fields() {
                     return Err(Error::format(&path, format!("schema does not match the manifest (obs_dim {}, action_dim {})", manifest.obs_dim, manifest.action_dim)));
                 }
@@ -781,6 +792,10 @@ impl ParquetStoreReader {
         if let Some(s) = &self.manifest.sim_state {
             let v = list_values(b, "sim_state", s.dim, path)?;
             ep.sim_state.get_or_insert_with(Vec::new).extend_from_slice(&v[start * s.dim..(start + n) * s.dim]);
+        }
+        if self.manifest.frames.is_some() {
+            let f: &arrow_array::BinaryArray = column(b, "frame", path)?;
+            ep.frames.get_or_insert_with(Vec::new).extend((start..start + n).map(|i| f.value(i).to_vec()));
         }
         Ok(())
     }
