@@ -11,6 +11,11 @@ here from the messages written.
 * ros2_jump.mcap (mcap-ros2-support): the same two topics for 1 s, whose clock jumps back by
   0.3 s after 0.6 s (a restarted clock), as a recorder whose time source was reset writes it;
 * json.mcap (mcap): /odom as JSON messages with a jsonschema schema, 20 Hz;
+* camera.mcap (mcap-ros2-support): /joint_states (50 Hz) and /cmd_vel (10 Hz) as in ros2.mcap
+  for 2 s, with /camera/image/compressed (sensor_msgs/msg/CompressedImage, 10 Hz, 32x24 JPEG
+  frames of a moving square written by Pillow, 2 ms before each /cmd_vel); camera_frames.npy
+  holds every frame as Pillow decodes it (uint8, frames x 24 x 32 x 3), the independent
+  expectation of the labelling page's clips;
 * foxglove.mcap (mcap-protobuf-support, Foxglove's published protobuf schemas from
   foxglove-schemas-protobuf): /tip (foxglove.PoseInFrame, 20 Hz) and /target
   (foxglove.Point3InFrame, 10 Hz), protobuf messages with FileDescriptorSet schemas.
@@ -97,6 +102,92 @@ def ros2(path, jump=False):
     }
 
 
+COMPRESSED_IMAGE = """# This message contains a compressed image.
+std_msgs/Header header # Header timestamp should be acquisition time of image
+string format                # Specifies the format of the data
+                             #   Acceptable values:
+                             #     jpeg, png, tiff
+uint8[] data                 # Compressed image buffer
+
+================================================================================
+MSG: std_msgs/Header
+builtin_interfaces/Time stamp
+string frame_id
+
+================================================================================
+MSG: builtin_interfaces/Time
+int32 sec
+uint32 nanosec
+"""
+
+
+def camera_frame(i):
+    """Frame i: a 6x6 square crossing a 32x24 gradient, as JPEG bytes."""
+    import io
+
+    import numpy as np
+    from PIL import Image
+
+    y, x = np.mgrid[0:24, 0:32]
+    img = np.stack([x * 8, y * 10, np.full_like(x, 60)], -1).astype(np.uint8)
+    c = (2 + i) % 26
+    img[9:15, c : c + 6] = (250, 240, 20)
+    buf = io.BytesIO()
+    Image.fromarray(img).save(buf, format="JPEG", quality=90)
+    return buf.getvalue()
+
+
+def camera(path):
+    import io
+
+    import numpy as np
+    from mcap_ros2.writer import Writer
+    from PIL import Image
+
+    counts = {"/joint_states": 0, "/cmd_vel": 0, "/camera/image/compressed": 0}
+    times = {k: [] for k in counts}
+    decoded = []
+    with open(path, "wb") as f:
+        w = Writer(f)
+        js = w.register_msgdef("sensor_msgs/msg/JointState", JOINT_STATE)
+        tw = w.register_msgdef("geometry_msgs/msg/Twist", TWIST)
+        ci = w.register_msgdef("sensor_msgs/msg/CompressedImage", COMPRESSED_IMAGE)
+        t0 = 1_700_000_000_000_000_000
+        events = [(t0 + i * 20_000_000, "/joint_states", i) for i in range(100)]
+        events += [(t0 + i * 100_000_000 + 5_000_000, "/cmd_vel", i) for i in range(20)]
+        events += [(t0 + i * 100_000_000 + 3_000_000, "/camera/image/compressed", i) for i in range(20)]
+        for t, topic, i in sorted(events):
+            stamp = {"sec": t // 10**9, "nanosec": t % 10**9}
+            if topic == "/joint_states":
+                msg = {"header": {"stamp": stamp, "frame_id": "base"}, "name": ["j0", "j1"], "position": [0.01 * i, -0.02 * i], "velocity": [0.5, -1.0], "effort": [0.0, 0.0]}
+                w.write_message(topic=topic, schema=js, message=msg, log_time=t, publish_time=t)
+            elif topic == "/cmd_vel":
+                msg = {"linear": {"x": 0.1 * i, "y": 0.0, "z": 0.0}, "angular": {"x": 0.0, "y": 0.0, "z": 0.05 * i}}
+                w.write_message(topic=topic, schema=tw, message=msg, log_time=t, publish_time=t)
+            else:
+                jpeg = camera_frame(i)
+                decoded.append(np.asarray(Image.open(io.BytesIO(jpeg)).convert("RGB")))
+                msg = {"header": {"stamp": stamp, "frame_id": "camera"}, "format": "jpeg", "data": jpeg}
+                w.write_message(topic=topic, schema=ci, message=msg, log_time=t, publish_time=t)
+            counts[topic] += 1
+            times[topic].append(t)
+        w.finish()
+    np.save(OUT / "camera_frames.npy", np.stack(decoded))
+    return {
+        "topics": {
+            "/joint_states": {"schema": "sensor_msgs/msg/JointState", "schema_encoding": "ros2msg", "message_encoding": "cdr", "messages": counts["/joint_states"],
+                              "fields": [["header", "std_msgs/Header"], ["name", "string[]"], ["position", "float64[]"], ["velocity", "float64[]"], ["effort", "float64[]"]]},
+            "/cmd_vel": {"schema": "geometry_msgs/msg/Twist", "schema_encoding": "ros2msg", "message_encoding": "cdr", "messages": counts["/cmd_vel"],
+                         "fields": [["linear", "Vector3"], ["angular", "Vector3"]]},
+            "/camera/image/compressed": {"schema": "sensor_msgs/msg/CompressedImage", "schema_encoding": "ros2msg", "message_encoding": "cdr", "messages": counts["/camera/image/compressed"],
+                                         "fields": [["header", "std_msgs/Header"], ["format", "string"], ["data", "uint8[]"]]},
+        },
+        "start_ns": min(min(v) for v in times.values()),
+        "end_ns": max(max(v) for v in times.values()),
+        "rates_hz": {k: (len(v) - 1) / ((max(v) - min(v)) / 1e9) for k, v in times.items()},
+    }
+
+
 def json_log(path):
     from mcap.writer import Writer
 
@@ -163,7 +254,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.parse_args()
     OUT.mkdir(parents=True, exist_ok=True)
-    expected = {"ros2.mcap": ros2(OUT / "ros2.mcap"), "ros2_jump.mcap": ros2(OUT / "ros2_jump.mcap", jump=True), "json.mcap": json_log(OUT / "json.mcap"), "foxglove.mcap": foxglove(OUT / "foxglove.mcap")}
+    expected = {"ros2.mcap": ros2(OUT / "ros2.mcap"), "ros2_jump.mcap": ros2(OUT / "ros2_jump.mcap", jump=True), "json.mcap": json_log(OUT / "json.mcap"), "camera.mcap": camera(OUT / "camera.mcap"), "foxglove.mcap": foxglove(OUT / "foxglove.mcap")}
     (OUT / "expected.json").write_text(json.dumps(expected, indent=1) + "\n")
     print("wrote", ", ".join(sorted(p.name for p in OUT.iterdir())), f"({sum(p.stat().st_size for p in OUT.iterdir()) / 1e3:.1f} kB)")
 

@@ -164,6 +164,16 @@ fn a_map_that_does_not_fit_the_recording_is_one_line_and_writes_nothing() {
         assert!(e.trim().lines().count() == 1 && e.contains(want), "{name}: {e}");
         assert!(!out.exists(), "{name}: output written");
     }
+    // camera frames that are not an encoded image
+    for (name, field, want) in [("frames-string", "format", "is neither a JPEG nor a PNG image"), ("frames-message", "header", "is not a run of bytes"), ("frames-missing", "pixels", "has no field 'pixels'")] {
+        let mapf = write_map(d, &format!("{name}.toml"), &format!("{tick}{JOINTS}[frames]\ntopic = \"/camera/image/compressed\"\nfield = \"{field}\"\n"));
+        let out = d.join(format!("{name}-out"));
+        let o = pbrl_data(&[&"convert", &fixture("robot/camera.mcap"), &"--map", &mapf, &"-o", &out]);
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{name}: {e}");
+        assert!(e.trim().lines().count() == 1 && e.contains(want) && e.contains("camera.mcap"), "{name}: {e}");
+        assert!(!out.exists(), "{name}: output written");
+    }
     // a recording without --map: said so
     let o = pbrl_data(&[&"convert", &fixture("robot/ros2.mcap"), &"-o", &d.join("plain")]);
     assert_eq!(o.status.code(), Some(1));

@@ -263,3 +263,91 @@ print(a.num_rows)
     let o = Command::new(python()).current_dir(root()).args(["-c", code]).arg(&store).arg(&back).output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 }
+
+/// A robot recording's camera topic (fixtures/robot/camera.mcap: JPEG frames written by
+/// Pillow) comes in as the store's frames, each the last image at or before its tick, and the
+/// labelling page's clips show those frames: each clip frame against Pillow's own decoding of
+/// the recorded JPEG (fixtures/robot/camera_frames.npy).
+#[test]
+fn a_recording_with_a_camera_shows_its_own_frames_as_clips() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let map = d.join("map.toml");
+    std::fs::write(&map, "[tick]\ntopic = \"/cmd_vel\"\n[[obs]]\ntopic = \"/joint_states\"\nfield = \"position\"\n[[action]]\ntopic = \"/cmd_vel\"\nfield = \"linear.x\"\n[frames]\ntopic = \"/camera/image/compressed\"\n").unwrap();
+    let rec = root().join("fixtures/robot/camera.mcap");
+    let store = d.join("store");
+    ok("pbrl-data", &[&"convert", &rec, &"--map", &map, &"-o", &store]);
+    let r = pbrl_store::StoreReader::open(&store).unwrap();
+    assert_eq!(r.manifest().frames, Some(pbrl_store::Frames { encoding: "jpeg".into(), source: "/camera/image/compressed.data".into() }));
+    // every step's frame: the last camera message with log_time <= its tick, decoded by the
+    // official decoder (mcap-ros2-support)
+    let check = Command::new(python())
+        .current_dir(root())
+        .args(["-c", r#"
+import sys
+sys.path.insert(0, 'tools')
+from check_store import read_store
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+images, ticks = [], []
+with open(sys.argv[1], 'rb') as f:
+    for _, ch, m, msg in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+        if ch.topic == '/camera/image/compressed':
+            images.append((m.log_time, bytes(msg.data)))
+        elif ch.topic == '/cmd_vel':
+            ticks.append(m.log_time)
+want = [[b for t, b in images if t <= tau][-1] for tau in ticks[:-1]]
+_, _, eps = read_store(sys.argv[2])
+got = [f for e in eps for f in e['frames']]
+print(len(got), got == want)
+"#])
+        .arg(&rec)
+        .arg(&store)
+        .output()
+        .unwrap();
+    assert!(check.status.success(), "{}", String::from_utf8_lossy(&check.stderr));
+    assert_eq!(String::from_utf8_lossy(&check.stdout).trim(), "19 True");
+
+    // the clips: segments of 8 steps, at the frames' own size
+    let cand = d.join("candidates.parquet");
+    ok("pbrl-data", &[&"pairs", &store, &"-n", &"3", &"--segment-len", &"8", &"--seed", &"1", &"-o", &cand]);
+    let journal = d.join("labels.jsonl");
+    let (mut child, port) = server(&[&store, &"--pairs", &cand, &"-o", &journal, &"--annotator", &"cam", &"--clip-size", &"32x24"]);
+    let (code, page) = http(port, "GET", "/api/item/0", "");
+    assert_eq!(code, 200, "{page}");
+    let mut s = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
+    write!(s, "GET /api/clip/0/left HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n").unwrap();
+    let mut raw = Vec::new();
+    s.read_to_end(&mut raw).unwrap();
+    child.kill().unwrap();
+    let body_at = raw.windows(4).position(|w| w == b"\r\n\r\n").unwrap() + 4;
+    assert!(raw.starts_with(b"HTTP/1.1 200"), "{}", String::from_utf8_lossy(&raw[..body_at]));
+    let dec = png::Decoder::new(std::io::Cursor::new(&raw[body_at..]));
+    let mut reader = dec.read_info().unwrap();
+    let mut px = vec![0; reader.output_buffer_size()];
+    let info = reader.next_frame(&mut px).unwrap();
+    assert_eq!((info.width, info.height), (32, 24 * 8), "8 frames of 32x24 stacked");
+    // which ticks the left segment shows, from its observations: at tick j (/cmd_vel at
+    // j·100 ms + 5 ms) the last joint state is message 5j, whose position[0] is 0.05·j, and
+    // the last image is image j (at j·100 ms + 3 ms)
+    let obs0 = page["left"]["obs"][0][0].as_f64().unwrap();
+    let first = (obs0 / 0.05).round() as u64;
+    // Pillow's decoding of those images, against the clip
+    let out = Command::new(python())
+        .current_dir(root())
+        .args(["-c", "import sys, numpy as np\nf = np.load('fixtures/robot/camera_frames.npy')\nclip = np.frombuffer(sys.stdin.buffer.read(), np.uint8).reshape(8, 24, 32, 3).astype(int)\nk = int(sys.argv[1])\nown = [np.abs(clip[t] - f[k + t]).mean() for t in range(8)]\nnext_ = [np.abs(clip[t] - f[k + t + 1]).mean() for t in range(8)]\nprint(max(own), min(next_))"])
+        .arg(first.to_string())
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()
+        .and_then(|mut c| {
+            c.stdin.take().unwrap().write_all(&px[..info.buffer_size()])?;
+            c.wait_with_output()
+        })
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    let (own, other): (f64, f64) = text.trim().split_once(' ').map(|(a, b)| (a.parse().unwrap(), b.parse().unwrap())).unwrap_or_else(|| panic!("{text}"));
+    eprintln!("clip frames against Pillow's decoding: mean abs difference {own} at most (own step), {other} at least (the next step)");
+    assert!(own <= 2.0, "a clip frame differs from Pillow's decoding of its JPEG by {own} on average");
+    assert!(other > 5.0 * own.max(0.1), "the clip frames are nearer their own steps ({own}) than the next ({other})");
+}

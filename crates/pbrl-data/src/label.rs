@@ -109,7 +109,9 @@ pub fn run(args: LabelArgs, _quiet: bool) -> Result<()> {
         outln!("{}", serde_json::json!({ "url": url, "port": addr.port(), "annotator": args.annotator, "position": session.position(), "total": session.total(), "journal": args.output.display().to_string(), "clips": session.renders_clips() }));
     } else {
         outln!("labelling as {}: {} of {} items answered; open {url}", args.annotator, session.position(), session.total());
-        if session.renders_clips() {
+        if session.clips_are_recorded() {
+            outln!("segments are shown from the store's recorded camera frames (scaled to {}x{})", args.clip_size.0, args.clip_size.1);
+        } else if session.renders_clips() {
             outln!("segments are rendered from the store's simulator states ({}x{}, {} threads)", args.clip_size.0, args.clip_size.1, args.render_threads.clamp(1, 8));
         }
         outln!("journal: {} (Ctrl-C stops; run the same command to go on)", args.output.display());

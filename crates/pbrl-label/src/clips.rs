@@ -1,11 +1,14 @@
-//! Segments rendered again from the simulator states their store recorded, ahead of the page.
+//! Segments rendered again from the simulator states their store recorded, or drawn from the
+//! camera frames it recorded, ahead of the page.
 //!
 //! A clip is one PNG: the segment's frames stacked top to bottom (`width` × `height·L`), so
 //! the page draws frame t of both sides from one image each, in step. Renders run on worker
 //! threads, each with its own rendering bridge (`tools/sim_bridge.py` RENDER, MuJoCo on an
 //! offscreen EGL context), fed by a queue: the page's prefetch of the next items asks for
 //! their clips, so they are usually ready before the key press that shows them. A request for
-//! a clip not yet rendered goes to the front of the queue and waits for it.
+//! a clip not yet rendered goes to the front of the queue and waits for it. A store with camera
+//! frames (a robot recording's image topic, a LeRobot image feature) needs no simulator: its
+//! JPEG or PNG frames are decoded and scaled (nearest pixel) to the clip's size.
 use pbrl_sim::bridge::{Bridge, BridgeLocation};
 use std::collections::{HashMap, HashSet, VecDeque};
 use std::sync::{Arc, Condvar, Mutex};
@@ -30,9 +33,17 @@ pub struct ClipOptions {
     pub workers: usize,
 }
 
+/// What a clip is drawn from.
+pub enum ClipSource {
+    /// The segment's simulator states (L × state dim, back to back), rendered again.
+    States(Vec<f32>),
+    /// The segment's recorded camera frames (JPEG or PNG), one per step.
+    Frames(Vec<Vec<u8>>),
+}
+
 struct Job {
     key: ClipKey,
-    states: Vec<f32>,
+    source: ClipSource,
 }
 
 #[derive(Default)]
@@ -51,13 +62,14 @@ pub struct Clips {
 }
 
 impl Clips {
-    /// Starts `opts.workers` rendering threads for `env`; their bridges start with their first
-    /// job (a bridge that cannot start fails its clips with the bridge's message).
-    pub fn start(loc: BridgeLocation, env: String, opts: ClipOptions) -> Arc<Clips> {
+    /// Starts `opts.workers` rendering threads; with a simulator (`sim`: the bridge and the
+    /// environment) their bridges start with their first job of states (a bridge that cannot
+    /// start fails its clips with the bridge's message).
+    pub fn start(sim: Option<(BridgeLocation, String)>, opts: ClipOptions) -> Arc<Clips> {
         let clips = Arc::new(Clips { state: Mutex::new(State::default()), ready: Condvar::new(), opts });
         for _ in 0..clips.opts.workers.max(1) {
-            let (c, loc, env) = (clips.clone(), loc.clone(), env.clone());
-            std::thread::spawn(move || c.work(&loc, &env));
+            let (c, sim) = (clips.clone(), sim.clone());
+            std::thread::spawn(move || c.work(sim.as_ref()));
         }
         clips
     }
@@ -67,7 +79,7 @@ impl Clips {
         (self.opts.width, self.opts.height)
     }
 
-    fn work(&self, loc: &BridgeLocation, env: &str) {
+    fn work(&self, sim: Option<&(BridgeLocation, String)>) {
         let mut bridge: Option<Bridge> = None;
         loop {
             let job = {
@@ -80,11 +92,16 @@ impl Clips {
                 }
             };
             let result = (|| -> Result<Arc<Vec<u8>>, String> {
+                let states = match &job.source {
+                    ClipSource::Frames(images) => return recorded_sprite(images, self.opts.width, self.opts.height).map(Arc::new),
+                    ClipSource::States(s) => s,
+                };
+                let Some((loc, env)) = sim else { return Err("this store's clips need a simulator, and none was started".into()) };
                 if bridge.is_none() {
                     bridge = Some(Bridge::spawn_renderer(loc, env).map_err(|e| e.to_string())?);
                 }
                 let b = bridge.as_mut().expect("started above");
-                let frames = b.render(self.opts.width, self.opts.height, &self.opts.camera, &job.states).map_err(|e| {
+                let frames = b.render(self.opts.width, self.opts.height, &self.opts.camera, states).map_err(|e| {
                     e.to_string()
                 });
                 let frames = match frames {
@@ -116,8 +133,9 @@ impl Clips {
         s.done.contains_key(&key) || s.pending.contains(&key)
     }
 
-    /// Queues a clip of the given states (L × state dim, back to back); `urgent` puts it first.
-    pub fn request(&self, key: ClipKey, states: Vec<f32>, urgent: bool) {
+    /// Queues a clip of the given source; `urgent` puts it first (and moves a queued clip to
+    /// the front, whatever `source` is then).
+    pub fn request(&self, key: ClipKey, source: ClipSource, urgent: bool) {
         let mut s = self.state.lock().unwrap_or_else(|e| e.into_inner());
         if s.done.contains_key(&key) {
             return;
@@ -132,7 +150,7 @@ impl Clips {
             return;
         }
         s.pending.insert(key);
-        let job = Job { key, states };
+        let job = Job { key, source };
         if urgent {
             s.queue.push_front(job);
         } else {
@@ -160,6 +178,74 @@ impl Clips {
             s = self.ready.wait_timeout(s, left).unwrap_or_else(|e| e.into_inner()).0;
         }
     }
+}
+
+/// An encoded image (JPEG or PNG) as RGB rows.
+pub fn decode_rgb(bytes: &[u8]) -> Result<(u32, u32, Vec<u8>), String> {
+    match pbrl_store::frame_encoding(bytes) {
+        Some("png") => {
+            let mut dec = png::Decoder::new(std::io::Cursor::new(bytes));
+            dec.set_transformations(png::Transformations::EXPAND | png::Transformations::STRIP_16);
+            let mut r = dec.read_info().map_err(|e| format!("PNG: {e}"))?;
+            let mut buf = vec![0; r.output_buffer_size()];
+            let info = r.next_frame(&mut buf).map_err(|e| format!("PNG: {e}"))?;
+            let px = (info.width * info.height) as usize;
+            let buf = &buf[..info.buffer_size()];
+            let rgb = match info.color_type {
+                png::ColorType::Rgb => buf.to_vec(),
+                png::ColorType::Rgba => buf.chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect(),
+                png::ColorType::Grayscale => buf.iter().flat_map(|&g| [g, g, g]).collect(),
+                png::ColorType::GrayscaleAlpha => buf.chunks_exact(2).flat_map(|p| [p[0], p[0], p[0]]).collect(),
+                png::ColorType::Indexed => return Err("PNG: an indexed image left unexpanded".into()),
+            };
+            debug_assert_eq!(rgb.len(), px * 3);
+            Ok((info.width, info.height, rgb))
+        }
+        Some("jpeg") => {
+            let mut dec = jpeg_decoder::Decoder::new(bytes);
+            let pixels = dec.decode().map_err(|e| format!("JPEG: {e}"))?;
+            let info = dec.info().ok_or("JPEG: no header")?;
+            let (w, h) = (u32::from(info.width), u32::from(info.height));
+            let rgb = match info.pixel_format {
+                jpeg_decoder::PixelFormat::RGB24 => pixels,
+                jpeg_decoder::PixelFormat::L8 => pixels.iter().flat_map(|&g| [g, g, g]).collect(),
+                jpeg_decoder::PixelFormat::L16 => pixels.chunks_exact(2).flat_map(|p| [p[0], p[0], p[0]]).collect(),
+                jpeg_decoder::PixelFormat::CMYK32 => pixels
+                    .chunks_exact(4)
+                    .flat_map(|p| {
+                        let k = 255 - u16::from(p[3]);
+                        [p[0], p[1], p[2]].map(|c| ((255 - u16::from(c)) * k / 255) as u8)
+                    })
+                    .collect(),
+            };
+            Ok((w, h, rgb))
+        }
+        _ => Err("a frame that is neither JPEG nor PNG".into()),
+    }
+}
+
+/// RGB rows of `sw` × `sh` scaled to `w` × `h` by the nearest source pixel.
+pub fn scale_nearest(rgb: &[u8], sw: u32, sh: u32, w: u32, h: u32) -> Vec<u8> {
+    let mut out = Vec::with_capacity((w * h * 3) as usize);
+    for y in 0..h {
+        let sy = ((u64::from(y) * 2 + 1) * u64::from(sh) / (u64::from(h) * 2)) as usize;
+        for x in 0..w {
+            let sx = ((u64::from(x) * 2 + 1) * u64::from(sw) / (u64::from(w) * 2)) as usize;
+            let i = (sy * sw as usize + sx) * 3;
+            out.extend_from_slice(&rgb[i..i + 3]);
+        }
+    }
+    out
+}
+
+/// A clip of recorded frames: each decoded, scaled to `w` × `h`, stacked, as one PNG.
+pub fn recorded_sprite(images: &[Vec<u8>], w: u32, h: u32) -> Result<Vec<u8>, String> {
+    let mut rgb = Vec::with_capacity(images.len() * (w * h * 3) as usize);
+    for (t, img) in images.iter().enumerate() {
+        let (sw, sh, px) = decode_rgb(img).map_err(|e| format!("frame {t}: {e}"))?;
+        rgb.extend(if (sw, sh) == (w, h) { px } else { scale_nearest(&px, sw, sh, w, h) });
+    }
+    sprite_png(&rgb, w, h * images.len() as u32)
 }
 
 /// RGB rows (`width` × `rows`) as a PNG.

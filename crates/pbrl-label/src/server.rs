@@ -15,7 +15,7 @@
 //! elsewhere, every request must carry the token printed at start (`?token=` or the
 //! `X-Pbrl-Token` header). An answer is acknowledged only once its journal line is on disk.
 use crate::journal::{now_unix_ms, rfc3339, Answer, Choice, Header, ItemKind, Journal, Record, Undo, JOURNAL_FORMAT, JOURNAL_VERSION};
-use crate::clips::{ClipOptions, Clips};
+use crate::clips::{ClipOptions, ClipSource, Clips};
 use crate::queue::{self, Item};
 use crate::{Error, Result};
 use pbrl_pairs::prefs::{self, PrefRow};
@@ -128,9 +128,15 @@ impl Session {
             position: 0,
             clips: None,
         };
-        if let (Some(copts), Some(_), Some(env)) = (&opts.clips, &s.reader.manifest().sim_state, &s.reader.manifest().env) {
-            let loc = pbrl_sim::bridge::BridgeLocation::find().map_err(|e| Error::Invalid(format!("clips need the simulator bridge: {e}")))?;
-            s.clips = Some(Clips::start(loc, env.clone(), copts.clone()));
+        let m = s.reader.manifest();
+        if let Some(copts) = &opts.clips {
+            if m.frames.is_some() {
+                // the recorded camera: what the robot saw, no simulator needed
+                s.clips = Some(Clips::start(None, copts.clone()));
+            } else if let (Some(_), Some(env)) = (&m.sim_state, &m.env) {
+                let loc = pbrl_sim::bridge::BridgeLocation::find().map_err(|e| Error::Invalid(format!("clips need the simulator bridge: {e}")))?;
+                s.clips = Some(Clips::start(Some((loc, env.clone())), copts.clone()));
+            }
         }
         s.position = crate::journal::answers_of(s.journal.records(), &s.annotator).len();
         if s.position > s.queue.len() {
@@ -139,23 +145,33 @@ impl Session {
         Ok(s)
     }
 
-    /// Whether the page gets rendered clips (the store records simulator states).
+    /// Whether the page gets clips (the store records camera frames or simulator states).
     pub fn renders_clips(&self) -> bool {
         self.clips.is_some()
     }
 
-    /// The recorded simulator states of item `n`'s segment shown on `side` (0 left, 1 right).
-    fn clip_states(&self, n: usize, side: u8) -> Result<Vec<f32>> {
+    /// Whether the clips are the store's recorded camera frames (not rendered states).
+    pub fn clips_are_recorded(&self) -> bool {
+        self.clips.is_some() && self.reader.manifest().frames.is_some()
+    }
+
+    /// What item `n`'s segment shown on `side` (0 left, 1 right) is drawn from: its recorded
+    /// camera frames, or its recorded simulator states.
+    fn clip_source(&self, n: usize, side: u8) -> Result<ClipSource> {
         let item = self.queue.get(n).ok_or_else(|| Error::Invalid(format!("no item {n}")))?;
         let row = self.row(item);
         let second = (side == 1) != item.swapped;
         let (episode, start) = if second { (row.episode_1, row.start_1) } else { (row.episode_0, row.start_0) };
         let pos = self.reader.index().binary_search_by_key(&episode, |m| m.episode_id).map_err(|_| Error::Invalid(format!("episode {episode} is not in the store")))?;
         let ep = self.reader.read_episode_at(pos)?;
+        let past = || Error::Invalid(format!("segment {start}..{} runs past episode {episode}", start + row.length));
+        if let Some(frames) = &ep.frames {
+            return frames.get(start as usize..(start + row.length) as usize).map(|f| ClipSource::Frames(f.to_vec())).ok_or_else(past);
+        }
         let dim = self.reader.manifest().sim_state.as_ref().map_or(0, |s| s.dim);
         let states = ep.sim_state.as_ref().ok_or_else(|| Error::Invalid(format!("episode {episode} has no simulator states")))?;
         let (a, b) = (start as usize * dim, (start + row.length) as usize * dim);
-        states.get(a..b).map(<[f32]>::to_vec).ok_or_else(|| Error::Invalid(format!("segment {start}..{} runs past episode {episode}", start + row.length)))
+        states.get(a..b).map(|s| ClipSource::States(s.to_vec())).ok_or_else(past)
     }
 
     /// Queues the clips of item `n` that are not rendered or on their way.
@@ -163,8 +179,8 @@ impl Session {
         let Some(clips) = &self.clips else { return };
         for side in [0u8, 1] {
             if n < self.queue.len() && !clips.known((n, side)) {
-                if let Ok(states) = self.clip_states(n, side) {
-                    clips.request((n, side), states, false);
+                if let Ok(source) = self.clip_source(n, side) {
+                    clips.request((n, side), source, false);
                 }
             }
         }
@@ -416,16 +432,16 @@ fn clip(req: &Request, shared: &Mutex<Session>) -> (u16, &'static str, Vec<u8>) 
     let clips = {
         let s = shared.lock().unwrap_or_else(|e| e.into_inner());
         let Some(clips) = s.clips.clone() else {
-            return fail(404, "this store records no simulator states (collect it with pbrl-data collect, which records them), so no clip can be rendered; the page plots the observations instead".into());
+            return fail(404, "this store records neither camera frames nor simulator states (collect it with pbrl-data collect, which records them, or map a camera topic), so no clip can be drawn; the page plots the observations instead".into());
         };
         if n >= s.total() {
             return fail(404, format!("no item {n} (the queue has {})", s.total()));
         }
         if clips.known((n, side)) {
-            clips.request((n, side), Vec::new(), true); // first in the queue if still waiting
+            clips.request((n, side), ClipSource::States(Vec::new()), true); // first in the queue if still waiting
         } else {
-            match s.clip_states(n, side) {
-                Ok(states) => clips.request((n, side), states, true),
+            match s.clip_source(n, side) {
+                Ok(source) => clips.request((n, side), source, true),
                 Err(e) => return fail(500, e.to_string()),
             }
         }
