@@ -84,6 +84,8 @@ fi
 if [ "${BENCH:-0}" = 1 ]; then
   # full PyTorch, the baseline of tools/bench_pvo.sh (4.7 GB with its CUDA libraries)
   install_reqs tools/.venv-torch tools/requirements-torch.txt --no-deps
+  # roboto-mcap-codec (a Rust CDR decoder to Arrow), the second peer of tools/bench_robot.py
+  install_reqs tools/.venv-bench-robot tools/requirements-bench-robot.txt --no-deps
 fi
 
 if ! command -v cargo >/dev/null; then
