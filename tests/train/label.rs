@@ -205,7 +205,7 @@ print(len(rows))
     let (code, v) = http_with(port, "GET", "/api/item/0", "", &auth);
     assert!(code == 200 && v["clip"] == false, "{v}");
     let (code, v) = http_with(port, "GET", "/api/clip/0/left", "", &auth);
-    assert!(code == 404 && v["error"].as_str().unwrap().contains("records no simulator states"), "{v}");
+    assert!(code == 404 && v["error"].as_str().unwrap().contains("records neither camera frames nor simulator states"), "{v}");
     plain.kill().unwrap();
     plain.wait().unwrap();
     let o = run("pbrl-data", &[&"label", &other, &"--pairs", &cand, &"-o", &d.join("x.jsonl"), &"--annotator", &"ana", &"--port", &"0"]);
