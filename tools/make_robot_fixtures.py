@@ -11,6 +11,10 @@ here from the messages written.
 * ros2_jump.mcap (mcap-ros2-support): the same two topics for 1 s, whose clock jumps back by
   0.3 s after 0.6 s (a restarted clock), as a recorder whose time source was reset writes it;
 * json.mcap (mcap): /odom as JSON messages with a jsonschema schema, 20 Hz;
+* status.mcap (mcap-ros2-support): /joint_states (50 Hz) and /cmd_vel (10 Hz) for 3 s, with
+  /task_status (std_msgs/msg/Bool, 5 Hz, 1 ms after each 200 ms; true at 1.0 and 1.2 s) and
+  /episode_start (std_msgs/msg/String, one message at 2.05 s), for the map's termination field
+  and episode marker;
 * camera.mcap (mcap-ros2-support): /joint_states (50 Hz) and /cmd_vel (10 Hz) as in ros2.mcap
   for 2 s, with /camera/image/compressed (sensor_msgs/msg/CompressedImage, 10 Hz, 32x24 JPEG
   frames of a moving square written by Pillow, 2 ms before each /cmd_vel); camera_frames.npy
@@ -119,6 +123,51 @@ MSG: builtin_interfaces/Time
 int32 sec
 uint32 nanosec
 """
+
+
+def status(path):
+    from mcap_ros2.writer import Writer
+
+    topics = ["/joint_states", "/cmd_vel", "/task_status", "/episode_start"]
+    counts, times = {k: 0 for k in topics}, {k: [] for k in topics}
+    with open(path, "wb") as f:
+        w = Writer(f)
+        js = w.register_msgdef("sensor_msgs/msg/JointState", JOINT_STATE)
+        tw = w.register_msgdef("geometry_msgs/msg/Twist", TWIST)
+        bo = w.register_msgdef("std_msgs/msg/Bool", "bool data\n")
+        st = w.register_msgdef("std_msgs/msg/String", "string data\n")
+        t0 = 1_700_000_000_000_000_000
+        events = [(t0 + i * 20_000_000, "/joint_states", i) for i in range(150)]
+        events += [(t0 + i * 100_000_000 + 5_000_000, "/cmd_vel", i) for i in range(30)]
+        events += [(t0 + k * 200_000_000 + 1_000_000, "/task_status", k) for k in range(15)]
+        events += [(t0 + 2_050_000_000, "/episode_start", 0)]
+        for t, topic, i in sorted(events):
+            if topic == "/joint_states":
+                msg = {"header": {"stamp": {"sec": t // 10**9, "nanosec": t % 10**9}, "frame_id": "base"}, "name": ["j0", "j1"], "position": [0.01 * i, -0.02 * i], "velocity": [0.5, -1.0], "effort": [0.0, 0.0]}
+                w.write_message(topic=topic, schema=js, message=msg, log_time=t, publish_time=t)
+            elif topic == "/cmd_vel":
+                msg = {"linear": {"x": 0.1 * i, "y": 0.0, "z": 0.0}, "angular": {"x": 0.0, "y": 0.0, "z": 0.05 * i}}
+                w.write_message(topic=topic, schema=tw, message=msg, log_time=t, publish_time=t)
+            elif topic == "/task_status":
+                w.write_message(topic=topic, schema=bo, message={"data": i in (5, 6)}, log_time=t, publish_time=t)
+            else:
+                w.write_message(topic=topic, schema=st, message={"data": "start"}, log_time=t, publish_time=t)
+            counts[topic] += 1
+            times[topic].append(t)
+        w.finish()
+    return {
+        "topics": {
+            "/joint_states": {"schema": "sensor_msgs/msg/JointState", "schema_encoding": "ros2msg", "message_encoding": "cdr", "messages": counts["/joint_states"],
+                              "fields": [["header", "std_msgs/Header"], ["name", "string[]"], ["position", "float64[]"], ["velocity", "float64[]"], ["effort", "float64[]"]]},
+            "/cmd_vel": {"schema": "geometry_msgs/msg/Twist", "schema_encoding": "ros2msg", "message_encoding": "cdr", "messages": counts["/cmd_vel"],
+                         "fields": [["linear", "Vector3"], ["angular", "Vector3"]]},
+            "/task_status": {"schema": "std_msgs/msg/Bool", "schema_encoding": "ros2msg", "message_encoding": "cdr", "messages": counts["/task_status"], "fields": [["data", "bool"]]},
+            "/episode_start": {"schema": "std_msgs/msg/String", "schema_encoding": "ros2msg", "message_encoding": "cdr", "messages": counts["/episode_start"], "fields": [["data", "string"]]},
+        },
+        "start_ns": min(min(v) for v in times.values()),
+        "end_ns": max(max(v) for v in times.values()),
+        "rates_hz": {k: ((len(v) - 1) / ((max(v) - min(v)) / 1e9) if len(v) > 1 else None) for k, v in times.items()},
+    }
 
 
 def camera_frame(i):
@@ -254,7 +303,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.parse_args()
     OUT.mkdir(parents=True, exist_ok=True)
-    expected = {"ros2.mcap": ros2(OUT / "ros2.mcap"), "ros2_jump.mcap": ros2(OUT / "ros2_jump.mcap", jump=True), "json.mcap": json_log(OUT / "json.mcap"), "camera.mcap": camera(OUT / "camera.mcap"), "foxglove.mcap": foxglove(OUT / "foxglove.mcap")}
+    expected = {"ros2.mcap": ros2(OUT / "ros2.mcap"), "ros2_jump.mcap": ros2(OUT / "ros2_jump.mcap", jump=True), "json.mcap": json_log(OUT / "json.mcap"), "camera.mcap": camera(OUT / "camera.mcap"), "status.mcap": status(OUT / "status.mcap"), "foxglove.mcap": foxglove(OUT / "foxglove.mcap")}
     (OUT / "expected.json").write_text(json.dumps(expected, indent=1) + "\n")
     print("wrote", ", ".join(sorted(p.name for p in OUT.iterdir())), f"({sum(p.stat().st_size for p in OUT.iterdir()) / 1e3:.1f} kB)")
 

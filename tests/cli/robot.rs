@@ -20,8 +20,13 @@ fn inspect_reports_what_a_map_needs_of_a_recording() {
             for k in ["schema", "schema_encoding", "message_encoding", "messages"] {
                 assert_eq!(t[k], w[k], "{file} {name} {k}");
             }
-            let (rate, wr) = (t["rate_hz"].as_f64().unwrap(), want["rates_hz"][name].as_f64().unwrap());
-            assert!((rate - wr).abs() <= 1e-9 * wr, "{file} {name}: rate {rate} vs {wr}");
+            match want["rates_hz"][name].as_f64() {
+                Some(wr) => {
+                    let rate = t["rate_hz"].as_f64().unwrap();
+                    assert!((rate - wr).abs() <= 1e-9 * wr, "{file} {name}: rate {rate} vs {wr}");
+                }
+                None => assert!(t["rate_hz"].is_null(), "{file} {name}: a rate of one message"),
+            }
             let mut fields: Vec<(String, String)> = serde_json::from_value(t["fields"].clone()).unwrap();
             let mut wf: Vec<(String, String)> = serde_json::from_value(w["fields"].clone()).unwrap();
             fields.sort();
@@ -62,7 +67,8 @@ def flat(x):
     if hasattr(x, '__slots__') and not isinstance(x, (str, bytes)): return [v for k in x.__slots__ for v in flat(getattr(x, k))]
     if hasattr(x, '__len__') and not isinstance(x, (str, bytes)): return [v for i in x for v in flat(i)]
     return [x]
-eps, cur, last, prev_t, prev_tick = [], [], {}, None, None
+eps, cur, last, prev_t, prev_tick, in_terminal = [], [], {}, None, None, False
+term_f = m.get('termination'); marker = m.get('episodes', {}).get('marker')
 def end():
     global cur
     if len(cur) >= 2: eps.append(cur)
@@ -77,6 +83,14 @@ def tick(tau):
             if m.get('align', {}).get('on_stale', 'split') == 'split': end()
             return
         row[part] += get(last[f['topic']][1], f['field'])
+    global in_terminal
+    # the termination status: its last value at or before the tick, never stale
+    if term_f and term_f['topic'] in last and get(last[term_f['topic']][1], term_f['field'])[0]:
+        if in_terminal: return
+        in_terminal = True
+        row['done'] = True
+        cur.append(row); end(); return
+    in_terminal = False
     cur.append(row)
 rate = m['tick'].get('rate_hz'); clock = None
 with open(rec, 'rb') as fh:
@@ -88,6 +102,7 @@ with open(rec, 'rb') as fh:
             clock = t if clock is None else clock
             while clock < t:
                 tick(clock); clock += int(1e9 / rate)
+        if channel.topic == marker: end()
         last[channel.topic] = (t, decoded)
         if channel.topic == m['tick'].get('topic'): tick(t)
 end()
@@ -96,8 +111,10 @@ assert len(got) == len(eps), (len(got), len(eps))
 for g, e in zip(got, eps):
     obs = np.array([r['obs'] for r in e], np.float32); act = np.array([r['action'] for r in e], np.float32)
     assert np.array_equal(g['obs'], obs[:-1]) and np.array_equal(g['next_obs'], obs[1:]) and np.array_equal(g['action'], act[:-1]), g['episode_id']
-    assert not g['terminated'].any() and g['truncated'][-1] and not g['truncated'][:-1].any()
-print(json.dumps([len(e) - 1 for e in eps]))
+    done = bool(e[-1].get('done'))
+    assert not g['terminated'][:-1].any() and not g['truncated'][:-1].any(), g['episode_id']
+    assert g['terminated'][-1] == done and g['truncated'][-1] == (not done), g['episode_id']
+print(json.dumps([(len(e) - 1) * (-1 if e[-1].get('done') else 1) for e in eps]))
 "#;
 
 fn write_map(dir: &std::path::Path, name: &str, text: &str) -> std::path::PathBuf {
@@ -126,6 +143,10 @@ fn recordings_convert_by_a_topic_map_as_the_alignment_rule_says() {
         ("jump", "ros2_jump.mcap", format!("[tick]\ntopic = \"/cmd_vel\"\n{JOINTS}[align]\nmax_staleness_ms = 15.0\n"), "[5, 3]"),
         // Foxglove protobuf messages, decoded from the file's descriptors; a message of numbers
         // (pose.position: x, y, z) as a field
+        // a status field that turns true at 1.0 s (tick 10: the episode's end, terminated) and
+        // stays true until 1.4 s (ticks 11-13: no steps), and an episode marker at 2.05 s;
+        // a terminated episode's length is written negative
+        ("status", "status.mcap", format!("[tick]\ntopic = \"/cmd_vel\"\n{JOINTS}[termination]\ntopic = \"/task_status\"\nfield = \"data\"\n[align]\nmax_staleness_ms = 15.0\n[episodes]\nmarker = \"/episode_start\"\n"), "[-10, 6, 8]"),
         ("foxglove", "foxglove.mcap", "[tick]\ntopic = \"/target\"\n[[obs]]\ntopic = \"/tip\"\nfield = \"pose.position\"\n[[obs]]\ntopic = \"/tip\"\nfield = \"pose.orientation\"\n[[action]]\ntopic = \"/target\"\nfield = \"point\"\n[align]\nmax_staleness_ms = 60.0\n".to_string(), "[19]"),
     ] {
         let mapf = write_map(d, &format!("{name}.toml"), &map);
@@ -155,6 +176,8 @@ fn a_map_that_does_not_fit_the_recording_is_one_line_and_writes_nothing() {
         ("no-tick", format!("{tick}{JOINTS}[align]\nmax_staleness_ms = 0.0\n"), "no tick has every mapped field"),
         ("toml", "[tick\n".to_string(), "not a topic map"),
         ("both", format!("[tick]\ntopic = \"/cmd_vel\"\nrate_hz = 5.0\n{JOINTS}"), "exactly one of topic or rate_hz"),
+        ("marker", format!("{tick}{JOINTS}[episodes]\nmarker = \"/nope\"\n"), "marker topic '/nope' is not in the recording"),
+        ("termination", format!("{tick}{JOINTS}[termination]\ntopic = \"/joint_states\"\nfield = \"position\"\n"), "is not one number or bool"),
     ] {
         let mapf = write_map(d, &format!("{name}.toml"), &map);
         let out = d.join(format!("{name}-out"));

@@ -19,6 +19,9 @@
 //! [reward]                          # optional: 0 where the map has none
 //! topic = "/reward"
 //! field = "data"
+//! [termination]                     # optional: a status field, nonzero while terminal
+//! topic = "/task_status"
+//! field = "done"
 //! [frames]                          # optional: a camera's compressed images, one per step
 //! topic = "/camera/image/compressed" # sensor_msgs/msg/CompressedImage, foxglove.CompressedImage
 //! field = "data"                    # (the default) JPEG or PNG bytes
@@ -27,6 +30,7 @@
 //! on_stale = "split"                # end the episode there ("drop": skip the tick)
 //! [episodes]
 //! gap_ms = 1000.0                   # ticks further apart than this start a new episode
+//! marker = "/episode_start"         # optional: every message of this topic starts one
 //! ```
 //!
 //! **Alignment, exactly**: messages are taken in the file's order by `log_time`. At a tick at
@@ -37,8 +41,13 @@
 //! `action` from it, `next_obs` from tick t + 1, so an episode of n ticks has n − 1 steps and
 //! ends truncated (a recording has no true terminal). An episode ends at the end of a file,
 //! at a stale tick (`on_stale = "split"`), at a gap of more than `gap_ms` between ticks, and
-//! where the clock goes back (a message older than the one before it). Episodes of one tick
-//! give no step and are counted in the source's notes.
+//! where the clock goes back (a message older than the one before it), and at every message
+//! of the `marker` topic. Episodes of one tick give no step and are counted in the source's
+//! notes. **Termination**: the `[termination]` field is read at each tick as the last value
+//! at or before it (a status, so never stale; 0 before its first message); the tick where it
+//! turns nonzero ends its episode, whose last step (the transition into that tick) is then
+//! `terminated` rather than truncated, and the ticks while it stays nonzero give no steps (the
+//! robot is being reset).
 //!
 //! Decoders: `cdr` messages by their `ros2msg` schema text ([`crate::ros2msg`]); `protobuf`
 //! messages by reflection from the schema's `FileDescriptorSet` ([`crate::protobuf_msg`]);
@@ -67,6 +76,9 @@ pub struct RobotMap {
     /// The reward's field (one number), if the recording has one.
     #[serde(default)]
     pub reward: Option<FieldRef>,
+    /// A status field that is nonzero while the robot is in a terminal state.
+    #[serde(default)]
+    pub termination: Option<FieldRef>,
     /// A camera's images, kept as the store's per-step frames (aligned as every field is).
     #[serde(default)]
     pub frames: Option<FramesRef>,
@@ -154,11 +166,14 @@ pub struct Episodes {
     /// Ticks further apart than this start a new episode.
     #[serde(default = "default_gap")]
     pub gap_ms: f64,
+    /// Every message of this topic starts a new episode.
+    #[serde(default)]
+    pub marker: Option<String>,
 }
 
 impl Default for Episodes {
     fn default() -> Self {
-        Episodes { gap_ms: default_gap() }
+        Episodes { gap_ms: default_gap(), marker: None }
     }
 }
 
@@ -189,9 +204,9 @@ impl RobotMap {
         self.obs.iter().map(|f| ("obs", f)).chain(self.action.iter().map(|f| ("action", f))).chain(self.reward.iter().map(|f| ("reward", f)))
     }
 
-    /// Every topic the map reads.
+    /// Every topic the map decodes.
     fn topics(&self) -> impl Iterator<Item = &String> {
-        self.fields().map(|(_, f)| &f.topic).chain(self.frames.iter().map(|f| &f.topic)).chain(self.tick.topic.iter())
+        self.fields().map(|(_, f)| &f.topic).chain(self.termination.iter().map(|f| &f.topic)).chain(self.frames.iter().map(|f| &f.topic)).chain(self.tick.topic.iter())
     }
 }
 
@@ -228,6 +243,9 @@ struct Row {
     action: Vec<f32>,
     reward: f32,
     frame: Option<Vec<u8>>,
+    /// The termination status turned nonzero at this tick: the transition into it ends the
+    /// episode.
+    done: bool,
 }
 
 /// A recording opened with its map.
@@ -299,7 +317,7 @@ impl RobotLogSource {
         };
         // one tick at time τ: the row, or why there is none
         let row_at = |tau: u64, last: &HashMap<String, (u64, Value)>| -> Result<Option<Row>> {
-            let mut row = Row { obs: Vec::new(), action: Vec::new(), reward: 0.0, frame: None };
+            let mut row = Row { obs: Vec::new(), action: Vec::new(), reward: 0.0, frame: None, done: false };
             if let Some(f) = &map.frames {
                 let Some((t, v)) = last.get(&f.topic) else { return Ok(None) };
                 if tau - t > stale_ns {
@@ -332,18 +350,40 @@ impl RobotLogSource {
             }
             Ok(Some(row))
         };
+        // the termination status at τ: its last value at or before it, 0 before the first
+        let terminal_at = |last: &HashMap<String, (u64, Value)>| -> Result<bool> {
+            let Some(f) = &map.termination else { return Ok(false) };
+            let Some((_, v)) = last.get(&f.topic) else { return Ok(false) };
+            let x = v.at(&f.field).ok_or_else(|| Error::format(&path, format!("topic '{}' has no field '{}' (its fields: {})", f.topic, f.field, v.field_names().join(", "))))?;
+            match x.numbers().as_deref() {
+                Some([n]) => Ok(*n != 0.0),
+                _ => Err(Error::format(&path, format!("the termination field '{}' of topic '{}' is not one number or bool", f.field, f.topic))),
+            }
+        };
         // a tick at τ: a boundary first where the ticks jump, then the row or the stale rule
-        let tick = |tau: u64, last: &HashMap<String, (u64, Value)>, prev_tick: &mut Option<u64>, emit: &mut dyn FnMut(Option<&Row>) -> bool| -> Result<bool> {
+        let tick = |tau: u64, last: &HashMap<String, (u64, Value)>, prev_tick: &mut Option<u64>, in_terminal: &mut bool, emit: &mut dyn FnMut(Option<&Row>) -> bool| -> Result<bool> {
             if prev_tick.is_some_and(|p| tau < p || tau - p > gap_ns) && !emit(None) {
                 return Ok(false);
             }
             *prev_tick = Some(tau);
             match row_at(tau, last)? {
-                Some(row) => Ok(emit(Some(&row))),
+                Some(mut row) => {
+                    if terminal_at(last)? {
+                        if std::mem::replace(in_terminal, true) {
+                            return Ok(true); // still terminal: no step
+                        }
+                        row.done = true;
+                        return Ok(emit(Some(&row)) && emit(None));
+                    }
+                    *in_terminal = false;
+                    Ok(emit(Some(&row)))
+                }
                 None if map.align.on_stale == OnStale::Split => Ok(emit(None)),
                 None => Ok(true),
             }
         };
+        let mut in_terminal = false;
+        let mut seen_marker = false;
         while let Some(m) = next_message() {
             let m = m?;
             let c = &m.channel;
@@ -358,12 +398,18 @@ impl RobotLogSource {
                 let first = *next_clock.get_or_insert(m.log_time);
                 let mut tau = first;
                 while tau < m.log_time {
-                    if !tick(tau, &last, &mut prev_tick, emit)? {
+                    if !tick(tau, &last, &mut prev_tick, &mut in_terminal, emit)? {
                         return Ok(());
                     }
                     tau += p;
                 }
                 next_clock = Some(tau);
+            }
+            if map.episodes.marker.as_deref() == Some(c.topic.as_str()) {
+                seen_marker = true;
+                if !emit(None) {
+                    return Ok(()); // a marker: a new episode from the next tick
+                }
             }
             if !wanted.contains(&c.topic.as_str()) {
                 continue;
@@ -385,11 +431,14 @@ impl RobotLogSource {
             };
             let v = dec.decode(&m.data).map_err(|e| Error::format(&path, format!("topic '{}' message at log_time {}: {e}", c.topic, m.log_time)))?;
             last.insert(c.topic.clone(), (m.log_time, v));
-            if map.tick.topic.as_deref() == Some(c.topic.as_str()) && !tick(m.log_time, &last, &mut prev_tick, emit)? {
+            if map.tick.topic.as_deref() == Some(c.topic.as_str()) && !tick(m.log_time, &last, &mut prev_tick, &mut in_terminal, emit)? {
                 return Ok(());
             }
         }
         self.topics = seen_topics;
+        if let (Some(marker), false) = (&map.episodes.marker, seen_marker) {
+            return Err(Error::format(&path, format!("the map's marker topic '{marker}' is not in the recording (its topics: {})", self.topics.join(", "))));
+        }
         for topic in map.topics() {
             if !self.topics.contains(topic) {
                 return Err(Error::format(&path, format!("the map's topic '{topic}' is not in the recording (its topics: {})", self.topics.join(", "))));
@@ -434,8 +483,9 @@ impl Source for RobotLogSource {
             }
             let mut ep = Episode::new(*next_id, label.clone(), od, ad);
             let n = rows.len() - 1;
+            let terminal = rows[n].done;
             for t in 0..n {
-                ep.push_step(&rows[t].obs, &rows[t].action, rows[t].reward, &rows[t + 1].obs, false, t + 1 == n, None);
+                ep.push_step(&rows[t].obs, &rows[t].action, rows[t].reward, &rows[t + 1].obs, t + 1 == n && terminal, t + 1 == n && !terminal, None);
             }
             if encoding.is_some() {
                 ep.frames = Some(rows[..n].iter_mut().map(|r| r.frame.take().unwrap_or_default()).collect());
@@ -453,7 +503,7 @@ impl Source for RobotLogSource {
                     format!("a tick's frame is {}, the first tick's is {} (a store keeps frames in one encoding)", row.frame.as_deref().and_then(pbrl_store::frame_encoding).unwrap_or("missing"), encoding.unwrap_or("")),
                 )),
                 Some(row) => {
-                    rows.push(Row { obs: row.obs.clone(), action: row.action.clone(), reward: row.reward, frame: row.frame.clone() });
+                    rows.push(Row { obs: row.obs.clone(), action: row.action.clone(), reward: row.reward, frame: row.frame.clone(), done: row.done });
                     Ok(())
                 }
                 None => flush(&mut rows, &mut next_id, &mut transitions, &mut short),
