@@ -51,6 +51,13 @@ fn lerobot_datasets_come_in_as_pyarrow_reads_them() {
     let m = pbrl_store::StoreReader::open(&dir.path().join("store.mcap")).unwrap();
     assert_eq!(m.manifest().frames, Some(pbrl_store::Frames { encoding: "png".into(), source: "observation.images.wrist".into() }));
     assert_eq!(m.manifest().version, 3);
+    // inspect shows what a dataset and its store are made of, before and after converting
+    for p in [pick.clone(), dir.path().join("store")] {
+        let text = String::from_utf8(ok(&[&"inspect", &p]).stdout).unwrap();
+        assert!(text.contains("obs from     observation.state [6] (shoulder_pan.pos, shoulder_lift.pos"), "{text}");
+        assert!(text.contains("action from  action [2] (dx, dy)") && text.contains("frames       png from observation.images.wrist"), "{text}");
+        assert!(text.contains("episodes     3") && text.contains("transitions  98"), "{text}");
+    }
     // The manifest keeps the features' layout and names.
     let r = pbrl_store::StoreReader::open(&dir.path().join("store")).unwrap();
     let l = &r.manifest().extra["lerobot"];

@@ -69,6 +69,13 @@ struct Summary {
     obs_mean: Option<Vec<f64>>,
     #[serde(skip_serializing_if = "Option::is_none")]
     obs_std: Option<Vec<f64>>,
+    /// What the observation and action are made of, where the input says (a LeRobot
+    /// dataset's features, and a store converted from one).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    lerobot: Option<serde_json::Value>,
+    /// The per-step camera frames, where the store or input has them.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    frames: Option<pbrl_store::Frames>,
 }
 
 fn summarise(path: String, kind: String, env: Option<String>, dims: (usize, usize), index: &[EpisodeMeta], inputs: Vec<SourceInfo>) -> Summary {
@@ -107,6 +114,8 @@ fn summarise(path: String, kind: String, env: Option<String>, dims: (usize, usiz
         inputs,
         obs_mean: None,
         obs_std: None,
+        lerobot: None,
+        frames: None,
     }
 }
 
@@ -300,6 +309,8 @@ pub fn run(args: InspectArgs, quiet: bool) -> Result<()> {
             let mut s = summarise(shown.clone(), format!("pbrl {} store", format.name()), m.env.clone(), (m.obs_dim, m.action_dim), r.index(), m.sources.clone());
             s.obs_mean = Some(m.obs_mean.clone());
             s.obs_std = Some(m.obs_std.clone());
+            s.lerobot = m.extra.get("lerobot").cloned();
+            s.frames = m.frames.clone();
             s
         }
         _ => {
@@ -317,7 +328,10 @@ pub fn run(args: InspectArgs, quiet: bool) -> Result<()> {
                 })
                 .with_context(|| format!("failed to read '{shown}'"))?;
             bar.finish_and_clear();
-            summarise(shown.clone(), format.name().into(), args.env.clone().or(src.env()), src.dims(), &index, vec![info])
+            let mut s = summarise(shown.clone(), format.name().into(), args.env.clone().or(src.env()), src.dims(), &index, vec![info]);
+            s.lerobot = src.manifest_extra().get("lerobot").cloned();
+            s.frames = src.frames();
+            s
         }
     };
     if args.json {
@@ -334,6 +348,21 @@ fn print_human(s: &Summary) {
     outln!("  episodes     {}", s.episodes);
     outln!("  transitions  {}", s.transitions);
     outln!("  obs_dim      {}    action_dim {}", s.obs_dim, s.action_dim);
+    if let Some(l) = &s.lerobot {
+        // the features the observation and action were made of, with their dimension names
+        let describe = |f: &serde_json::Value| {
+            let names = f["names"].as_array().map(|n| n.iter().filter_map(|x| x.as_str()).collect::<Vec<_>>().join(", ")).filter(|n| !n.is_empty());
+            format!("{} {}{}", f["name"].as_str().unwrap_or("?"), f["shape"], names.map(|n| format!(" ({n})")).unwrap_or_default())
+        };
+        for f in l["obs_features"].as_array().into_iter().flatten() {
+            outln!("  obs from     {}", describe(f));
+        }
+        outln!("  action from  {}", describe(&l["action_feature"]));
+        outln!("  fps          {}", l["fps"]);
+    }
+    if let Some(f) = &s.frames {
+        outln!("  frames       {} from {}", f.encoding, f.source);
+    }
     if let Some(l) = &s.length {
         outln!("  length       min {}  median {}  mean {:.1}  max {}", l.min, l.median, l.mean, l.max);
     }
