@@ -56,6 +56,7 @@ rec, mapfile, store = sys.argv[1:4]
 m = tomllib.load(open(mapfile, 'rb'))
 stale, gap = m.get('align', {}).get('max_staleness_ms', 100.0) * 1e6, m.get('episodes', {}).get('gap_ms', 1000.0) * 1e6
 fields = [('obs', f) for f in m['obs']] + [('action', f) for f in m['action']]
+method = m.get('align', {}).get('method', 'last')
 def get(msg, path):
     for p in path.split('.'):
         name, _, idx = p.partition('[')
@@ -73,16 +74,26 @@ def end():
     global cur
     if len(cur) >= 2: eps.append(cur)
     cur = []
-def tick(tau):
+def tick(tau, pos):
     global prev_tick
     if prev_tick is not None and (tau < prev_tick or tau - prev_tick > gap): end()
     prev_tick = tau
     row = {'obs': [], 'action': []}
     for part, f in fields:
-        if f['topic'] not in last or tau - last[f['topic']][0] > stale:
+        lt = last.get(f['topic'])
+        if lt is None or lt[0] > tau or tau - lt[0] > stale:
             if m.get('align', {}).get('on_stale', 'split') == 'split': end()
             return
-        row[part] += get(last[f['topic']][1], f['field'])
+        v = get(lt[1], f['field'])
+        if f.get('method', method) == 'linear' and lt[0] < tau:
+            # interpolated: the topic's next message, looked up ahead in the whole file
+            nxt = next_of(f['topic'], pos)
+            if nxt is None or nxt[0] - tau > stale:
+                if m.get('align', {}).get('on_stale', 'split') == 'split': end()
+                return
+            w = (tau - lt[0]) / (nxt[0] - lt[0])
+            v = [a + (b - a) * w for a, b in zip(v, get(nxt[2], f['field']))]
+        row[part] += v
     global in_terminal
     # the termination status: its last value at or before the tick, never stale
     if term_f and term_f['topic'] in last and get(last[term_f['topic']][1], term_f['field'])[0]:
@@ -94,17 +105,23 @@ def tick(tau):
     cur.append(row)
 rate = m['tick'].get('rate_hz'); clock = None
 with open(rec, 'rb') as fh:
-    for schema, channel, message, decoded in make_reader(fh, decoder_factories=[DecoderFactory(), ProtobufDecoders()]).iter_decoded_messages(log_time_order=False):
-        t = message.log_time
-        if prev_t is not None and t < prev_t: end()
-        prev_t = t
-        if rate:
-            clock = t if clock is None else clock
-            while clock < t:
-                tick(clock); clock += int(1e9 / rate)
-        if channel.topic == marker: end()
-        last[channel.topic] = (t, decoded)
-        if channel.topic == m['tick'].get('topic'): tick(t)
+    msgs = [(message.log_time, channel.topic, decoded) for schema, channel, message, decoded in make_reader(fh, decoder_factories=[DecoderFactory(), ProtobufDecoders()]).iter_decoded_messages(log_time_order=False)]
+def next_of(topic, pos):
+    # the first message of the topic at or after file position pos, before the clock goes back
+    for j in range(pos, len(msgs)):
+        if j > 0 and msgs[j][0] < msgs[j - 1][0]: return None
+        if msgs[j][1] == topic: return msgs[j]
+    return None
+for i, (t, topic, decoded) in enumerate(msgs):
+    if prev_t is not None and t < prev_t: end()
+    prev_t = t
+    if rate:
+        clock = t if clock is None else clock
+        while clock < t:
+            tick(clock, i); clock += int(1e9 / rate)
+    if topic == marker: end()
+    last[topic] = (t, decoded)
+    if topic == m['tick'].get('topic'): tick(t, i + 1)
 end()
 _, _, got = read_store(store)
 assert len(got) == len(eps), (len(got), len(eps))
@@ -147,6 +164,17 @@ fn recordings_convert_by_a_topic_map_as_the_alignment_rule_says() {
         // stays true until 1.4 s (ticks 11-13: no steps), and an episode marker at 2.05 s;
         // a terminated episode's length is written negative
         ("status", "status.mcap", format!("[tick]\ntopic = \"/cmd_vel\"\n{JOINTS}[termination]\ntopic = \"/task_status\"\nfield = \"data\"\n[align]\nmax_staleness_ms = 15.0\n[episodes]\nmarker = \"/episode_start\"\n"), "[-10, 6, 8]"),
+        // joint states interpolated to each /cmd_vel message (5 ms after each 20 ms message:
+        // w = 0.25), the command itself by its own last value
+        ("linear-field", "ros2.mcap", "[tick]\ntopic = \"/cmd_vel\"\n[[obs]]\ntopic = \"/joint_states\"\nfield = \"position\"\nmethod = \"linear\"\n[[action]]\ntopic = \"/cmd_vel\"\nfield = \"linear.x\"\n[align]\nmax_staleness_ms = 15.0\n".to_string(), "[19]"),
+        // a 40 Hz clock over /joint_states (50 Hz), every field interpolated: around the
+        // dropped message (740 ms) the tick at 725 ms has its next message 35 ms later and the
+        // one at 750 ms its last 30 ms before, both stale (ticks after the last message, at
+        // 1980 ms, never come)
+        ("linear-clock", "ros2.mcap", format!("[tick]\nrate_hz = 40.0\n{STATES}[align]\nmethod = \"linear\"\nmax_staleness_ms = 15.0\n"), "[28, 48]"),
+        // a 5 Hz status (at 1 ms after each 200 ms, the last at 2801 ms) interpolated to the
+        // 10 Hz /cmd_vel ticks: the ticks at 2805 and 2905 ms never get a later status
+        ("linear-end", "status.mcap", "[tick]\ntopic = \"/cmd_vel\"\n[[obs]]\ntopic = \"/joint_states\"\nfield = \"position\"\n[[obs]]\ntopic = \"/task_status\"\nfield = \"data\"\n[[action]]\ntopic = \"/cmd_vel\"\nfield = \"linear.x\"\n[align]\nmethod = \"linear\"\nmax_staleness_ms = 200.0\n".to_string(), "[27]"),
         ("foxglove", "foxglove.mcap", "[tick]\ntopic = \"/target\"\n[[obs]]\ntopic = \"/tip\"\nfield = \"pose.position\"\n[[obs]]\ntopic = \"/tip\"\nfield = \"pose.orientation\"\n[[action]]\ntopic = \"/target\"\nfield = \"point\"\n[align]\nmax_staleness_ms = 60.0\n".to_string(), "[19]"),
     ] {
         let mapf = write_map(d, &format!("{name}.toml"), &map);
@@ -178,6 +206,8 @@ fn a_map_that_does_not_fit_the_recording_is_one_line_and_writes_nothing() {
         ("both", format!("[tick]\ntopic = \"/cmd_vel\"\nrate_hz = 5.0\n{JOINTS}"), "exactly one of topic or rate_hz"),
         ("marker", format!("{tick}{JOINTS}[episodes]\nmarker = \"/nope\"\n"), "marker topic '/nope' is not in the recording"),
         ("termination", format!("{tick}{JOINTS}[termination]\ntopic = \"/joint_states\"\nfield = \"position\"\n"), "is not one number or bool"),
+        ("termination-method", format!("{tick}{JOINTS}[termination]\ntopic = \"/joint_states\"\nfield = \"position\"\nmethod = \"linear\"\n"), "[termination] takes no method"),
+        ("method", format!("{tick}{JOINTS}[align]\nmethod = \"cubic\"\n"), "not a topic map"),
     ] {
         let mapf = write_map(d, &format!("{name}.toml"), &map);
         let out = d.join(format!("{name}-out"));

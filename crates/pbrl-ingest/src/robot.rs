@@ -26,6 +26,8 @@
 //! topic = "/camera/image/compressed" # sensor_msgs/msg/CompressedImage, foxglove.CompressedImage
 //! field = "data"                    # (the default) JPEG or PNG bytes
 //! [align]
+//! method = "last"                   # a field's value at a tick: its last message ("linear":
+//!                                   # interpolated between the messages either side)
 //! max_staleness_ms = 50.0           # a field's value older than this at a tick is stale
 //! on_stale = "split"                # end the episode there ("drop": skip the tick)
 //! [episodes]
@@ -37,7 +39,15 @@
 //! time τ (the tick topic's message's `log_time`, after that message itself is taken in; or
 //! `t0 + k / rate_hz`, emitted before the first message later than it), each field takes the
 //! last message of its topic with `log_time ≤ τ`; if there is none or it is more than
-//! `max_staleness_ms` old, the tick is stale. Step t of an episode is tick t: `obs` and
+//! `max_staleness_ms` old, the tick is stale. A field whose method is `linear` (`[align]
+//! method`, or the field's own `method`, e.g. `"last"` for a command held between messages
+//! beside interpolated joint states) takes instead, from the last message of its topic at
+//! (t₀, v₀) with t₀ ≤ τ and the first later one at (t₁, v₁) with t₁ ≥ τ, element by element
+//! in f64, `v₀ + (v₁ − v₀)·w` with `w = (τ − t₀)/(t₁ − t₀)` (just v₀ where t₀ = τ); it is
+//! stale where either message is more than `max_staleness_ms` from τ, or there is no later
+//! message before the file ends or its clock goes back. Such a tick waits, in order, for its
+//! later messages: the wait is bounded by the staleness limit, so memory stays bounded.
+//! Frames and the termination status always take their last value. Step t of an episode is tick t: `obs` and
 //! `action` from it, `next_obs` from tick t + 1, so an episode of n ticks has n − 1 steps and
 //! ends truncated (a recording has no true terminal). An episode ends at the end of a file,
 //! at a stale tick (`on_stale = "split"`), at a gap of more than `gap_ms` between ticks, and
@@ -106,9 +116,24 @@ pub struct Tick {
 pub struct FieldRef {
     /// Topic.
     pub topic: String,
-    /// Dotted path to a number or an array of numbers (`position`, `linear.x`, `pose.position`
-    /// is refused: a message, not numbers).
+    /// Dotted path to a number, an array of numbers or a message of numbers (`position`,
+    /// `linear.x`, `position[1]`, `pose.position`).
     pub field: String,
+    /// This field's alignment, where it differs from `[align] method`.
+    #[serde(default)]
+    pub method: Option<Method>,
+}
+
+/// How a field's value at a tick is taken from its topic's messages.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Method {
+    /// The last message at or before the tick (a zero-order hold).
+    #[default]
+    Last,
+    /// Linear interpolation between the last message at or before the tick and the first one
+    /// at or after it.
+    Linear,
 }
 
 /// The image field of a camera topic.
@@ -130,6 +155,9 @@ fn default_frame_field() -> String {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Align {
+    /// How fields take their value at a tick (a field's own `method` overrides it).
+    #[serde(default)]
+    pub method: Method,
     /// A value older than this at a tick is stale.
     #[serde(default = "default_staleness")]
     pub max_staleness_ms: f64,
@@ -140,7 +168,7 @@ pub struct Align {
 
 impl Default for Align {
     fn default() -> Self {
-        Align { max_staleness_ms: default_staleness(), on_stale: OnStale::Split }
+        Align { method: Method::Last, max_staleness_ms: default_staleness(), on_stale: OnStale::Split }
     }
 }
 
@@ -197,11 +225,18 @@ impl RobotMap {
         if !(map.align.max_staleness_ms.is_finite() && map.align.max_staleness_ms >= 0.0 && map.episodes.gap_ms.is_finite() && map.episodes.gap_ms > 0.0) {
             return Err(Error::format(path, "max_staleness_ms must be >= 0 and gap_ms > 0"));
         }
+        if map.termination.as_ref().is_some_and(|f| f.method.is_some()) {
+            return Err(Error::format(path, "[termination] takes no method: a status always takes its last value"));
+        }
         Ok(map)
     }
 
     fn fields(&self) -> impl Iterator<Item = (&'static str, &FieldRef)> {
         self.obs.iter().map(|f| ("obs", f)).chain(self.action.iter().map(|f| ("action", f))).chain(self.reward.iter().map(|f| ("reward", f)))
+    }
+
+    fn method(&self, f: &FieldRef) -> Method {
+        f.method.unwrap_or(self.align.method)
     }
 
     /// Every topic the map decodes.
@@ -289,6 +324,7 @@ impl RobotLogSource {
         let mut file = std::fs::File::open(&path).map_err(|e| Error::io(&path, e))?;
         let map = &self.map;
         let wanted: Vec<&str> = map.topics().map(String::as_str).collect();
+        let fields: Vec<(&'static str, &FieldRef, Method)> = map.fields().map(|(part, f)| (part, f, map.method(f))).collect();
         let mut decoders: HashMap<u16, Option<Decoder>> = HashMap::new();
         let mut last: HashMap<String, (u64, Value)> = HashMap::new();
         let mut seen_topics: Vec<String> = Vec::new();
@@ -315,74 +351,139 @@ impl RobotLogSource {
                 }
             }
         };
-        // one tick at time τ: the row, or why there is none
-        let row_at = |tau: u64, last: &HashMap<String, (u64, Value)>| -> Result<Option<Row>> {
-            let mut row = Row { obs: Vec::new(), action: Vec::new(), reward: 0.0, frame: None, done: false };
+        let numbers = |f: &FieldRef, v: &Value| -> Result<Vec<f64>> {
+            let x = v.at(&f.field).ok_or_else(|| Error::format(&path, format!("topic '{}' has no field '{}' (its fields: {})", f.topic, f.field, v.field_names().join(", "))))?;
+            x.numbers().ok_or_else(|| Error::format(&path, format!("topic '{}' field '{}' is not a number or an array of numbers", f.topic, f.field)))
+        };
+        // one tick at time τ: its values, those still waiting for a later message, or stale
+        let take = |tau: u64, last: &HashMap<String, (u64, Value)>| -> Result<Option<Pending>> {
+            let mut p = Pending { tau, values: Vec::with_capacity(fields.len()), waits: Vec::new(), frame: None, terminal: false };
             if let Some(f) = &map.frames {
                 let Some((t, v)) = last.get(&f.topic) else { return Ok(None) };
-                if tau - t > stale_ns {
-                    return Ok(None);
+                if *t > tau || tau - t > stale_ns {
+                    return Ok(None); // too old, or stamped after the tick (before a clock jump)
                 }
                 let x = v.at(&f.field).ok_or_else(|| Error::format(&path, format!("topic '{}' has no field '{}' (its fields: {})", f.topic, f.field, v.field_names().join(", "))))?;
                 let bytes = x.bytes().ok_or_else(|| Error::format(&path, format!("topic '{}' field '{}' is not a run of bytes (an encoded image)", f.topic, f.field)))?;
                 if pbrl_store::frame_encoding(&bytes).is_none() {
                     return Err(Error::format(&path, format!("topic '{}' field '{}' at log_time {t} is neither a JPEG nor a PNG image (first bytes {:02x?}); raw images are not kept as frames", f.topic, f.field, &bytes[..bytes.len().min(4)])));
                 }
-                row.frame = Some(bytes);
+                p.frame = Some(bytes);
             }
-            for (part, f) in map.fields() {
+            for (i, (part, f, method)) in fields.iter().enumerate() {
                 let Some((t, v)) = last.get(&f.topic) else { return Ok(None) };
-                if tau - t > stale_ns {
-                    return Ok(None);
+                if *t > tau || tau - t > stale_ns {
+                    return Ok(None); // too old, or stamped after the tick (before a clock jump)
                 }
-                let x = v.at(&f.field).ok_or_else(|| Error::format(&path, format!("topic '{}' has no field '{}' (its fields: {})", f.topic, f.field, v.field_names().join(", "))))?;
-                let nums = x.numbers().ok_or_else(|| Error::format(&path, format!("topic '{}' field '{}' is not a number or an array of numbers", f.topic, f.field)))?;
-                match part {
-                    "obs" => row.obs.extend(nums.iter().map(|&n| n as f32)),
-                    "action" => row.action.extend(nums.iter().map(|&n| n as f32)),
-                    _ => {
-                        if nums.len() != 1 {
-                            return Err(Error::format(&path, format!("the reward field '{}' of topic '{}' holds {} numbers, not one", f.field, f.topic, nums.len())));
-                        }
-                        row.reward = nums[0] as f32;
-                    }
+                let nums = numbers(f, v)?;
+                if *part == "reward" && nums.len() != 1 {
+                    return Err(Error::format(&path, format!("the reward field '{}' of topic '{}' holds {} numbers, not one", f.field, f.topic, nums.len())));
                 }
+                if *method == Method::Linear && *t < tau {
+                    p.waits.push(Wait { field: i, t0: *t, v0: nums.clone() });
+                }
+                p.values.push(nums);
             }
-            Ok(Some(row))
+            p.terminal = match &map.termination {
+                // the termination status at τ: its last value at or before it, 0 before the first
+                Some(f) => match last.get(&f.topic) {
+                    Some((_, v)) => match numbers(f, v).map_err(|_| ()).as_deref() {
+                        Ok([n]) => *n != 0.0,
+                        _ if v.at(&f.field).is_none() => return Err(Error::format(&path, format!("topic '{}' has no field '{}' (its fields: {})", f.topic, f.field, v.field_names().join(", ")))),
+                        _ => return Err(Error::format(&path, format!("the termination field '{}' of topic '{}' is not one number or bool", f.field, f.topic))),
+                    },
+                    None => false,
+                },
+                None => false,
+            };
+            Ok(Some(p))
         };
-        // the termination status at τ: its last value at or before it, 0 before the first
-        let terminal_at = |last: &HashMap<String, (u64, Value)>| -> Result<bool> {
-            let Some(f) = &map.termination else { return Ok(false) };
-            let Some((_, v)) = last.get(&f.topic) else { return Ok(false) };
-            let x = v.at(&f.field).ok_or_else(|| Error::format(&path, format!("topic '{}' has no field '{}' (its fields: {})", f.topic, f.field, v.field_names().join(", "))))?;
-            match x.numbers().as_deref() {
-                Some([n]) => Ok(*n != 0.0),
-                _ => Err(Error::format(&path, format!("the termination field '{}' of topic '{}' is not one number or bool", f.field, f.topic))),
-            }
-        };
-        // a tick at τ: a boundary first where the ticks jump, then the row or the stale rule
-        let tick = |tau: u64, last: &HashMap<String, (u64, Value)>, prev_tick: &mut Option<u64>, in_terminal: &mut bool, emit: &mut dyn FnMut(Option<&Row>) -> bool| -> Result<bool> {
-            if prev_tick.is_some_and(|p| tau < p || tau - p > gap_ns) && !emit(None) {
-                return Ok(false);
+        // the ticks and boundaries not yet handed on, in order: a tick waits at the front
+        // until its interpolated fields have their later messages (at most max_staleness_ms)
+        let mut queue: std::collections::VecDeque<Event> = std::collections::VecDeque::new();
+        let tick = |tau: u64, last: &HashMap<String, (u64, Value)>, prev_tick: &mut Option<u64>, queue: &mut std::collections::VecDeque<Event>| -> Result<()> {
+            if prev_tick.is_some_and(|p| tau < p || tau - p > gap_ns) {
+                queue.push_back(Event::Boundary);
             }
             *prev_tick = Some(tau);
-            match row_at(tau, last)? {
-                Some(mut row) => {
-                    if terminal_at(last)? {
-                        if std::mem::replace(in_terminal, true) {
-                            return Ok(true); // still terminal: no step
-                        }
-                        row.done = true;
-                        return Ok(emit(Some(&row)) && emit(None));
-                    }
-                    *in_terminal = false;
-                    Ok(emit(Some(&row)))
-                }
-                None if map.align.on_stale == OnStale::Split => Ok(emit(None)),
-                None => Ok(true),
-            }
+            queue.push_back(match take(tau, last)? {
+                Some(p) => Event::Tick(p),
+                None => Event::Stale,
+            });
+            Ok(())
         };
+        // a message at t1: the waits it answers (its topic's later value) or ends (it is more
+        // than the staleness limit past their tick, so no later message can be near enough)
+        let answer = |queue: &mut std::collections::VecDeque<Event>, t1: u64, topic: Option<(&str, &Value)>| -> Result<()> {
+            for e in queue.iter_mut() {
+                let Event::Tick(p) = e else { continue };
+                if p.waits.is_empty() {
+                    continue;
+                }
+                if t1 - p.tau.min(t1) > stale_ns {
+                    *e = Event::Stale;
+                    continue;
+                }
+                let Some((name, v)) = topic else { continue };
+                let mut k = 0;
+                while k < p.waits.len() {
+                    let w = &p.waits[k];
+                    let f = fields[w.field].1;
+                    if f.topic != name {
+                        k += 1;
+                        continue;
+                    }
+                    let v1 = numbers(f, v)?;
+                    if v1.len() != w.v0.len() {
+                        return Err(Error::format(&path, format!("topic '{}' field '{}' holds {} numbers at log_time {t1} and {} before it: interpolation needs one length", f.topic, f.field, v1.len(), w.v0.len())));
+                    }
+                    let weight = (p.tau - w.t0) as f64 / (t1 - w.t0) as f64;
+                    p.values[w.field] = w.v0.iter().zip(&v1).map(|(a, b)| a + (b - a) * weight).collect();
+                    p.waits.swap_remove(k);
+                }
+            }
+            Ok(())
+        };
+        // everything at the front that is settled goes on, in order
         let mut in_terminal = false;
+        let mut settle = |queue: &mut std::collections::VecDeque<Event>, end: bool, emit: &mut dyn FnMut(Option<&Row>) -> bool| -> bool {
+            while let Some(e) = queue.front() {
+                if matches!(e, Event::Tick(p) if !p.waits.is_empty()) && !end {
+                    return true;
+                }
+                let go = match queue.pop_front().expect("front") {
+                    Event::Boundary => emit(None),
+                    Event::Tick(p) if p.waits.is_empty() => {
+                        let mut row = Row { obs: Vec::new(), action: Vec::new(), reward: 0.0, frame: p.frame, done: false };
+                        for ((part, _, _), nums) in fields.iter().zip(&p.values) {
+                            match *part {
+                                "obs" => row.obs.extend(nums.iter().map(|&n| n as f32)),
+                                "action" => row.action.extend(nums.iter().map(|&n| n as f32)),
+                                _ => row.reward = nums[0] as f32,
+                            }
+                        }
+                        if p.terminal {
+                            if std::mem::replace(&mut in_terminal, true) {
+                                true // still terminal: no step
+                            } else {
+                                row.done = true;
+                                emit(Some(&row)) && emit(None)
+                            }
+                        } else {
+                            in_terminal = false;
+                            emit(Some(&row))
+                        }
+                    }
+                    // stale, or still waiting at the end of the file or a clock jump
+                    _ if map.align.on_stale == OnStale::Split => emit(None),
+                    _ => true,
+                };
+                if !go {
+                    return false;
+                }
+            }
+            true
+        };
         let mut seen_marker = false;
         while let Some(m) = next_message() {
             let m = m?;
@@ -390,28 +491,32 @@ impl RobotLogSource {
             if !seen_topics.contains(&c.topic) {
                 seen_topics.push(c.topic.clone());
             }
-            if prev_time.is_some_and(|p| m.log_time < p) && !emit(None) {
-                return Ok(()); // the clock went back: a new episode
+            if prev_time.is_some_and(|p| m.log_time < p) {
+                // the clock went back: a new episode; what waits for a later message gets none
+                queue.push_back(Event::Boundary);
+                if !settle(&mut queue, true, emit) {
+                    return Ok(());
+                }
             }
             prev_time = Some(m.log_time);
             if let Some(p) = period {
                 let first = *next_clock.get_or_insert(m.log_time);
                 let mut tau = first;
                 while tau < m.log_time {
-                    if !tick(tau, &last, &mut prev_tick, &mut in_terminal, emit)? {
-                        return Ok(());
-                    }
+                    tick(tau, &last, &mut prev_tick, &mut queue)?;
                     tau += p;
                 }
                 next_clock = Some(tau);
             }
             if map.episodes.marker.as_deref() == Some(c.topic.as_str()) {
                 seen_marker = true;
-                if !emit(None) {
-                    return Ok(()); // a marker: a new episode from the next tick
-                }
+                queue.push_back(Event::Boundary); // a marker: a new episode from the next tick
             }
             if !wanted.contains(&c.topic.as_str()) {
+                answer(&mut queue, m.log_time, None)?;
+                if !settle(&mut queue, false, emit) {
+                    return Ok(());
+                }
                 continue;
             }
             let dec = decoders.entry(c.id).or_insert_with(|| match (c.message_encoding.as_str(), c.schema.as_ref()) {
@@ -430,10 +535,17 @@ impl RobotLogSource {
                 return Err(Error::format(&path, format!("topic '{}' does not decode: {why}", c.topic)));
             };
             let v = dec.decode(&m.data).map_err(|e| Error::format(&path, format!("topic '{}' message at log_time {}: {e}", c.topic, m.log_time)))?;
+            answer(&mut queue, m.log_time, Some((&c.topic, &v)))?;
             last.insert(c.topic.clone(), (m.log_time, v));
-            if map.tick.topic.as_deref() == Some(c.topic.as_str()) && !tick(m.log_time, &last, &mut prev_tick, &mut in_terminal, emit)? {
+            if map.tick.topic.as_deref() == Some(c.topic.as_str()) {
+                tick(m.log_time, &last, &mut prev_tick, &mut queue)?;
+            }
+            if !settle(&mut queue, false, emit) {
                 return Ok(());
             }
+        }
+        if !settle(&mut queue, true, emit) {
+            return Ok(());
         }
         self.topics = seen_topics;
         if let (Some(marker), false) = (&map.episodes.marker, seen_marker) {
@@ -447,6 +559,34 @@ impl RobotLogSource {
         emit(None);
         Ok(())
     }
+}
+
+/// A tick taken in: each mapped field's numbers (in the map's order), those of its
+/// interpolated fields still waiting for their topic's next message, and its frame.
+struct Pending {
+    tau: u64,
+    values: Vec<Vec<f64>>,
+    waits: Vec<Wait>,
+    frame: Option<Vec<u8>>,
+    /// The termination status at the tick.
+    terminal: bool,
+}
+
+/// An interpolated field of a tick, from its topic's last message before the tick.
+struct Wait {
+    field: usize,
+    t0: u64,
+    v0: Vec<f64>,
+}
+
+/// What the alignment hands on, in order.
+enum Event {
+    Tick(Pending),
+    /// A tick without every mapped field (stale or missing), or whose later messages never
+    /// came.
+    Stale,
+    /// An episode ends here.
+    Boundary,
 }
 
 impl Source for RobotLogSource {
