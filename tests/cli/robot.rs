@@ -192,6 +192,34 @@ fn recordings_convert_by_a_topic_map_as_the_alignment_rule_says() {
     assert_eq!((j["episodes"].as_u64(), j["transitions"].as_u64()), (Some(1), Some(39)), "{j}");
 }
 
+/// A Foxglove JSON log's camera (foxglove.CompressedImage, its bytes a base64 string): every
+/// step's frame is the JPEG of the last /camera message at or before its tick, as Python's
+/// mcap reader and base64 give it.
+#[test]
+fn json_camera_frames_come_in_as_the_recorded_jpeg_bytes() {
+    let dir = tmp();
+    let d = dir.path();
+    let mapf = write_map(d, "cam.toml", "[tick]\ntopic = \"/odom\"\n[[obs]]\ntopic = \"/odom\"\nfield = \"x\"\n[[obs]]\ntopic = \"/odom\"\nfield = \"theta\"\n[[action]]\ntopic = \"/odom\"\nfield = \"y\"\n[frames]\ntopic = \"/camera\"\n[align]\nmax_staleness_ms = 60.0\n");
+    let out = d.join("cam");
+    ok(&[&"convert", &fixture("robot/camera_json.mcap"), &"--map", &mapf, &"-o", &out, &"-q"]);
+    let check = r#"
+import sys, json, base64
+sys.path.insert(0, 'tools')
+from check_store import read_store
+from mcap.reader import make_reader
+rec, store = sys.argv[1:3]
+manifest, _, eps = read_store(store)
+assert manifest['frames'] == {'encoding': 'jpeg', 'source': '/camera.data'}, manifest['frames']
+want, last = [], None
+for schema, channel, message in make_reader(open(rec, 'rb')).iter_messages():
+    if channel.topic == '/camera': last = base64.b64decode(json.loads(message.data)['data'])
+    else: want.append(last)
+assert len(eps) == 1 and eps[0]['frames'] == want[:-1], (len(eps), len(eps[0]['frames']), len(want))
+print(len(eps[0]['frames']), len(set(want)))
+"#;
+    assert_eq!(py(check, &[&fixture("robot/camera_json.mcap"), &out]).trim(), "39 20");
+}
+
 #[test]
 fn a_map_that_does_not_fit_the_recording_is_one_line_and_writes_nothing() {
     let dir = tmp();

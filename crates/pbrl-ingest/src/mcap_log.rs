@@ -185,10 +185,25 @@ pub fn schema_fields(encoding: &str, name: &str, data: &[u8]) -> Vec<(String, St
         "jsonschema" => serde_json::from_slice::<serde_json::Value>(data)
             .ok()
             .and_then(|v| v.get("properties").and_then(|p| p.as_object()).cloned())
-            .map(|p| p.iter().map(|(k, v)| (k.clone(), v.get("type").and_then(|t| t.as_str()).unwrap_or("object").to_string())).collect())
+            .map(|p| p.iter().map(|(k, v)| (k.clone(), json_schema_type(v))).collect())
             .unwrap_or_default(),
         "protobuf" => protobuf_fields(name, data),
         _ => Vec::new(),
+    }
+}
+
+/// A JSON-schema property's type as a map's author needs it: an object by its title where it
+/// has one (Foxglove's `time`), a base64 string as bytes, an array with its items' type.
+fn json_schema_type(v: &serde_json::Value) -> String {
+    let ty = v.get("type").and_then(|t| t.as_str()).unwrap_or("object");
+    match ty {
+        "object" => v.get("title").and_then(|t| t.as_str()).unwrap_or("object").to_string(),
+        "string" if v.get("contentEncoding").and_then(|e| e.as_str()) == Some("base64") => "bytes (base64)".into(),
+        "array" => match v.get("items") {
+            Some(items) => format!("{}[]", json_schema_type(items)),
+            None => "array".into(),
+        },
+        _ => ty.to_string(),
     }
 }
 
