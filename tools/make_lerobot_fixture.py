@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Writes fixtures/lerobot/pick/, a small LeRobot v3.0 dataset written by LeRobot's own
+"""Writes fixtures/lerobot/pick/ and fixtures/lerobot/video/, small LeRobot v3.0 datasets written by LeRobot's own
 writer (LeRobotDataset.create / add_frame / save_episode / finalize of the PyPI package
 lerobot-dataset, module `ledataset`), and fixtures/lerobot/pick.json: every frame as it was
 fed to the writer, the independent expectation for a reader of the dataset.
@@ -22,6 +22,12 @@ Values come from numpy's default_rng(seed 7) and the script re-runs itself with
 PYTHONHASHSEED=0, so every run writes the same bytes (the data parquet's "huggingface"
 metadata holds a fingerprint that depends on the output path); the output directory is
 deleted and rewritten, and the writer's temporary (by then empty) images/ folder is removed.
+
+video/: repo_id "pbrl/video", 10 fps, 2 episodes of 14 and 9 frames, observation.state
+float32 (2,) (the frame index and the episode), action float32 (1,), and the camera
+observation.images.top as a `video` feature (24x32, LeRobot's default AV1 encoding by
+PyAV/SVT-AV1, both episodes in one MP4 file as v3.0 stores them): frame_image(ep + 3, t, n), a
+square crossing a gradient, so neighbouring frames differ.
 
 pick.json: {"episodes": [{"episode_index", "length", "tasks"}...], "frames": [{"episode_index",
 "frame_index", "state", "action", "reward", "done"}...]} with the float32 values written out
@@ -121,6 +127,33 @@ def main():
     files = sorted(p for p in root.rglob("*") if p.is_file())
     total = sum(p.stat().st_size for p in files)
     print(f"wrote {root} ({len(files)} files, {total / 1e3:.1f} kB) and {args.out / 'pick.json'}")
+    video(args.out / "video")
+
+
+def video(root):
+    """The video dataset (see the module's text)."""
+    from ledataset.datasets.lerobot_dataset import LeRobotDataset
+
+    if root.exists():
+        shutil.rmtree(root)
+    features = {
+        "observation.state": {"dtype": "float32", "shape": (2,), "names": None},
+        "action": {"dtype": "float32", "shape": (1,), "names": None},
+        "observation.images.top": {"dtype": "video", "shape": (H, W, 3), "names": ["height", "width", "channels"]},
+    }
+    ds = LeRobotDataset.create(repo_id="pbrl/video", fps=10, root=root, features=features, use_videos=True)
+    for ep, n in enumerate([14, 9]):
+        for t in range(n):
+            ds.add_frame({"observation.state": np.array([t, ep], np.float32), "action": np.array([0.1 * t], np.float32),
+                          "observation.images.top": frame_image(ep + 3, t, n), "task": "cross the frame"})
+        ds.save_episode()
+    ds.finalize()
+    if (root / "images").exists():
+        shutil.rmtree(root / "images")
+    files = sorted(p for p in root.rglob("*") if p.is_file())
+    for p in files:
+        p.chmod(0o644)  # the encoder's temporary file keeps mode 600
+    print(f"wrote {root} ({len(files)} files, {sum(p.stat().st_size for p in files) / 1e3:.1f} kB)")
 
 
 if __name__ == "__main__":

@@ -254,3 +254,109 @@ fn bad_lerobot_inputs_fail_in_one_line_and_leave_nothing() {
     assert!(stderr.contains("next_obs at step 0 differs") && stderr.lines().count() == 1, "{stderr}");
     assert!(std::fs::read_dir(&out_dir).unwrap().next().is_none(), "nothing left behind");
 }
+
+/// The static ffmpeg that imageio-ffmpeg (a dependency of the LeRobot venv) ships: the tests
+/// need no system ffmpeg.
+fn test_ffmpeg() -> PathBuf {
+    let site = root().join("tools/.venv-lerobot/lib");
+    let found = std::fs::read_dir(&site)
+        .unwrap()
+        .filter_map(|p| p.ok())
+        .map(|p| p.path().join("site-packages/imageio_ffmpeg/binaries"))
+        .filter_map(|d| std::fs::read_dir(d).ok())
+        .flatten()
+        .filter_map(|p| p.ok())
+        .map(|p| p.path())
+        .find(|p| p.file_name().is_some_and(|n| n.to_string_lossy().starts_with("ffmpeg-")));
+    found.expect("imageio-ffmpeg's ffmpeg in tools/.venv-lerobot: run LEROBOT=1 tools/setup.sh")
+}
+
+/// A LeRobot dataset whose camera is a `video` feature (AV1 in one MP4 for both episodes,
+/// written by LeRobot's writer): each step's frame is the video frame PyAV decodes for that
+/// data frame (LeRobot's 'pyav' decoding: `LeRobotDataset` itself cannot decode here, its
+/// fallback calls `torchvision.io.VideoReader`, which torchvision 0.28 no longer has), within
+/// JPEG re-encoding, and nearer it than the neighbouring frame; without an ffmpeg the video is left out with a note; a named ffmpeg
+/// that does not run, or a cut video, is a one-line error with nothing written.
+#[test]
+fn lerobot_video_frames_come_in_as_lerobot_decodes_them() {
+    let dir = tmp();
+    let d = dir.path();
+    let video = fixture("lerobot/video");
+    let ff = test_ffmpeg();
+    let store = d.join("store");
+    let o = pbrl_data_env(&[("PBRL_FFMPEG", Some(ff.as_os_str()))], &[&"convert", &video, &"-o", &store]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let check = r#"
+import sys, io, json, numpy as np
+sys.path.insert(0, 'tools')
+from check_store import read_store
+from PIL import Image
+import av, pyarrow.parquet as pq
+video, store = sys.argv[1:3]
+manifest, _, eps = read_store(store)
+assert manifest['frames'] == {'encoding': 'jpeg', 'source': 'observation.images.top'}, manifest['frames']
+# the video decoded by PyAV (LeRobot's own 'pyav' backend), each episode's frames from its
+# from_timestamp in meta/episodes on
+with av.open(video + '/videos/observation.images.top/chunk-000/file-000.mp4') as c:
+    decoded = [f.to_ndarray(format='rgb24').astype(float) for f in c.decode(video=0)]
+theirs = []
+for m in pq.read_table(video + '/meta/episodes/chunk-000/file-000.parquet').to_pylist():
+    start = round(m['videos/observation.images.top/from_timestamp'] * 10)
+    theirs += decoded[start:start + m['length']]
+ours = [np.asarray(Image.open(io.BytesIO(f)).convert('RGB')).astype(float) for e in eps for f in e['frames']]
+assert len(ours) == len(theirs) == 23, (len(ours), len(theirs))
+own = [np.abs(a - b).mean() for a, b in zip(ours, theirs)]
+# each frame against the next one of its episode (14 + 9 frames), which must be further
+other = [np.abs(ours[i] - theirs[i + 1]).mean() if i + 1 not in (14, 23) else float('inf') for i in range(23)]
+assert all(o < n for o, n in zip(own, other)), [(i, o, n) for i, (o, n) in enumerate(zip(own, other)) if o >= n]
+own, other = max(own), min(other)
+print(json.dumps({'own': own, 'other': other}))
+"#;
+    let o = std::process::Command::new(lerobot_python())
+        .current_dir(root())
+        .env("HF_HUB_OFFLINE", "1")
+        .env("HF_DATASETS_OFFLINE", "1")
+        .env("HF_HOME", d.join("hf-home"))
+        .env("HF_DATASETS_CACHE", d.join("hf-cache"))
+        .args(["-c", check, video.to_str().unwrap(), store.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let j: serde_json::Value = serde_json::from_slice(o.stdout.trim_ascii()).unwrap();
+    let (own, other) = (j["own"].as_f64().unwrap(), j["other"].as_f64().unwrap());
+    assert!(own < 2.5 && other > own, "mean abs difference to LeRobot's own frame {own}, to the next frame {other}");
+    // no ffmpeg: the store without frames, and the note saying why
+    let plain = d.join("plain");
+    let o = pbrl_data_env(&[("PBRL_FFMPEG", None), ("PATH", Some("".as_ref()))], &[&"convert", &video, &"-o", &plain]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("video feature 'observation.images.top' not carried: no ffmpeg"), "{}", String::from_utf8_lossy(&o.stderr));
+    let m: serde_json::Value = serde_json::from_slice(&std::fs::read(plain.join("manifest.json")).unwrap()).unwrap();
+    assert!(m.get("frames").is_none(), "{m}");
+    // a named ffmpeg that does not run; a video cut short
+    let cut = d.join("cut");
+    copy_tree(&video, &cut);
+    let mp4 = cut.join("videos/observation.images.top/chunk-000/file-000.mp4");
+    let bytes = std::fs::read(&mp4).unwrap();
+    std::fs::write(&mp4, &bytes[..bytes.len() / 2]).unwrap();
+    for (name, ffmpeg, input, want) in [("no-ffmpeg", d.join("nope").into_os_string(), &video, "does not run as ffmpeg"), ("cut", ff.clone().into_os_string(), &cut, "file-000.mp4")] {
+        let out = d.join(format!("{name}-out"));
+        let o = pbrl_data_env(&[("PBRL_FFMPEG", Some(ffmpeg.as_os_str()))], &[&"convert", input, &"-o", &out]);
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{name}: {e}");
+        assert!(e.trim().lines().count() == 1 && e.contains(want), "{name}: {e}");
+        assert!(!out.exists(), "{name}: output written");
+    }
+}
+
+fn copy_tree(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        let dst = to.join(e.file_name());
+        if e.path().is_dir() {
+            copy_tree(&e.path(), &dst);
+        } else {
+            std::fs::copy(e.path(), dst).unwrap();
+        }
+    }
+}

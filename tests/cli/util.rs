@@ -86,3 +86,19 @@ pub fn tree_bytes(dir: &Path) -> Vec<(String, Vec<u8>)> {
     out.sort();
     out
 }
+
+/// Runs pbrl-data with `env` set (a `None` value removes the variable).
+pub fn pbrl_data_env(env: &[(&str, Option<&std::ffi::OsStr>)], args: &[&dyn AsRef<std::ffi::OsStr>]) -> Output {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_pbrl-data"));
+    c.current_dir(root());
+    for (k, v) in env {
+        match v {
+            Some(v) => c.env(k, v),
+            None => c.env_remove(k),
+        };
+    }
+    for a in args {
+        c.arg(a.as_ref());
+    }
+    c.output().expect("run pbrl-data")
+}

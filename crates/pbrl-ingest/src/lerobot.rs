@@ -19,9 +19,13 @@
 //! (the first task of its first frame) unless `--source-label` says otherwise.
 //!
 //! The first `image` feature (PNG or JPEG bytes inside the frame rows) becomes the store's
-//! per-step camera frames, which the labelling page shows as a segment's clip; other image
-//! features and `video` features (frames inside MP4 files, which this build does not decode)
-//! are listed in the manifest (`lerobot.camera_features`) but not carried.
+//! per-step camera frames, which the labelling page shows as a segment's clip. Without one,
+//! the first `video` feature does, decoded by `ffmpeg` ([`crate::video`]) into one JPEG per
+//! frame: episode `e`'s frames are the video file's frames from `round(from_timestamp · fps)`
+//! on, one per data frame (v3.0: the file and `from_timestamp` of `meta/episodes/`; v2.x: one
+//! file per episode, from 0), the file named by `info.json`'s `video_path`. With no `ffmpeg`
+//! the video is left out, and the notes say so. Other camera features are listed in the
+//! manifest (`lerobot.camera_features`) but not carried.
 //!
 //! Streaming: the data files are read in order, a batch of rows at a time; memory is one
 //! episode plus one batch.
@@ -30,6 +34,7 @@ use arrow_array::{Array, ArrayRef, BooleanArray, FixedSizeListArray, Float32Arra
 use arrow_schema::DataType;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use parquet::arrow::ProjectionMask;
+use crate::video::VideoFrames;
 use pbrl_store::Episode;
 use std::path::{Path, PathBuf};
 
@@ -88,6 +93,12 @@ pub struct Info {
     pub cameras: Vec<String>,
     /// The image feature carried as the store's frames (the first `image` feature).
     pub image: Option<String>,
+    /// The first `video` feature, with its frame rate (`info.video.fps`, else `fps`).
+    pub video: Option<(String, f64)>,
+    /// `video_path`, the template of the video files' paths.
+    pub video_path: Option<String>,
+    /// `chunks_size`: episodes (v2.x) per chunk folder.
+    pub chunks_size: u64,
     /// `total_frames`, where stated.
     pub total_frames: Option<u64>,
 }
@@ -111,11 +122,15 @@ pub fn read_info(root: &Path) -> Result<Info> {
     let mut action = None;
     let mut cameras = Vec::new();
     let mut image = None;
+    let mut video = None;
     for (name, f) in features {
         let dtype = f["dtype"].as_str().ok_or_else(|| Error::format(&path, format!("feature '{name}' has no dtype")))?.to_string();
         if matches!(dtype.as_str(), "image" | "video") {
             if dtype == "image" && image.is_none() {
                 image = Some(name.clone());
+            }
+            if dtype == "video" && video.is_none() {
+                video = Some((name.clone(), f["info"]["video.fps"].as_f64().filter(|f| *f > 0.0).unwrap_or(fps)));
             }
             cameras.push(name.clone());
             continue;
@@ -151,6 +166,9 @@ pub fn read_info(root: &Path) -> Result<Info> {
         has_success: has("next.success"),
         cameras,
         image,
+        video,
+        video_path: v["video_path"].as_str().map(str::to_string),
+        chunks_size: v["chunks_size"].as_u64().filter(|c| *c > 0).unwrap_or(1000),
         total_frames: v["total_frames"].as_u64(),
     })
 }
@@ -319,6 +337,154 @@ fn image_bytes(col: &ArrayRef, name: &str, path: &Path) -> Result<Vec<Vec<u8>>> 
     rows.ok_or_else(|| Error::format(path, format!("column '{name}' has a frame without image bytes (images stored by path are not read)")))
 }
 
+/// Where the store's frames come from.
+enum Camera {
+    /// An `image` feature: its encoded bytes in the frame rows.
+    Image(String),
+    /// A `video` feature, decoded by `ffmpeg`.
+    Video(VideoCamera),
+}
+
+impl Camera {
+    fn name(&self) -> &str {
+        match self {
+            Camera::Image(name) => name,
+            Camera::Video(v) => &v.key,
+        }
+    }
+}
+
+/// A video feature's files and where each episode starts in them.
+struct VideoCamera {
+    key: String,
+    fps: f64,
+    ffmpeg: PathBuf,
+    root: PathBuf,
+    template: String,
+    chunks_size: u64,
+    /// v3.0: each episode's (chunk index, file index, from_timestamp) from `meta/episodes/`;
+    /// v2.x: none (a file per episode, from its start).
+    spans: Option<std::collections::HashMap<i64, (u64, u64, f64)>>,
+    /// The file being decoded (episodes come in order, so a file is decoded once).
+    reader: std::cell::RefCell<Option<VideoFrames>>,
+}
+
+impl VideoCamera {
+    fn open(root: &Path, info: &Info, key: &str, fps: f64, ffmpeg: PathBuf) -> Result<VideoCamera> {
+        let v3 = info.version == "v3.0";
+        let template = info.video_path.clone().unwrap_or_else(|| {
+            if v3 { "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4" } else { "videos/chunk-{episode_chunk:03d}/{video_key}/episode_{episode_index:06d}.mp4" }.to_string()
+        });
+        let spans = if v3 { Some(read_video_spans(root, key)?) } else { None };
+        Ok(VideoCamera { key: key.to_string(), fps, ffmpeg, root: root.to_path_buf(), template, chunks_size: info.chunks_size, spans, reader: std::cell::RefCell::new(None) })
+    }
+
+    /// The video file of episode `e` and the index of its first frame there.
+    fn locate(&self, e: i64) -> Result<(PathBuf, u64)> {
+        let (chunk, file, from) = match &self.spans {
+            Some(spans) => *spans.get(&e).ok_or_else(|| Error::format(&self.root.join("meta").join("episodes"), format!("episode {e} has no row (its '{}' video is not located)", self.key)))?,
+            None => (e as u64 / self.chunks_size, 0, 0.0),
+        };
+        let vars = [("chunk_index", chunk), ("file_index", file), ("episode_chunk", e as u64 / self.chunks_size), ("episode_index", e as u64)];
+        Ok((self.root.join(fill_template(&self.template, &self.key, &vars)), (from * self.fps).round() as u64))
+    }
+
+    /// Episode `e`'s `n` frames as JPEGs.
+    fn frames(&self, e: i64, n: usize) -> Result<Vec<Vec<u8>>> {
+        let (path, start) = self.locate(e)?;
+        let mut slot = self.reader.borrow_mut();
+        if !slot.as_ref().is_some_and(|r| r.path() == path && r.position() <= start) {
+            *slot = Some(VideoFrames::open(&self.ffmpeg, &path)?);
+        }
+        let reader = slot.as_mut().expect("opened");
+        reader.skip_to(start).map_err(|_| Error::format(&path, format!("the video ends before frame {start}, where episode {e} starts (from_timestamp × {} fps)", self.fps)))?;
+        let mut frames = Vec::with_capacity(n);
+        while frames.len() < n {
+            match reader.frame()? {
+                Some(f) => frames.push(f),
+                None => return Err(Error::format(&path, format!("the video ends after frame {}; episode {e} needs frames {start}..{} ({n} data frames)", start + frames.len() as u64, start + n as u64))),
+            }
+        }
+        Ok(frames)
+    }
+}
+
+/// `info.json`'s path templates (`{video_key}`, `{chunk_index:03d}`, ...), Python's format
+/// syntax for the names and zero-padded widths they use.
+fn fill_template(template: &str, key: &str, vars: &[(&str, u64)]) -> String {
+    let mut out = String::new();
+    let mut rest = template;
+    while let Some(open) = rest.find('{') {
+        out.push_str(&rest[..open]);
+        let Some(close) = rest[open..].find('}') else { break };
+        let field = &rest[open + 1..open + close];
+        let (name, spec) = field.split_once(':').unwrap_or((field, ""));
+        let width: usize = spec.trim_start_matches('0').trim_end_matches('d').parse().unwrap_or(0);
+        match (name, vars.iter().find(|(n, _)| *n == name)) {
+            ("video_key", _) => out.push_str(key),
+            (_, Some((_, v))) => out.push_str(&format!("{v:0width$}")),
+            _ => out.push_str(&rest[open..=open + close]),
+        }
+        rest = &rest[open + close + 1..];
+    }
+    out.push_str(rest);
+    out
+}
+
+/// Each episode's video span of feature `key` from `meta/episodes/*/*.parquet` (v3.0).
+fn read_video_spans(root: &Path, key: &str) -> Result<std::collections::HashMap<i64, (u64, u64, f64)>> {
+    let dir = root.join("meta").join("episodes");
+    let mut files = Vec::new();
+    for chunk in std::fs::read_dir(&dir).map_err(|e| Error::io(&dir, e))? {
+        let chunk = chunk.map_err(|e| Error::io(&dir, e))?.path();
+        if chunk.is_dir() {
+            for f in std::fs::read_dir(&chunk).map_err(|e| Error::io(&chunk, e))? {
+                let f = f.map_err(|e| Error::io(&chunk, e))?.path();
+                if f.extension().is_some_and(|e| e == "parquet") {
+                    files.push(f);
+                }
+            }
+        }
+    }
+    files.sort();
+    let cols = ["episode_index".to_string(), format!("videos/{key}/chunk_index"), format!("videos/{key}/file_index"), format!("videos/{key}/from_timestamp")];
+    let mut spans = std::collections::HashMap::new();
+    for path in &files {
+        let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+        let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| Error::format(path, format!("not a readable parquet file: {e}")))?;
+        let roots: Vec<String> = builder.schema().fields().iter().map(|f| f.name().clone()).collect();
+        if let Some(missing) = cols.iter().find(|c| !roots.contains(c)) {
+            return Err(Error::format(path, format!("no column '{missing}' (where episode videos are found)")));
+        }
+        let mask = ProjectionMask::roots(builder.parquet_schema(), cols.iter().map(|c| roots.iter().position(|r| r == c).expect("checked")));
+        let reader = builder.with_projection(mask).build().map_err(|e| Error::format(path, e.to_string()))?;
+        for batch in reader {
+            let batch = batch.map_err(|e| Error::format(path, format!("cannot decode: {e}")))?;
+            let col = |c: &str| batch.column_by_name(c).expect("projected");
+            let (e, chunk, file) = (ints(col(&cols[0]), &cols[0], path)?, ints(col(&cols[1]), &cols[1], path)?, ints(col(&cols[2]), &cols[2], path)?);
+            let from = seconds(col(&cols[3]), &cols[3], path)?;
+            for i in 0..e.len() {
+                if chunk[i] < 0 || file[i] < 0 || !(from[i] >= 0.0) {
+                    return Err(Error::format(path, format!("episode {} has a negative or missing video chunk, file or from_timestamp", e[i])));
+                }
+                spans.insert(e[i], (chunk[i] as u64, file[i] as u64, from[i]));
+            }
+        }
+    }
+    Ok(spans)
+}
+
+/// A column of timestamps as f64 (float64, or float32 widened).
+fn seconds(col: &ArrayRef, name: &str, path: &Path) -> Result<Vec<f64>> {
+    if let Some(a) = col.as_any().downcast_ref::<Float64Array>() {
+        return Ok((0..a.len()).map(|i| if a.is_null(i) { f64::NAN } else { a.value(i) }).collect());
+    }
+    if let Some(a) = col.as_any().downcast_ref::<Float32Array>() {
+        return Ok((0..a.len()).map(|i| if a.is_null(i) { f64::NAN } else { a.value(i) as f64 }).collect());
+    }
+    Err(Error::format(path, format!("column '{name}' is {}, not float64", col.data_type())))
+}
+
 /// An opened LeRobot dataset directory.
 pub struct LeRobotSource {
     root: PathBuf,
@@ -327,7 +493,11 @@ pub struct LeRobotSource {
     tasks: Vec<(i64, String)>,
     label: Option<String>,
     default_label: String,
-    /// The encoding of the first frame of the image feature carried.
+    /// The camera feature carried as the store's frames.
+    camera: Option<Camera>,
+    /// Why a video feature is not carried, where one is not.
+    video_left_out: Option<String>,
+    /// The encoding of the frames carried.
     frame_encoding: Option<&'static str>,
 }
 
@@ -338,9 +508,18 @@ impl LeRobotSource {
         let files = data_files(root)?;
         let tasks = read_tasks(root)?;
         let default_label = root.file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "lerobot".into());
-        let mut s = LeRobotSource { root: root.to_path_buf(), info, files, tasks, label: opts.source_label.clone(), default_label, frame_encoding: None };
+        let mut s = LeRobotSource { root: root.to_path_buf(), info, files, tasks, label: opts.source_label.clone(), default_label, camera: None, video_left_out: None, frame_encoding: None };
         if let Some(name) = s.info.image.clone() {
             s.frame_encoding = Some(s.first_frame_encoding(&name)?);
+            s.camera = Some(Camera::Image(name));
+        } else if let Some((key, fps)) = s.info.video.clone() {
+            match crate::video::find_ffmpeg().map_err(|e| Error::format(root, e))? {
+                Some(ffmpeg) => {
+                    s.camera = Some(Camera::Video(VideoCamera::open(root, &s.info, &key, fps, ffmpeg)?));
+                    s.frame_encoding = Some("jpeg");
+                }
+                None => s.video_left_out = Some(format!("video feature '{key}' not carried: no ffmpeg on PATH (install ffmpeg, or name one with {})", crate::video::FFMPEG_ENV)),
+            }
         }
         Ok(s)
     }
@@ -383,7 +562,7 @@ impl LeRobotSource {
 
 /// The frames of the episode being read.
 #[derive(Default)]
-struct Frames {
+struct EpisodeBuffer {
     episode_index: Option<i64>,
     next_frame: i64,
     task_index: Option<i64>,
@@ -405,7 +584,7 @@ impl Source for LeRobotSource {
     }
 
     fn frames(&self) -> Option<pbrl_store::Frames> {
-        Some(pbrl_store::Frames { encoding: self.frame_encoding?.into(), source: self.info.image.clone()? })
+        Some(pbrl_store::Frames { encoding: self.frame_encoding?.into(), source: self.camera.as_ref()?.name().to_string() })
     }
 
     fn manifest_extra(&self) -> serde_json::Map<String, serde_json::Value> {
@@ -428,7 +607,7 @@ impl Source for LeRobotSource {
         let (od, ad) = self.dims();
         let mut wanted: Vec<String> = self.info.obs.iter().map(|f| f.name.clone()).collect();
         wanted.extend(["action", "episode_index", "frame_index"].map(String::from));
-        if let Some(image) = &self.info.image {
+        if let Some(Camera::Image(image)) = &self.camera {
             wanted.push(image.clone());
         }
         for (has, k) in [(self.info.has_reward, "next.reward"), (self.info.has_done, "next.done"), (self.info.has_success, "next.success"), (!self.tasks.is_empty(), "task_index")] {
@@ -436,10 +615,23 @@ impl Source for LeRobotSource {
                 wanted.push(k.into());
             }
         }
-        let mut cur = Frames::default();
+        let mut cur = EpisodeBuffer::default();
         let (mut next_id, mut transitions, mut last_episode) = (first_episode_id, 0u64, None::<(i64, PathBuf)>);
-        let files = self.files.clone();
-        for path in &files {
+        // an episode read to its end, from `path`, goes to the sink in episode order
+        let mut hand_on = |buffer: &mut EpisodeBuffer, path: &Path| -> Result<()> {
+            let e = buffer.episode_index.expect("an episode with frames has an index");
+            if let Some((prev, prev_path)) = &last_episode {
+                if e <= *prev {
+                    return Err(Error::format(path, format!("episode_index {e} comes after episode {prev} (in {}); frames must be stored in episode order", prev_path.display())));
+                }
+            }
+            last_episode = Some((e, path.to_path_buf()));
+            transitions += buffer.reward.len() as u64;
+            let ep = self.episode(next_id, buffer, od, ad)?;
+            next_id += 1;
+            sink(ep).map_err(Error::from)
+        };
+        for path in &self.files {
             let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
             let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| Error::format(path, format!("not a readable parquet file: {e}")))?;
             let schema = builder.parquet_schema();
@@ -452,44 +644,27 @@ impl Source for LeRobotSource {
             let reader = builder.with_projection(mask).with_batch_size(BATCH_ROWS).build().map_err(|e| Error::format(path, e.to_string()))?;
             for batch in reader {
                 let batch = batch.map_err(|e| Error::format(path, format!("cannot decode: {e}")))?;
-                self.take_batch(&batch, path, &mut cur, &mut |frames: &mut Frames| {
-                    let e = frames.episode_index.expect("an episode with frames has an index");
-                    if let Some((prev, prev_path)) = &last_episode {
-                        if e <= *prev {
-                            return Err(Error::format(path, format!("episode_index {e} comes after episode {prev} (in {}); frames must be stored in episode order", prev_path.display())));
-                        }
-                    }
-                    last_episode = Some((e, path.clone()));
-                    transitions += frames.reward.len() as u64;
-                    let ep = self.episode(next_id, frames, od, ad)?;
-                    next_id += 1;
-                    sink(ep).map_err(Error::from)
-                })?;
+                self.take_batch(&batch, path, &mut cur, &mut |buffer| hand_on(buffer, path))?;
             }
         }
         if cur.episode_index.is_some() {
-            let path = files.last().expect("at least one data file").clone();
-            if let Some((prev, _)) = &last_episode {
-                let e = cur.episode_index.expect("checked");
-                if e <= *prev {
-                    return Err(Error::format(&path, format!("episode_index {e} comes after episode {prev}; frames must be stored in episode order")));
-                }
-            }
-            transitions += cur.reward.len() as u64;
-            let ep = self.episode(next_id, &mut cur, od, ad)?;
-            next_id += 1;
-            sink(ep)?;
+            hand_on(&mut cur, self.files.last().expect("at least one data file"))?;
         }
         let mut notes = Vec::new();
         if !self.info.has_reward {
             notes.push("no next.reward feature: reward 0".into());
         }
-        let left: Vec<&String> = self.info.cameras.iter().filter(|c| Some(*c) != self.info.image.as_ref()).collect();
+        let carried = self.camera.as_ref().map(Camera::name);
+        let unread_video = self.video_left_out.as_ref().and(self.info.video.as_ref()).map(|(k, _)| k.as_str());
+        let left: Vec<&String> = self.info.cameras.iter().filter(|c| Some(c.as_str()) != carried && Some(c.as_str()) != unread_video).collect();
         if !left.is_empty() {
             notes.push(format!("camera features not carried: {}", crate::name_list(&left)));
         }
-        if let Some(image) = &self.info.image {
-            notes.push(format!("'{image}' kept as the store's frames"));
+        notes.extend(self.video_left_out.clone());
+        match &self.camera {
+            Some(Camera::Image(image)) => notes.push(format!("'{image}' kept as the store's frames")),
+            Some(Camera::Video(v)) => notes.push(format!("'{}' decoded by {} into the store's JPEG frames", v.key, v.ffmpeg.display())),
+            None => {}
         }
         if let Some(total) = self.info.total_frames {
             if total != transitions {
@@ -510,7 +685,7 @@ impl Source for LeRobotSource {
 
 impl LeRobotSource {
     /// Appends a batch's frames to `cur`, handing every episode that ends inside it to `done`.
-    fn take_batch(&self, batch: &RecordBatch, path: &Path, cur: &mut Frames, done: &mut dyn FnMut(&mut Frames) -> Result<()>) -> Result<()> {
+    fn take_batch(&self, batch: &RecordBatch, path: &Path, cur: &mut EpisodeBuffer, done: &mut dyn FnMut(&mut EpisodeBuffer) -> Result<()>) -> Result<()> {
         let n = batch.num_rows();
         let col = |name: &str| batch.column_by_name(name).expect("projected");
         let obs: Vec<Vec<f32>> = self.info.obs.iter().map(|f| feature_rows(col(&f.name), f.width(), &f.name, path)).collect::<Result<_>>()?;
@@ -522,9 +697,9 @@ impl LeRobotSource {
         let done_flags = if self.info.has_done { Some(flags("next.done")?) } else { None };
         let success = if self.info.has_success { Some(flags("next.success")?) } else { None };
         let task = if self.tasks.is_empty() { None } else { Some(ints(col("task_index"), "task_index", path)?) };
-        let mut images = match &self.info.image {
-            Some(name) => Some(image_bytes(col(name), name, path)?),
-            None => None,
+        let mut images = match &self.camera {
+            Some(Camera::Image(name)) => Some(image_bytes(col(name), name, path)?),
+            _ => None,
         };
         if let (Some(images), Some(enc)) = (&images, self.frame_encoding) {
             if let Some(i) = images.iter().position(|b| pbrl_store::frame_encoding(b) != Some(enc)) {
@@ -551,7 +726,7 @@ impl LeRobotSource {
                 if cur.episode_index.is_some() {
                     done(cur)?;
                 }
-                *cur = Frames { episode_index: Some(episode[r]), task_index: task.as_ref().map(|t| t[r]), ..Frames::default() };
+                *cur = EpisodeBuffer { episode_index: Some(episode[r]), task_index: task.as_ref().map(|t| t[r]), ..EpisodeBuffer::default() };
             }
             if frame[r] != cur.next_frame {
                 return Err(Error::format(path, format!("episode {} jumps from frame {} to frame {} (frames must be stored in order, from 0)", episode[r], cur.next_frame - 1, frame[r])));
@@ -579,7 +754,7 @@ impl LeRobotSource {
         Ok(())
     }
 
-    fn episode(&self, id: u64, f: &mut Frames, od: usize, ad: usize) -> Result<Episode> {
+    fn episode(&self, id: u64, f: &mut EpisodeBuffer, od: usize, ad: usize) -> Result<Episode> {
         let t = f.reward.len();
         let terminated = f.done.last().copied().unwrap_or(false);
         let mut ep = Episode::new(id, self.task_label(f.task_index), od, ad);
@@ -596,10 +771,12 @@ impl LeRobotSource {
         if self.info.has_success {
             ep.success = Some(std::mem::take(&mut f.success));
         }
-        if self.info.image.is_some() {
-            ep.frames = Some(std::mem::take(&mut f.frames));
+        match &self.camera {
+            Some(Camera::Image(_)) => ep.frames = Some(std::mem::take(&mut f.frames)),
+            Some(Camera::Video(v)) => ep.frames = Some(v.frames(f.episode_index.expect("an episode with frames has an index"), t)?),
+            None => {}
         }
-        *f = Frames::default();
+        *f = EpisodeBuffer::default();
         Ok(ep)
     }
 }

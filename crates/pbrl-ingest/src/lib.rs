@@ -34,6 +34,7 @@ pub mod protobuf_msg;
 pub mod robot;
 pub mod ros2msg;
 pub mod store;
+pub mod video;
 
 pub use pbrl_store::{Episode, SourceInfo};
 use sha2::Digest;
