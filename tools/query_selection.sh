@@ -39,19 +39,4 @@ for task in "${tasks[@]}"; do
     done
   done
 done
-python3 - "$out" "${tasks[@]}" <<'PY'
-import json, sys, pathlib
-out, tasks = pathlib.Path(sys.argv[1]), sys.argv[2:]
-lines = ["task,seed,arm,reward_test_accuracy,final_success,best_success"]
-for t in tasks:
-    for seed in (0, 1, 2):
-        for arm in ("select300", "uniform300"):
-            s = out / t / f"s{seed}"
-            acc = json.loads((s / f"{arm}.test.json").read_text())["accuracy"]
-            m = s / f"{arm}-pvo" / "metrics.jsonl"
-            ev = [json.loads(l) for l in m.read_text().splitlines()] if (s / f"{arm}-pvo" / "policy.json").exists() else []
-            ev = [e["eval_success"] for e in ev if "eval_success" in e]
-            lines.append(f"{t},{seed},{arm},{acc},{ev[-1] if ev else ''},{max(ev) if ev else ''}")
-(out / "summary.csv").write_text("\n".join(lines) + "\n")
-print("\n".join(lines))
-PY
+python3 tools/query_selection_summary.py "$out"
