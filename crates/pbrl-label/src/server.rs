@@ -163,15 +163,15 @@ impl Session {
         let second = (side == 1) != item.swapped;
         let (episode, start) = if second { (row.episode_1, row.start_1) } else { (row.episode_0, row.start_0) };
         let pos = self.reader.index().binary_search_by_key(&episode, |m| m.episode_id).map_err(|_| Error::Invalid(format!("episode {episode} is not in the store")))?;
-        let ep = self.reader.read_episode_at(pos)?;
-        let past = || Error::Invalid(format!("segment {start}..{} runs past episode {episode}", start + row.length));
-        if let Some(frames) = &ep.frames {
-            return frames.get(start as usize..(start + row.length) as usize).map(|f| ClipSource::Frames(f.to_vec())).ok_or_else(past);
+        if start as u64 + row.length as u64 > self.reader.index()[pos].length as u64 {
+            return Err(Error::Invalid(format!("segment {start}..{} runs past episode {episode}", start + row.length)));
         }
-        let dim = self.reader.manifest().sim_state.as_ref().map_or(0, |s| s.dim);
-        let states = ep.sim_state.as_ref().ok_or_else(|| Error::Invalid(format!("episode {episode} has no simulator states")))?;
-        let (a, b) = (start as usize * dim, (start + row.length) as usize * dim);
-        states.get(a..b).map(|s| ClipSource::States(s.to_vec())).ok_or_else(past)
+        // the segment's own steps only: a long recording's episode is not read for a clip
+        let seg = self.reader.read_steps_at(pos, start as usize, row.length as usize)?;
+        if let Some(frames) = seg.frames {
+            return Ok(ClipSource::Frames(frames));
+        }
+        seg.sim_state.map(ClipSource::States).ok_or_else(|| Error::Invalid(format!("episode {episode} has no simulator states")))
     }
 
     /// Queues the clips of item `n` that are not rendered or on their way.

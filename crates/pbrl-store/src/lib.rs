@@ -459,6 +459,21 @@ impl StoreReader {
         }
     }
 
+    /// Steps `start..start + len` of the episode at `position`, as an [`Episode`] of `len`
+    /// steps (its arrays hold those steps only): only their rows (Parquet) or the chunks of
+    /// their log-time range (MCAP) are read, however long the episode, e.g. a segment's
+    /// camera frames for a clip.
+    pub fn read_steps_at(&self, position: usize, start: usize, len: usize) -> Result<Episode> {
+        let meta = self.index().get(position).ok_or(Error::NoSuchEpisode { episode_id: position as u64 })?;
+        if len == 0 || start + len > meta.length as usize {
+            return Err(Error::InvalidEpisode { episode_id: meta.episode_id, reason: format!("steps {start}..{} are not inside it ({} steps)", start + len, meta.length) });
+        }
+        match self {
+            StoreReader::Parquet(r) => r.read_steps_at(position, start, len),
+            StoreReader::Mcap(r) => r.read_steps_at(position, start, len),
+        }
+    }
+
     /// Reads one episode by id.
     pub fn read_episode(&self, episode_id: u64) -> Result<Episode> {
         let pos = self

@@ -569,16 +569,36 @@ impl McapStoreReader {
         let mut ep = Episode::for_meta(meta, self.manifest.obs_dim, self.manifest.action_dim);
         while let Some(m) = msgs.next_decoded::<proto::Transition>() {
             let (_, t) = m?;
-            self.append(&mut ep, t)?;
+            self.append(&mut ep, t, 0)?;
         }
         ep.check_length(meta, &self.path)?;
         Ok(ep)
     }
 
-    fn append(&self, ep: &mut Episode, t: proto::Transition) -> Result<()> {
+    /// Steps `start..start + len` of the episode at `position` (checked by the caller to lie
+    /// inside it): the messages of their log-time range only (each step's `log_time` is its
+    /// row), so only the chunks they lie in are read.
+    pub fn read_steps_at(&self, position: usize, start: usize, len: usize) -> Result<Episode> {
+        let meta = self.index.get(position).ok_or(Error::NoSuchEpisode { episode_id: position as u64 })?;
+        let (first, _) = self.times[position];
+        let range = (first + start as u64, first + (start + len) as u64 - 1);
+        let mut msgs = TopicMessages::try_new(&self.path, &self.blob, &self.summary, TRANSITION_TOPIC, Some(range))?;
+        let mut ep = Episode::new(meta.episode_id, meta.source.clone(), self.manifest.obs_dim, self.manifest.action_dim);
+        while let Some(m) = msgs.next_decoded::<proto::Transition>() {
+            let (_, t) = m?;
+            self.append(&mut ep, t, start)?;
+        }
+        if ep.len() != len {
+            return Err(Error::format(&self.path, format!("episode {} has {} of steps {start}..{} (the index says {} steps)", meta.episode_id, ep.len(), start + len, meta.length)));
+        }
+        Ok(ep)
+    }
+
+    /// Appends a transition to `ep`, whose first step is the episode's step `step0`.
+    fn append(&self, ep: &mut Episode, t: proto::Transition, step0: usize) -> Result<()> {
         let (od, ad) = (self.manifest.obs_dim, self.manifest.action_dim);
-        if t.episode_id != ep.episode_id || t.step as usize != ep.len() {
-            return Err(Error::format(&self.path, format!("expected episode {} step {}, found episode {} step {} (the log_time clock does not follow the pbrl layout)", ep.episode_id, ep.len(), t.episode_id, t.step)));
+        if t.episode_id != ep.episode_id || t.step as usize != step0 + ep.len() {
+            return Err(Error::format(&self.path, format!("expected episode {} step {}, found episode {} step {} (the log_time clock does not follow the pbrl layout)", ep.episode_id, step0 + ep.len(), t.episode_id, t.step)));
         }
         if t.obs.len() != od || t.next_obs.len() != od || t.action.len() != ad {
             return Err(Error::DimMismatch { what: format!("{}: episode {} step {} obs/next_obs/action widths ({}/{}/{})", self.path.display(), t.episode_id, t.step, t.obs.len(), t.next_obs.len(), t.action.len()), expected: od, found: t.obs.len() });
@@ -657,7 +677,7 @@ impl Iterator for McapEpisodes<'_> {
             while ep.len() < meta.length as usize {
                 match self.msgs.next_decoded::<proto::Transition>() {
                     None => break,
-                    Some(m) => self.reader.append(&mut ep, m?.1)?,
+                    Some(m) => self.reader.append(&mut ep, m?.1, 0)?,
                 }
             }
             ep.check_length(meta, &self.reader.path)

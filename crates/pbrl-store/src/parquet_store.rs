@@ -735,14 +735,32 @@ impl ParquetStoreReader {
     /// into the episode.
     pub fn read_episode_at(&self, position: usize) -> Result<Episode> {
         let meta = self.index.get(position).ok_or(Error::NoSuchEpisode { episode_id: position as u64 })?;
+        let ep = self.read_rows(position, 0, meta.length as usize)?;
+        ep.check_length(meta, &self.files[self.locations[position].file].path)?;
+        Ok(ep)
+    }
+
+    /// Steps `start..start + len` of the episode at `position` (checked by the caller to lie
+    /// inside it), only their rows decoded (the pages they fall on read).
+    pub fn read_steps_at(&self, position: usize, start: usize, len: usize) -> Result<Episode> {
+        let ep = self.read_rows(position, start, len)?;
+        if ep.len() != len {
+            let meta = &self.index[position];
+            return Err(Error::format(&self.files[self.locations[position].file].path, format!("episode {} has {} of steps {start}..{} (the index says {} steps)", meta.episode_id, ep.len(), start + len, meta.length)));
+        }
+        Ok(ep)
+    }
+
+    fn read_rows(&self, position: usize, start: usize, len: usize) -> Result<Episode> {
+        let meta = self.index.get(position).ok_or(Error::NoSuchEpisode { episode_id: position as u64 })?;
         let loc = &self.locations[position];
         let part = &self.files[loc.file];
-        let len = meta.length as usize;
+        let first = loc.group_row + start;
         let f = match part.open()? {
-            Blob::Object(o) => Blob::Object(o.prefetched(&episode_ranges(&part.meta, loc.row_group, loc.group_row, len))?),
+            Blob::Object(o) => Blob::Object(o.prefetched(&episode_ranges(&part.meta, loc.row_group, first, len))?),
             local => local,
         };
-        let selection = RowSelection::from(vec![RowSelector::skip(loc.group_row), RowSelector::select(len)]);
+        let selection = RowSelection::from(vec![RowSelector::skip(first), RowSelector::select(len)]);
         let reader = ParquetRecordBatchReaderBuilder::new_with_metadata(f, part.meta.clone())
             .with_row_groups(vec![loc.row_group])
             .with_row_selection(selection)
@@ -753,20 +771,20 @@ impl ParquetStoreReader {
         for batch in reader {
             let b = batch.map_err(|e| Error::parquet(&part.path, e))?;
             let n = b.num_rows();
-            self.append_rows(&mut ep, &b, 0, n, &part.path)?;
+            self.append_rows(&mut ep, &b, 0, n, start, &part.path)?;
         }
-        ep.check_length(meta, &part.path)?;
         Ok(ep)
     }
 
-    /// Appends rows `[start, start+n)` of `b` to `ep`, checking ids and steps.
-    fn append_rows(&self, ep: &mut Episode, b: &RecordBatch, start: usize, n: usize, path: &Path) -> Result<()> {
+    /// Appends rows `[start, start+n)` of `b` to `ep`, checking ids and steps (`ep`'s first
+    /// step is the episode's step `step0`).
+    fn append_rows(&self, ep: &mut Episode, b: &RecordBatch, start: usize, n: usize, step0: usize, path: &Path) -> Result<()> {
         let (od, ad) = (self.manifest.obs_dim, self.manifest.action_dim);
         let ids: &UInt64Array = column(b, "episode_id", path)?;
         let steps: &UInt32Array = column(b, "step", path)?;
         let first_step = ep.len();
         for i in 0..n {
-            if ids.value(start + i) != ep.episode_id || steps.value(start + i) as usize != first_step + i {
+            if ids.value(start + i) != ep.episode_id || steps.value(start + i) as usize != step0 + first_step + i {
                 return Err(Error::format(path, format!("rows of episode {} are out of place (found episode {} step {})", ep.episode_id, ids.value(start + i), steps.value(start + i))));
             }
         }
@@ -850,7 +868,7 @@ impl ParquetEpisodes<'_> {
             let batch_end = batch_start + b.num_rows();
             if want < batch_end && want < end {
                 let take = end.min(batch_end) - want;
-                r.append_rows(&mut ep, b, want - batch_start, take, path)?;
+                r.append_rows(&mut ep, b, want - batch_start, take, 0, path)?;
                 want += take;
             }
             batch_start = batch_end;

@@ -197,3 +197,49 @@ fn default_chunks_are_small_for_mcap_and_row_groups_large_for_parquet() {
     use parquet::file::reader::FileReader;
     assert_eq!(meta.metadata().num_row_groups(), 1);
 }
+
+/// Steps `start..start + len` of `ep`, built from the whole episode.
+fn steps_of(ep: &Episode, start: usize, len: usize) -> Episode {
+    let (od, ad) = (ep.obs_dim, ep.action_dim);
+    let mut s = Episode::new(ep.episode_id, ep.source.clone(), od, ad);
+    for t in start..start + len {
+        s.push_step(&ep.obs[t * od..(t + 1) * od], &ep.action[t * ad..(t + 1) * ad], ep.reward[t], &ep.next_obs[t * od..(t + 1) * od], ep.terminated[t], ep.truncated[t], ep.success.as_ref().map(|v| v[t]));
+    }
+    s.frames = ep.frames.as_ref().map(|f| f[start..start + len].to_vec());
+    s
+}
+
+/// A segment's steps read alone (what a clip needs of a long episode) equal the same steps
+/// of the whole episode, in both flavours, across row-group, chunk and part-file
+/// boundaries, with the camera frames; steps outside the episode are refused.
+#[test]
+fn a_range_of_steps_reads_as_the_same_steps_of_the_whole_episode() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut eps = episodes(40, 5, 2);
+    for ep in &mut eps {
+        ep.frames = Some((0..ep.len()).map(|t| [b"\x89PNG\r\n\x1a\n".as_slice(), &(ep.episode_id * 1000 + t as u64).to_le_bytes()].concat()).collect());
+    }
+    let frames = pbrl_store::Frames { encoding: "png".into(), source: "camera".into() };
+    for (name, kind) in [("p", StoreKind::Parquet), ("m.mcap", StoreKind::Mcap)] {
+        let path = dir.path().join(name);
+        let opts = StoreWriterOptions::new(5, 2).with_group_target_rows(100).with_file_target_rows(400).with_frames(Some(frames.clone()));
+        let mut w = StoreWriter::create_kind(&path, kind, opts).unwrap();
+        for e in &eps {
+            w.write_episode(e).unwrap();
+        }
+        w.finish().unwrap();
+        let r = StoreReader::open(&path).unwrap();
+        let mut checked = 0;
+        for (pos, ep) in eps.iter().enumerate() {
+            let n = ep.len();
+            for (start, len) in [(0, n), (0, 1), (n - 1, 1), (n / 3, n - n / 3), (n / 4, (n / 2).max(1))] {
+                assert_eq!(r.read_steps_at(pos, start, len).unwrap(), steps_of(ep, start, len), "{name}: episode {pos} steps {start}..{}", start + len);
+                checked += 1;
+            }
+            assert!(matches!(r.read_steps_at(pos, n - 1, 2), Err(Error::InvalidEpisode { .. })), "{name}: past the end");
+            assert!(r.read_steps_at(pos, 0, 0).is_err(), "{name}: no steps");
+        }
+        assert_eq!(checked, 5 * eps.len());
+        assert!(matches!(r.read_steps_at(eps.len(), 0, 1), Err(Error::NoSuchEpisode { .. })));
+    }
+}
