@@ -113,8 +113,8 @@ fn lerobot_exports_load_in_lerobot_and_come_back_unchanged() {
     ok(&[&"convert", &pick, &"-o", &store]);
     let out = dir.path().join("pick-out");
     let j: serde_json::Value = serde_json::from_slice(&ok(&[&"convert", &store, &"-o", &out, &"--to", &"lerobot", &"--json"]).stdout).unwrap();
-    // a store read from LeRobot loses nothing going back but its camera frames (not written)
-    assert_eq!(j["output"]["dropped"], serde_json::json!(["the frame column (camera frames are not written to LeRobot by this build)"]), "{j}");
+    // a store read from LeRobot loses nothing going back, its camera included
+    assert_eq!(j["output"]["dropped"], serde_json::json!([]), "{j}");
     // Every frame LeRobotDataset loads equals what the fixture's writer was fed.
     let got = load_in_lerobot(&out, &dir.path().join("out.json"));
     let want: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(fixture("lerobot/pick.json")).unwrap()).unwrap();
@@ -129,12 +129,46 @@ fn lerobot_exports_load_in_lerobot_and_come_back_unchanged() {
         let r = pbrl_store::StoreReader::open(s).unwrap();
         r.episodes().unwrap().map(|e| e.unwrap()).collect::<Vec<_>>()
     };
-    let mut first = read(&store);
+    let first = read(&store);
     assert!(first.iter().all(|e| e.frames.as_ref().is_some_and(|f| f.len() == e.len())), "the image feature came in as frames");
-    for e in &mut first {
-        e.frames = None;
-    }
+    // the camera frames too: the same PNG bytes
     assert_eq!(read(&back), first);
+    // LeRobotDataset's images of the export equal those of the fixture, and the image
+    // statistics agree with lerobot's own (meta/stats.json of the fixture) where lerobot's are
+    // right: min, max and mean exactly, quantiles within its 5000-bin histogram's resolution;
+    // the std is numpy's over every frame (lerobot-dataset 0.4.4 squares uint8 pixels in
+    // uint8, so its per-episode image std is 0 and its pooled one only the spread of means)
+    let check = r#"
+import sys, json, logging, warnings, numpy as np
+logging.disable(logging.CRITICAL); warnings.filterwarnings('ignore')
+from ledataset.datasets.lerobot_dataset import LeRobotDataset
+fixture, out = sys.argv[1:3]
+key = 'observation.images.wrist'
+a, b = LeRobotDataset('pbrl/a', root=fixture), LeRobotDataset('pbrl/b', root=out)
+ims = [a[i][key].numpy() for i in range(len(a))]
+assert len(a) == len(b) == 98 and all(np.array_equal(x, b[i][key].numpy()) for i, x in enumerate(ims))
+theirs, ours = json.load(open(fixture + '/meta/stats.json'))[key], json.load(open(out + '/meta/stats.json'))[key]
+assert json.load(open(out + '/meta/info.json'))['features'][key] == {'dtype': 'image', 'shape': [24, 32, 3], 'names': ['height', 'width', 'channels']}
+for k in ('min', 'max', 'mean', 'count'):
+    assert np.allclose(theirs[k], ours[k], rtol=0, atol=1e-12), (k, theirs[k], ours[k])
+for k in ('q01', 'q10', 'q50', 'q90', 'q99'):
+    assert np.allclose(theirs[k], ours[k], rtol=0, atol=1e-3), (k, theirs[k], ours[k])
+# every episode has fewer than 100 frames, so every frame is sampled: the pooled std is the
+# population std over all pixels of all frames, per channel
+px = np.stack(ims).transpose(1, 0, 2, 3).reshape(3, -1)
+assert np.allclose(np.array(ours['std']).ravel(), px.std(axis=1), rtol=0, atol=1e-6), (ours['std'], px.std(axis=1))
+print('ok')
+"#;
+    let o = std::process::Command::new(lerobot_python())
+        .current_dir(root())
+        .env("HF_HUB_OFFLINE", "1")
+        .env("HF_DATASETS_OFFLINE", "1")
+        .env("HF_HOME", dir.path().join("hf-home"))
+        .env("HF_DATASETS_CACHE", dir.path().join("hf-cache"))
+        .args(["-c", check, pick.to_str().unwrap(), out.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(o.status.success() && o.stdout.trim_ascii() == b"ok", "{}", String::from_utf8_lossy(&o.stderr));
 }
 
 #[test]
@@ -325,6 +359,35 @@ print(json.dumps({'own': own, 'other': other}))
     let j: serde_json::Value = serde_json::from_slice(o.stdout.trim_ascii()).unwrap();
     let (own, other) = (j["own"].as_f64().unwrap(), j["other"].as_f64().unwrap());
     assert!(own < 2.5 && other > own, "mean abs difference to LeRobot's own frame {own}, to the next frame {other}");
+    // and out again: the JPEG frames as an image feature that LeRobotDataset decodes to the
+    // pixels PIL decodes from the store's bytes
+    let out = d.join("video-out");
+    ok(&[&"convert", &store, &"-o", &out, &"--to", &"lerobot"]);
+    let check = r#"
+import sys, io, logging, warnings, numpy as np
+logging.disable(logging.CRITICAL); warnings.filterwarnings('ignore')
+sys.path.insert(0, 'tools')
+from check_store import read_store
+from PIL import Image
+from ledataset.datasets.lerobot_dataset import LeRobotDataset
+store, out = sys.argv[1:3]
+_, _, eps = read_store(store)
+want = [np.asarray(Image.open(io.BytesIO(f)).convert('RGB')) for e in eps for f in e['frames']]
+ds = LeRobotDataset('pbrl/v', root=out)
+got = [(ds[i]['observation.images.top'].numpy().transpose(1, 2, 0) * 255).round().astype(np.uint8) for i in range(len(ds))]
+assert len(got) == len(want) == 23 and all(np.array_equal(a, b) for a, b in zip(got, want))
+print('ok')
+"#;
+    let o = std::process::Command::new(lerobot_python())
+        .current_dir(root())
+        .env("HF_HUB_OFFLINE", "1")
+        .env("HF_DATASETS_OFFLINE", "1")
+        .env("HF_HOME", d.join("hf-home"))
+        .env("HF_DATASETS_CACHE", d.join("hf-cache-out"))
+        .args(["-c", check, store.to_str().unwrap(), out.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(o.status.success() && o.stdout.trim_ascii() == b"ok", "{}", String::from_utf8_lossy(&o.stderr));
     // no ffmpeg: the store without frames, and the note saying why
     let plain = d.join("plain");
     let o = pbrl_data_env(&[("PBRL_FFMPEG", None), ("PATH", Some("".as_ref()))], &[&"convert", &video, &"-o", &plain]);

@@ -19,12 +19,22 @@
 //! LeRobot repeats the last state there, so its export is unchanged). `next.done` is a true
 //! terminal; a truncated end is `next.done = false`.
 //!
+//! The store's camera frames (where it has them) become an `image` feature, each frame's
+//! encoded bytes as recorded (`struct<bytes, path>`, as `datasets` stores an `Image`; no
+//! re-encoding), named as the LeRobot feature it came from, else `observation.images.camera`;
+//! every frame must have the first one's size (`info.json` states one shape).
+//!
 //! Statistics: per episode, exact (min, max, mean, population std, count, and the 1, 10, 50,
 //! 90 and 99 % quantiles with linear interpolation, as `numpy.quantile`); for the dataset,
 //! aggregated from the episodes' as `lerobot`'s `aggregate_stats` does (means and variances
 //! pooled by count; quantiles the count-weighted mean of the episodes' quantiles). `lerobot`
 //! computes per-episode quantiles from a 5000-bin histogram instead, so its own files differ
-//! from these in the quantiles' last digits.
+//! from these in the quantiles' last digits. An image's statistics are per channel of pixel
+//! values / 255, over the frames `lerobot` samples (`sample_indices`: all of an episode of up
+//! to 100, n^0.75 of a longer one) taken every ⌊side / 150⌋-th pixel where a side is 300 or
+//! more, as its `compute_episode_stats` takes them; its quantiles are exact from the 256-level
+//! histogram. (`lerobot-dataset` 0.4.4 squares the uint8 pixels in uint8 for its running
+//! variance, so its own per-episode image std is 0; ours is the pixels' std.)
 use crate::{first_break_inside, Error, ExportFormat, ExportOptions, ExportSummary, Pass, Result};
 use arrow_array::builder::{BooleanBuilder, Float64Builder, Int64Builder, ListBuilder, StringBuilder};
 use arrow_array::{ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, Int64Array, LargeStringArray, RecordBatch};
@@ -61,6 +71,9 @@ enum Kind {
     Float,
     Int,
     Bool,
+    /// The store's camera frames, as an `image` feature (`struct<bytes, path>`, the encoded
+    /// image as recorded); its statistics are per channel, of pixel values / 255.
+    Image,
 }
 
 /// A column of the frame files, with the statistics of what was written to it.
@@ -103,6 +116,7 @@ impl Column {
             Kind::Float => "float32",
             Kind::Int => "int64",
             Kind::Bool => "bool",
+            Kind::Image => "image",
         }
     }
 
@@ -170,20 +184,30 @@ impl Column {
         let mut v = serde_json::json!({
             "min": self.typed(&self.min),
             "max": self.typed(&self.max),
-            "mean": mean,
-            "std": std,
+            "mean": self.floats(&mean),
+            "std": self.floats(&std),
             "count": [self.count],
         });
         for (k, (_, key)) in QUANTILES.iter().enumerate() {
-            v[*key] = serde_json::json!(self.sum_q.iter().map(|q| q[k] / n).collect::<Vec<f64>>());
+            v[*key] = self.floats(&self.sum_q.iter().map(|q| q[k] / n).collect::<Vec<f64>>());
         }
         v
+    }
+
+    /// Floats as `stats.json` holds them: a list, or per channel `[[[c0]], [[c1]], [[c2]]]`
+    /// (shape (3, 1, 1)) for an image.
+    fn floats(&self, values: &[f64]) -> serde_json::Value {
+        match self.kind {
+            Kind::Image => serde_json::json!(values.iter().map(|&v| [[v]]).collect::<Vec<_>>()),
+            _ => serde_json::json!(values),
+        }
     }
 
     /// Min and max in the column's own type (`lerobot` writes `[false]`, `[0]`).
     fn typed(&self, values: &[f64]) -> serde_json::Value {
         match self.kind {
             Kind::Float => serde_json::json!(values),
+            Kind::Image => self.floats(values),
             Kind::Int => serde_json::json!(values.iter().map(|&v| v as i64).collect::<Vec<_>>()),
             Kind::Bool => serde_json::json!(values.iter().map(|&v| v != 0.0).collect::<Vec<_>>()),
         }
@@ -220,7 +244,12 @@ fn hf_metadata(columns: &[Column]) -> String {
     let mut features = serde_json::Map::new();
     for c in columns {
         let value = serde_json::json!({"dtype": c.dtype(), "_type": "Value"});
-        features.insert(c.name.clone(), if c.scalar() { value } else { serde_json::json!({"feature": value, "length": c.width, "_type": "List"}) });
+        let feature = match c.kind {
+            Kind::Image => serde_json::json!({"_type": "Image"}),
+            _ if c.scalar() => value,
+            _ => serde_json::json!({"feature": value, "length": c.width, "_type": "List"}),
+        };
+        features.insert(c.name.clone(), feature);
     }
     serde_json::json!({"info": {"features": features}}).to_string()
 }
@@ -233,6 +262,7 @@ fn frame_schema(columns: &[Column]) -> SchemaRef {
                 Kind::Float => DataType::Float32,
                 Kind::Int => DataType::Int64,
                 Kind::Bool => DataType::Boolean,
+                Kind::Image => return Field::new(&c.name, image_type(), true),
             };
             let dt = if c.scalar() { item } else { DataType::FixedSizeList(Arc::new(Field::new("element", item, true)), c.width as i32) };
             Field::new(&c.name, dt, true)
@@ -242,10 +272,85 @@ fn frame_schema(columns: &[Column]) -> SchemaRef {
     Arc::new(Schema::new_with_metadata(fields, meta))
 }
 
+/// `datasets`' `Image` in Arrow: the encoded bytes and a file name.
+fn image_type() -> DataType {
+    DataType::Struct(vec![Field::new("bytes", DataType::Binary, true), Field::new("path", DataType::Utf8, true)].into())
+}
+
+/// An episode's frames as an `image` column (`path` named as `lerobot`'s writer names its
+/// frames, `frame-NNNNNN.png`).
+fn image_array(frames: &[Vec<u8>]) -> ArrayRef {
+    let bytes: ArrayRef = Arc::new(arrow_array::BinaryArray::from_iter_values(frames.iter().map(Vec::as_slice)));
+    let paths: ArrayRef = Arc::new(arrow_array::StringArray::from_iter_values(
+        frames.iter().enumerate().map(|(t, f)| format!("frame-{t:06}.{}", pbrl_store::frame_encoding(f).map_or("png", |e| if e == "jpeg" { "jpg" } else { e }))),
+    ));
+    let DataType::Struct(fields) = image_type() else { unreachable!("a struct") };
+    Arc::new(arrow_array::StructArray::new(fields, vec![bytes, paths], None))
+}
+
+/// `lerobot`'s `sample_indices`: `round(linspace(0, n - 1, k))` with `k` from
+/// `estimate_num_samples` (n^0.75 within [min(n, 100), 10000]).
+fn sample_indices(n: usize) -> Vec<usize> {
+    let k = ((n as f64).powf(0.75) as usize).min(10_000).max(n.min(100));
+    if k <= 1 {
+        return vec![0; k];
+    }
+    let step = (n - 1) as f64 / (k - 1) as f64;
+    (0..k).map(|i| if i + 1 == k { n - 1 } else { (i as f64 * step).round_ties_even() as usize }).collect()
+}
+
+/// Per-channel statistics of an episode's frames as `lerobot`'s `compute_episode_stats`
+/// takes them: the sampled frames, each taken every `f`-th pixel where its larger side is
+/// 300 or more (`f = ⌊side / 150⌋`), pixel values / 255; exact quantiles (linear
+/// interpolation) from the 256-level histogram of each channel. `count` is the number of
+/// frames sampled.
+fn image_stats(frames: &[Vec<u8>]) -> std::result::Result<Stats, String> {
+    let picks = sample_indices(frames.len());
+    let mut hist = [[0u64; 256]; 3];
+    for &i in &picks {
+        let (w, h, rgb) = pbrl_store::image::decode_rgb(&frames[i]).map_err(|e| format!("frame {i}: {e}"))?;
+        let f = if w.max(h) < 300 { 1 } else if w > h { w / 150 } else { h / 150 } as usize;
+        for y in (0..h as usize).step_by(f.max(1)) {
+            for x in (0..w as usize).step_by(f.max(1)) {
+                let p = (y * w as usize + x) * 3;
+                for c in 0..3 {
+                    hist[c][rgb[p + c] as usize] += 1;
+                }
+            }
+        }
+    }
+    let mut s = Stats { min: vec![], max: vec![], mean: vec![], std: vec![], q: vec![], count: picks.len() as u64 };
+    for h in &hist {
+        let n: u64 = h.iter().sum();
+        let level = |rank: u64| -> f64 {
+            let mut seen = 0;
+            for (v, &c) in h.iter().enumerate() {
+                seen += c;
+                if rank < seen {
+                    return v as f64;
+                }
+            }
+            255.0
+        };
+        let mean = h.iter().enumerate().map(|(v, &c)| v as f64 * c as f64).sum::<f64>() / n as f64;
+        let var = h.iter().enumerate().map(|(v, &c)| (v as f64 - mean).powi(2) * c as f64).sum::<f64>() / n as f64;
+        s.min.push(level(0) / 255.0);
+        s.max.push(level(n - 1) / 255.0);
+        s.mean.push(mean / 255.0);
+        s.std.push(var.sqrt() / 255.0);
+        s.q.push(QUANTILES.map(|(q, _)| {
+            let pos = q * (n - 1) as f64;
+            let (lo, hi) = (level(pos.floor() as u64), level(pos.ceil() as u64));
+            (lo + (hi - lo) * (pos - pos.floor())) / 255.0
+        }));
+    }
+    Ok(s)
+}
+
 /// One column's values of an episode, as Arrow, and as f64 for the statistics.
 fn column_array(c: &Column, values: &[f64]) -> ArrayRef {
     let flat: ArrayRef = match c.kind {
-        Kind::Float => Arc::new(Float32Array::from_iter_values(values.iter().map(|&v| v as f32))),
+        Kind::Float | Kind::Image => Arc::new(Float32Array::from_iter_values(values.iter().map(|&v| v as f32))),
         Kind::Int => Arc::new(Int64Array::from_iter_values(values.iter().map(|&v| v as i64))),
         Kind::Bool => Arc::new(BooleanArray::from(values.iter().map(|&v| v != 0.0).collect::<Vec<bool>>())),
     };
@@ -284,6 +389,15 @@ pub(crate) fn write(pass: &mut Pass<'_>, tmp: &Path, opts: &ExportOptions, has_s
         columns.push(Column::new(&f.name, shape, f.names.clone(), Kind::Float));
     }
     let n_obs = columns.len();
+    // the camera frames as an image feature: its LeRobot name where the store came from one
+    let image_name = m.frames.as_ref().map(|f| {
+        let cameras: Vec<String> = recorded.and_then(|l| serde_json::from_value(l["camera_features"].clone()).ok()).unwrap_or_default();
+        if cameras.contains(&f.source) || f.source.starts_with("observation.images.") { f.source.clone() } else { "observation.images.camera".to_string() }
+    });
+    if let Some(name) = &image_name {
+        columns.push(Column::new(name, vec![3], serde_json::json!(["height", "width", "channels"]), Kind::Image));
+    }
+    let mut image_size: Option<(u32, u32)> = None;
     columns.push(Column::new("action", vec![ad], action_names, Kind::Float));
     columns.push(Column::new("next.reward", vec![1], serde_json::Value::Null, Kind::Float));
     columns.push(Column::new("next.done", vec![1], serde_json::Value::Null, Kind::Bool));
@@ -294,7 +408,7 @@ pub(crate) fn write(pass: &mut Pass<'_>, tmp: &Path, opts: &ExportOptions, has_s
         columns.push(Column::new(name, vec![1], serde_json::Value::Null, kind));
     }
     let schema = frame_schema(&columns);
-    let row_bytes: u64 = columns.iter().map(|c| c.width as u64 * if c.kind == Kind::Bool { 1 } else { 4 }).sum();
+    let row_bytes: u64 = columns.iter().filter(|c| c.kind != Kind::Image).map(|c| c.width as u64 * if c.kind == Kind::Bool { 1 } else { 4 }).sum();
 
     let meta = tmp.join("meta");
     let mut tasks: Vec<String> = Vec::new();
@@ -345,6 +459,22 @@ pub(crate) fn write(pass: &mut Pass<'_>, tmp: &Path, opts: &ExportOptions, has_s
             values.push((0..t).flat_map(|r| ep.obs[r * od + offset..r * od + offset + w].iter().map(|&v| f64::from(v))).collect());
             offset += w;
         }
+        let frames: &[Vec<u8>] = match (&image_name, &ep.frames) {
+            (Some(_), Some(f)) => f,
+            (Some(_), None) => return Err(Error::Unrepresentable { path: store.clone(), format: ExportFormat::LeRobot.name(), message: format!("episode {} has no frames (the manifest says the store has them)", ep.episode_id) }),
+            (None, _) => &[],
+        };
+        if image_name.is_some() {
+            // one image size for the feature, as info.json states it
+            for (step, f) in frames.iter().enumerate() {
+                let size = pbrl_store::image::size(f).map_err(|e| Error::Unrepresentable { path: store.clone(), format: ExportFormat::LeRobot.name(), message: format!("episode {} step {step}: {e}", ep.episode_id) })?;
+                if *image_size.get_or_insert(size) != size {
+                    let (w0, h0) = image_size.expect("set");
+                    return Err(Error::Unrepresentable { path: store.clone(), format: ExportFormat::LeRobot.name(), message: format!("episode {} step {step}: a {}x{} frame, the first is {w0}x{h0} (a LeRobot image feature has one shape)", ep.episode_id, size.0, size.1) });
+                }
+            }
+            values.push(Vec::new());
+        }
         values.push(ep.action.iter().map(|&v| f64::from(v)).collect());
         values.push(ep.reward.iter().map(|&v| f64::from(v)).collect());
         values.push((0..t).map(|r| if r + 1 == t && terminated { 1.0 } else { 0.0 }).collect());
@@ -367,11 +497,17 @@ pub(crate) fn write(pass: &mut Pass<'_>, tmp: &Path, opts: &ExportOptions, has_s
             data = Some(open(files_written)?);
         }
         let file = data.as_mut().expect("opened above");
-        let arrays: Vec<ArrayRef> = columns.iter().zip(&values).map(|(c, v)| column_array(c, v)).collect();
+        let arrays: Vec<ArrayRef> = columns.iter().zip(&values).map(|(c, v)| if c.kind == Kind::Image { image_array(frames) } else { column_array(c, v) }).collect();
         let batch = RecordBatch::try_new(schema.clone(), arrays).map_err(|e| Error::write(&file.path, e))?;
         file.writer.write(&batch).map_err(|e| Error::write(&file.path, e))?;
-        file.bytes += row_bytes * t as u64;
-        let stats: Vec<Stats> = columns.iter().zip(&values).map(|(c, v)| episode_stats(v, c.width)).collect();
+        file.bytes += row_bytes * t as u64 + frames.iter().map(|f| f.len() as u64).sum::<u64>();
+        let mut stats = Vec::with_capacity(columns.len());
+        for (c, v) in columns.iter().zip(&values) {
+            stats.push(match c.kind {
+                Kind::Image => image_stats(frames).map_err(|e| Error::Unrepresentable { path: store.clone(), format: ExportFormat::LeRobot.name(), message: format!("episode {}: {e}", ep.episode_id) })?,
+                _ => episode_stats(v, c.width),
+            });
+        }
         for (c, s) in columns.iter_mut().zip(&stats) {
             c.add(s);
         }
@@ -398,7 +534,11 @@ pub(crate) fn write(pass: &mut Pass<'_>, tmp: &Path, opts: &ExportOptions, has_s
     let mut features = serde_json::Map::new();
     let mut stats = serde_json::Map::new();
     for c in &columns {
-        features.insert(c.name.clone(), serde_json::json!({"dtype": c.dtype(), "shape": c.shape, "names": c.names}));
+        let shape = match (c.kind, image_size) {
+            (Kind::Image, Some((w, h))) => vec![h as usize, w as usize, 3],
+            _ => c.shape.clone(),
+        };
+        features.insert(c.name.clone(), serde_json::json!({"dtype": c.dtype(), "shape": shape, "names": c.names}));
         stats.insert(c.name.clone(), c.global());
     }
     let info = serde_json::json!({
@@ -431,9 +571,6 @@ pub(crate) fn write(pass: &mut Pass<'_>, tmp: &Path, opts: &ExportOptions, has_s
     }
     if m.sim_state.is_some() {
         dropped.push("the sim_state column (LeRobot has no simulator states)".into());
-    }
-    if m.frames.is_some() {
-        dropped.push("the frame column (camera frames are not written to LeRobot by this build)".into());
     }
     Ok(ExportSummary { format: ExportFormat::LeRobot.name(), path: String::new(), episodes: episodes as u64, transitions: index as u64, success: has_success, dropped })
 }
@@ -495,8 +632,22 @@ fn episodes_batch(columns: &[Column], rows: &[EpisodeRow], path: &Path) -> Resul
     push("dataset_from_index".into(), int(&|r| r.from));
     push("dataset_to_index".into(), int(&|r| r.to));
     for (k, c) in columns.iter().enumerate() {
+        // per channel, shape (3, 1, 1), as lerobot writes an image's statistics
+        let nested = |values: &mut dyn Iterator<Item = Vec<f64>>| -> ArrayRef {
+            let mut b = ListBuilder::new(ListBuilder::new(ListBuilder::new(Float64Builder::new())));
+            for v in values {
+                for x in v {
+                    b.values().values().values().append_value(x);
+                    b.values().values().append(true);
+                    b.values().append(true);
+                }
+                b.append(true);
+            }
+            Arc::new(b.finish())
+        };
         let typed = |pick: &dyn Fn(&Stats) -> &Vec<f64>| -> ArrayRef {
             match c.kind {
+                Kind::Image => nested(&mut rows.iter().map(|r| pick(&r.stats[k]).clone())),
                 Kind::Float => {
                     let mut b = ListBuilder::new(Float64Builder::new());
                     for r in rows {
@@ -528,6 +679,9 @@ fn episodes_batch(columns: &[Column], rows: &[EpisodeRow], path: &Path) -> Resul
             }
         };
         let floats = |get: &dyn Fn(&Stats) -> Vec<f64>| -> ArrayRef {
+            if c.kind == Kind::Image {
+                return nested(&mut rows.iter().map(|r| get(&r.stats[k])));
+            }
             let mut b = ListBuilder::new(Float64Builder::new());
             for r in rows {
                 b.values().append_slice(&get(&r.stats[k]));
@@ -584,6 +738,25 @@ fn write_tasks(meta: &Path, tasks: &[String]) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `numpy.round(numpy.linspace(0, n - 1, k)).astype(int)` with lerobot's
+    /// `estimate_num_samples(n)` for k, as numpy 2.3 printed them: (n, k, sum, first six, last).
+    #[test]
+    fn frames_are_sampled_as_lerobot_samples_them() {
+        let want: [(usize, usize, usize, [usize; 6], usize); 5] = [
+            (100, 100, 4950, [0, 1, 2, 3, 4, 5], 99),
+            (101, 100, 5000, [0, 1, 2, 3, 4, 5], 100),
+            (1000, 177, 88412, [0, 6, 11, 17, 23, 28], 999),
+            (5000, 594, 1484703, [0, 8, 17, 25, 34, 42], 4999),
+            (123457, 6586, 406540608, [0, 19, 37, 56, 75, 94], 123456),
+        ];
+        for (n, k, sum, first, last) in want {
+            let idx = super::sample_indices(n);
+            assert_eq!((idx.len(), idx.iter().sum::<usize>(), &idx[..6], idx[k - 1]), (k, sum, &first[..], last), "n = {n}");
+        }
+        assert_eq!(super::sample_indices(1), vec![0]);
+        assert_eq!(super::sample_indices(7), (0..7).collect::<Vec<_>>());
+    }
 
     #[test]
     fn quantiles_interpolate_as_numpy() {

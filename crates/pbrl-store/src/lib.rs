@@ -30,6 +30,7 @@
 pub mod atomic;
 mod episode;
 mod error;
+pub mod image;
 mod manifest;
 pub mod mcap_store;
 pub mod object;
