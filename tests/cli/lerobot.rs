@@ -423,3 +423,31 @@ fn copy_tree(from: &Path, to: &Path) {
         }
     }
 }
+
+/// A store whose frames change size cannot be one LeRobot image feature: a one-line error
+/// naming the episode and step, and nothing written.
+#[test]
+fn frames_of_two_sizes_do_not_export_to_lerobot() {
+    let dir = tmp();
+    let hex = py("import io, sys\nfrom PIL import Image\nfor w in (8, 9):\n    b = io.BytesIO(); Image.new('RGB', (w, 6), (10, 20, 30)).save(b, format='PNG'); print(b.getvalue().hex())", &[]);
+    let pngs: Vec<Vec<u8>> = hex.lines().map(|l| (0..l.len()).step_by(2).map(|i| u8::from_str_radix(&l[i..i + 2], 16).unwrap()).collect()).collect();
+    let store = dir.path().join("store");
+    let frames = pbrl_store::Frames { encoding: "png".into(), source: "camera".into() };
+    let mut w = pbrl_store::StoreWriter::create(&store, pbrl_store::StoreWriterOptions::new(1, 1).with_frames(Some(frames))).unwrap();
+    for (id, png) in pngs.iter().enumerate() {
+        let mut ep = pbrl_store::Episode::new(id as u64, "s", 1, 1);
+        for t in 0..3 {
+            ep.push_step(&[t as f32], &[0.0], 0.0, &[t as f32 + 1.0], false, t == 2, None);
+        }
+        ep.next_obs[2] = 2.0;
+        ep.frames = Some(vec![png.clone(); 3]);
+        w.write_episode(&ep).unwrap();
+    }
+    w.finish().unwrap();
+    let out = dir.path().join("out");
+    let o = pbrl_data(&[&"convert", &store, &"-o", &out, &"--to", &"lerobot"]);
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{e}");
+    assert!(e.trim().lines().count() == 1 && e.contains("episode 1 step 0: a 9x6 frame, the first is 8x6"), "{e}");
+    assert!(!out.exists());
+}
