@@ -82,13 +82,7 @@ fn bad_exports_fail_in_one_line_and_leave_nothing() {
     let store = mixed_store(dir.path());
     // A D4RL file (written by h5py) whose next_observations break inside an episode: a store
     // can hold it, Minari cannot.
-    let gap = dir.path().join("gap.hdf5");
-    py(
-        "import h5py,numpy as np,sys\nr=np.random.default_rng(0)\nwith h5py.File(sys.argv[1],'w') as f:\n  f['observations']=r.normal(size=(20,3)).astype('f4')\n  f['next_observations']=r.normal(size=(20,3)).astype('f4')\n  f['actions']=r.normal(size=(20,2)).astype('f4')\n  f['rewards']=r.normal(size=20).astype('f4')\n  f['terminals']=np.zeros(20,bool)\n  t=np.zeros(20,bool); t[9]=t[19]=True; f['timeouts']=t",
-        &[&gap],
-    );
-    let gap_store = dir.path().join("gap-store");
-    ok(&[&"convert", &gap, &"-o", &gap_store]);
+    let gap_store = gap_store(dir.path());
     let out_dir = dir.path().join("out");
     std::fs::create_dir(&out_dir).unwrap();
     let o = |name: &str| out_dir.join(name).into_os_string();

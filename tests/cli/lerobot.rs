@@ -275,13 +275,7 @@ fn bad_lerobot_inputs_fail_in_one_line_and_leave_nothing() {
     assert_eq!(r.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&r.stderr).contains("--fps is only for --to lerobot"));
     // a store whose next observations break inside an episode cannot be written as frames
-    let gap = dir.path().join("gap.hdf5");
-    py(
-        "import h5py,numpy as np,sys\nr=np.random.default_rng(0)\nwith h5py.File(sys.argv[1],'w') as f:\n  f['observations']=r.normal(size=(20,3)).astype('f4')\n  f['next_observations']=r.normal(size=(20,3)).astype('f4')\n  f['actions']=r.normal(size=(20,2)).astype('f4')\n  f['rewards']=r.normal(size=20).astype('f4')\n  f['terminals']=np.zeros(20,bool)\n  t=np.zeros(20,bool); t[9]=t[19]=True; f['timeouts']=t",
-        &[&gap],
-    );
-    let gap_store = dir.path().join("gap-store");
-    ok(&[&"convert", &gap, &"-o", &gap_store]);
+    let gap_store = gap_store(dir.path());
     let r = pbrl_data(&[&"convert", &gap_store, &"-o", &out_dir.join("gap"), &"--to", &"lerobot"]);
     let stderr = String::from_utf8_lossy(&r.stderr).into_owned();
     assert_eq!(r.status.code(), Some(1), "{stderr}");

@@ -102,3 +102,17 @@ pub fn pbrl_data_env(env: &[(&str, Option<&std::ffi::OsStr>)], args: &[&dyn AsRe
     }
     c.output().expect("run pbrl-data")
 }
+
+/// A store converted from a D4RL file (written by h5py: 20 steps, time limits at steps 9 and
+/// 19) whose next observations are independent draws, so they break inside each episode
+/// (`next_obs[t] != obs[t + 1]`): a store holds it, a frame-per-state format cannot.
+pub fn gap_store(dir: &Path) -> PathBuf {
+    let gap = dir.join("gap.hdf5");
+    py(
+        "import h5py,numpy as np,sys\nr=np.random.default_rng(0)\nwith h5py.File(sys.argv[1],'w') as f:\n  f['observations']=r.normal(size=(20,3)).astype('f4')\n  f['next_observations']=r.normal(size=(20,3)).astype('f4')\n  f['actions']=r.normal(size=(20,2)).astype('f4')\n  f['rewards']=r.normal(size=20).astype('f4')\n  f['terminals']=np.zeros(20,bool)\n  t=np.zeros(20,bool); t[9]=t[19]=True; f['timeouts']=t",
+        &[&gap],
+    );
+    let store = dir.join("gap-store");
+    ok(&[&"convert", &gap, &"-o", &store]);
+    store
+}
