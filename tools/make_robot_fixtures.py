@@ -66,15 +66,55 @@ float64 z
 """
 
 
-def ros2(path, jump=False):
-    from mcap_ros2.writer import Writer
+ARM_EXPECTED = {
+    "/joint_states": {"schema": "sensor_msgs/msg/JointState", "schema_encoding": "ros2msg", "message_encoding": "cdr",
+                      "fields": [["header", "std_msgs/Header"], ["name", "string[]"], ["position", "float64[]"], ["velocity", "float64[]"], ["effort", "float64[]"]]},
+    "/cmd_vel": {"schema": "geometry_msgs/msg/Twist", "schema_encoding": "ros2msg", "message_encoding": "cdr", "fields": [["linear", "Vector3"], ["angular", "Vector3"]]},
+}
 
-    counts = {"/joint_states": 0, "/cmd_vel": 0}
-    times = {"/joint_states": [], "/cmd_vel": []}
+
+class ArmLog:
+    """A ROS 2 recording (mcap-ros2-support's writer) with the arm's two topics every fixture
+    has, /joint_states (JointState: position 0.01·i, −0.02·i) and /cmd_vel (Twist: linear.x
+    0.1·i, angular.z 0.05·i) for message i, registered first; it counts what is written for
+    expected.json."""
+
+    def __init__(self, f):
+        from mcap_ros2.writer import Writer
+
+        self.w = Writer(f)
+        self.js = self.w.register_msgdef("sensor_msgs/msg/JointState", JOINT_STATE)
+        self.tw = self.w.register_msgdef("geometry_msgs/msg/Twist", TWIST)
+        self.times = {}
+
+    def write(self, topic, schema, msg, t):
+        self.w.write_message(topic=topic, schema=schema, message=msg, log_time=t, publish_time=t)
+        self.times.setdefault(topic, []).append(t)
+
+    def arm(self, t, topic, i):
+        """Writes message i of /joint_states or /cmd_vel at t."""
+        if topic == "/joint_states":
+            msg = {"header": {"stamp": {"sec": t // 10**9, "nanosec": t % 10**9}, "frame_id": "base"}, "name": ["j0", "j1"], "position": [0.01 * i, -0.02 * i], "velocity": [0.5, -1.0], "effort": [0.0, 0.0]}
+            self.write(topic, self.js, msg, t)
+        else:
+            assert topic == "/cmd_vel", topic
+            self.write(topic, self.tw, {"linear": {"x": 0.1 * i, "y": 0.0, "z": 0.0}, "angular": {"x": 0.0, "y": 0.0, "z": 0.05 * i}}, t)
+
+    def expected(self, topics=None):
+        """What inspect must report: the arm's topics and `topics` (name: schema, encodings, fields)."""
+        self.w.finish()
+        described = {**ARM_EXPECTED, **(topics or {})}
+        return {
+            "topics": {k: {**described[k], "messages": len(v)} for k, v in self.times.items()},
+            "start_ns": min(min(v) for v in self.times.values()),
+            "end_ns": max(max(v) for v in self.times.values()),
+            "rates_hz": {k: ((len(v) - 1) / ((max(v) - min(v)) / 1e9) if len(v) > 1 else None) for k, v in self.times.items()},
+        }
+
+
+def ros2(path, jump=False):
     with open(path, "wb") as f:
-        w = Writer(f)
-        js = w.register_msgdef("sensor_msgs/msg/JointState", JOINT_STATE)
-        tw = w.register_msgdef("geometry_msgs/msg/Twist", TWIST)
+        log = ArmLog(f)
         t0 = 1_700_000_000_000_000_000
         events = []
         for i in range(50 if jump else 100):  # 50 Hz for 2 s (1 s with the jump)
@@ -87,26 +127,8 @@ def ros2(path, jump=False):
         if jump:  # written in order, stamped by a clock set back 0.3 s at 0.6 s
             events = [(t - 300_000_000 if t >= t0 + 600_000_000 else t, topic, i) for t, topic, i in events]
         for t, topic, i in events:
-            if topic == "/joint_states":
-                msg = {"header": {"stamp": {"sec": t // 10**9, "nanosec": t % 10**9}, "frame_id": "base"}, "name": ["j0", "j1"], "position": [0.01 * i, -0.02 * i], "velocity": [0.5, -1.0], "effort": [0.0, 0.0]}
-                w.write_message(topic=topic, schema=js, message=msg, log_time=t, publish_time=t)
-            else:
-                msg = {"linear": {"x": 0.1 * i, "y": 0.0, "z": 0.0}, "angular": {"x": 0.0, "y": 0.0, "z": 0.05 * i}}
-                w.write_message(topic=topic, schema=tw, message=msg, log_time=t, publish_time=t)
-            counts[topic] += 1
-            times[topic].append(t)
-        w.finish()
-    return {
-        "topics": {
-            "/joint_states": {"schema": "sensor_msgs/msg/JointState", "schema_encoding": "ros2msg", "message_encoding": "cdr", "messages": counts["/joint_states"],
-                              "fields": [["header", "std_msgs/Header"], ["name", "string[]"], ["position", "float64[]"], ["velocity", "float64[]"], ["effort", "float64[]"]]},
-            "/cmd_vel": {"schema": "geometry_msgs/msg/Twist", "schema_encoding": "ros2msg", "message_encoding": "cdr", "messages": counts["/cmd_vel"],
-                         "fields": [["linear", "Vector3"], ["angular", "Vector3"]]},
-        },
-        "start_ns": min(min(v) for v in times.values()),
-        "end_ns": max(max(v) for v in times.values()),
-        "rates_hz": {k: (len(v) - 1) / ((max(v) - min(v)) / 1e9) for k, v in times.items()},
-    }
+            log.arm(t, topic, i)
+        return log.expected()
 
 
 COMPRESSED_IMAGE = """# This message contains a compressed image.
@@ -129,48 +151,26 @@ uint32 nanosec
 
 
 def status(path):
-    from mcap_ros2.writer import Writer
-
-    topics = ["/joint_states", "/cmd_vel", "/task_status", "/episode_start"]
-    counts, times = {k: 0 for k in topics}, {k: [] for k in topics}
     with open(path, "wb") as f:
-        w = Writer(f)
-        js = w.register_msgdef("sensor_msgs/msg/JointState", JOINT_STATE)
-        tw = w.register_msgdef("geometry_msgs/msg/Twist", TWIST)
-        bo = w.register_msgdef("std_msgs/msg/Bool", "bool data\n")
-        st = w.register_msgdef("std_msgs/msg/String", "string data\n")
+        log = ArmLog(f)
+        bo = log.w.register_msgdef("std_msgs/msg/Bool", "bool data\n")
+        st = log.w.register_msgdef("std_msgs/msg/String", "string data\n")
         t0 = 1_700_000_000_000_000_000
         events = [(t0 + i * 20_000_000, "/joint_states", i) for i in range(150)]
         events += [(t0 + i * 100_000_000 + 5_000_000, "/cmd_vel", i) for i in range(30)]
         events += [(t0 + k * 200_000_000 + 1_000_000, "/task_status", k) for k in range(15)]
         events += [(t0 + 2_050_000_000, "/episode_start", 0)]
         for t, topic, i in sorted(events):
-            if topic == "/joint_states":
-                msg = {"header": {"stamp": {"sec": t // 10**9, "nanosec": t % 10**9}, "frame_id": "base"}, "name": ["j0", "j1"], "position": [0.01 * i, -0.02 * i], "velocity": [0.5, -1.0], "effort": [0.0, 0.0]}
-                w.write_message(topic=topic, schema=js, message=msg, log_time=t, publish_time=t)
-            elif topic == "/cmd_vel":
-                msg = {"linear": {"x": 0.1 * i, "y": 0.0, "z": 0.0}, "angular": {"x": 0.0, "y": 0.0, "z": 0.05 * i}}
-                w.write_message(topic=topic, schema=tw, message=msg, log_time=t, publish_time=t)
-            elif topic == "/task_status":
-                w.write_message(topic=topic, schema=bo, message={"data": i in (5, 6)}, log_time=t, publish_time=t)
+            if topic == "/task_status":
+                log.write(topic, bo, {"data": i in (5, 6)}, t)
+            elif topic == "/episode_start":
+                log.write(topic, st, {"data": "start"}, t)
             else:
-                w.write_message(topic=topic, schema=st, message={"data": "start"}, log_time=t, publish_time=t)
-            counts[topic] += 1
-            times[topic].append(t)
-        w.finish()
-    return {
-        "topics": {
-            "/joint_states": {"schema": "sensor_msgs/msg/JointState", "schema_encoding": "ros2msg", "message_encoding": "cdr", "messages": counts["/joint_states"],
-                              "fields": [["header", "std_msgs/Header"], ["name", "string[]"], ["position", "float64[]"], ["velocity", "float64[]"], ["effort", "float64[]"]]},
-            "/cmd_vel": {"schema": "geometry_msgs/msg/Twist", "schema_encoding": "ros2msg", "message_encoding": "cdr", "messages": counts["/cmd_vel"],
-                         "fields": [["linear", "Vector3"], ["angular", "Vector3"]]},
-            "/task_status": {"schema": "std_msgs/msg/Bool", "schema_encoding": "ros2msg", "message_encoding": "cdr", "messages": counts["/task_status"], "fields": [["data", "bool"]]},
-            "/episode_start": {"schema": "std_msgs/msg/String", "schema_encoding": "ros2msg", "message_encoding": "cdr", "messages": counts["/episode_start"], "fields": [["data", "string"]]},
-        },
-        "start_ns": min(min(v) for v in times.values()),
-        "end_ns": max(max(v) for v in times.values()),
-        "rates_hz": {k: ((len(v) - 1) / ((max(v) - min(v)) / 1e9) if len(v) > 1 else None) for k, v in times.items()},
-    }
+                log.arm(t, topic, i)
+        return log.expected({
+            "/task_status": {"schema": "std_msgs/msg/Bool", "schema_encoding": "ros2msg", "message_encoding": "cdr", "fields": [["data", "bool"]]},
+            "/episode_start": {"schema": "std_msgs/msg/String", "schema_encoding": "ros2msg", "message_encoding": "cdr", "fields": [["data", "string"]]},
+        })
 
 
 def camera_frame(i):
@@ -193,51 +193,27 @@ def camera(path):
     import io
 
     import numpy as np
-    from mcap_ros2.writer import Writer
     from PIL import Image
 
-    counts = {"/joint_states": 0, "/cmd_vel": 0, "/camera/image/compressed": 0}
-    times = {k: [] for k in counts}
     decoded = []
     with open(path, "wb") as f:
-        w = Writer(f)
-        js = w.register_msgdef("sensor_msgs/msg/JointState", JOINT_STATE)
-        tw = w.register_msgdef("geometry_msgs/msg/Twist", TWIST)
-        ci = w.register_msgdef("sensor_msgs/msg/CompressedImage", COMPRESSED_IMAGE)
+        log = ArmLog(f)
+        ci = log.w.register_msgdef("sensor_msgs/msg/CompressedImage", COMPRESSED_IMAGE)
         t0 = 1_700_000_000_000_000_000
         events = [(t0 + i * 20_000_000, "/joint_states", i) for i in range(100)]
         events += [(t0 + i * 100_000_000 + 5_000_000, "/cmd_vel", i) for i in range(20)]
         events += [(t0 + i * 100_000_000 + 3_000_000, "/camera/image/compressed", i) for i in range(20)]
         for t, topic, i in sorted(events):
-            stamp = {"sec": t // 10**9, "nanosec": t % 10**9}
-            if topic == "/joint_states":
-                msg = {"header": {"stamp": stamp, "frame_id": "base"}, "name": ["j0", "j1"], "position": [0.01 * i, -0.02 * i], "velocity": [0.5, -1.0], "effort": [0.0, 0.0]}
-                w.write_message(topic=topic, schema=js, message=msg, log_time=t, publish_time=t)
-            elif topic == "/cmd_vel":
-                msg = {"linear": {"x": 0.1 * i, "y": 0.0, "z": 0.0}, "angular": {"x": 0.0, "y": 0.0, "z": 0.05 * i}}
-                w.write_message(topic=topic, schema=tw, message=msg, log_time=t, publish_time=t)
-            else:
+            if topic == "/camera/image/compressed":
                 jpeg = camera_frame(i)
                 decoded.append(np.asarray(Image.open(io.BytesIO(jpeg)).convert("RGB")))
-                msg = {"header": {"stamp": stamp, "frame_id": "camera"}, "format": "jpeg", "data": jpeg}
-                w.write_message(topic=topic, schema=ci, message=msg, log_time=t, publish_time=t)
-            counts[topic] += 1
-            times[topic].append(t)
-        w.finish()
+                log.write(topic, ci, {"header": {"stamp": {"sec": t // 10**9, "nanosec": t % 10**9}, "frame_id": "camera"}, "format": "jpeg", "data": jpeg}, t)
+            else:
+                log.arm(t, topic, i)
+        expected = log.expected({"/camera/image/compressed": {"schema": "sensor_msgs/msg/CompressedImage", "schema_encoding": "ros2msg", "message_encoding": "cdr",
+                                                              "fields": [["header", "std_msgs/Header"], ["format", "string"], ["data", "uint8[]"]]}})
     np.save(OUT / "camera_frames.npy", np.stack(decoded))
-    return {
-        "topics": {
-            "/joint_states": {"schema": "sensor_msgs/msg/JointState", "schema_encoding": "ros2msg", "message_encoding": "cdr", "messages": counts["/joint_states"],
-                              "fields": [["header", "std_msgs/Header"], ["name", "string[]"], ["position", "float64[]"], ["velocity", "float64[]"], ["effort", "float64[]"]]},
-            "/cmd_vel": {"schema": "geometry_msgs/msg/Twist", "schema_encoding": "ros2msg", "message_encoding": "cdr", "messages": counts["/cmd_vel"],
-                         "fields": [["linear", "Vector3"], ["angular", "Vector3"]]},
-            "/camera/image/compressed": {"schema": "sensor_msgs/msg/CompressedImage", "schema_encoding": "ros2msg", "message_encoding": "cdr", "messages": counts["/camera/image/compressed"],
-                                         "fields": [["header", "std_msgs/Header"], ["format", "string"], ["data", "uint8[]"]]},
-        },
-        "start_ns": min(min(v) for v in times.values()),
-        "end_ns": max(max(v) for v in times.values()),
-        "rates_hz": {k: (len(v) - 1) / ((max(v) - min(v)) / 1e9) for k, v in times.items()},
-    }
+    return expected
 
 
 def json_log(path):
