@@ -26,6 +26,26 @@ fn load_in_lerobot(dataset: &Path, out: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(out).unwrap()).unwrap()
 }
 
+/// Runs `code` with the LeRobot venv's Python, offline, with a fresh `datasets` cache under
+/// `scratch` (a rewritten file is never answered from a stale copy); returns its stdout and
+/// requires success.
+fn lerobot_py(code: &str, args: &[&Path], scratch: &Path) -> String {
+    let cache = tempfile::Builder::new().prefix("hf-cache-").tempdir_in(scratch).unwrap();
+    let o = std::process::Command::new(lerobot_python())
+        .current_dir(root())
+        .env("HF_HUB_OFFLINE", "1")
+        .env("HF_DATASETS_OFFLINE", "1")
+        .env("HF_HOME", scratch.join("hf-home"))
+        .env("HF_DATASETS_CACHE", cache.path())
+        .arg("-c")
+        .arg(code)
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "python (LeRobot venv) failed:\n{}", String::from_utf8_lossy(&o.stderr));
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
 fn frames(v: &serde_json::Value) -> &Vec<serde_json::Value> {
     v.as_array().or_else(|| v["frames"].as_array()).expect("a list of frames")
 }
@@ -159,16 +179,7 @@ px = np.stack(ims).transpose(1, 0, 2, 3).reshape(3, -1)
 assert np.allclose(np.array(ours['std']).ravel(), px.std(axis=1), rtol=0, atol=1e-6), (ours['std'], px.std(axis=1))
 print('ok')
 "#;
-    let o = std::process::Command::new(lerobot_python())
-        .current_dir(root())
-        .env("HF_HUB_OFFLINE", "1")
-        .env("HF_DATASETS_OFFLINE", "1")
-        .env("HF_HOME", dir.path().join("hf-home"))
-        .env("HF_DATASETS_CACHE", dir.path().join("hf-cache"))
-        .args(["-c", check, pick.to_str().unwrap(), out.to_str().unwrap()])
-        .output()
-        .unwrap();
-    assert!(o.status.success() && o.stdout.trim_ascii() == b"ok", "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(lerobot_py(check, &[&pick, &out], dir.path()).trim(), "ok");
 }
 
 #[test]
@@ -340,17 +351,8 @@ assert all(o < n for o, n in zip(own, other)), [(i, o, n) for i, (o, n) in enume
 own, other = max(own), min(other)
 print(json.dumps({'own': own, 'other': other}))
 "#;
-    let o = std::process::Command::new(lerobot_python())
-        .current_dir(root())
-        .env("HF_HUB_OFFLINE", "1")
-        .env("HF_DATASETS_OFFLINE", "1")
-        .env("HF_HOME", d.join("hf-home"))
-        .env("HF_DATASETS_CACHE", d.join("hf-cache"))
-        .args(["-c", check, video.to_str().unwrap(), store.to_str().unwrap()])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let j: serde_json::Value = serde_json::from_slice(o.stdout.trim_ascii()).unwrap();
+    let stdout = lerobot_py(check, &[&video, &store], d);
+    let j: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
     let (own, other) = (j["own"].as_f64().unwrap(), j["other"].as_f64().unwrap());
     assert!(own < 2.5 && other > own, "mean abs difference to LeRobot's own frame {own}, to the next frame {other}");
     // and out again: the JPEG frames as an image feature that LeRobotDataset decodes to the
@@ -372,16 +374,7 @@ got = [(ds[i]['observation.images.top'].numpy().transpose(1, 2, 0) * 255).round(
 assert len(got) == len(want) == 23 and all(np.array_equal(a, b) for a, b in zip(got, want))
 print('ok')
 "#;
-    let o = std::process::Command::new(lerobot_python())
-        .current_dir(root())
-        .env("HF_HUB_OFFLINE", "1")
-        .env("HF_DATASETS_OFFLINE", "1")
-        .env("HF_HOME", d.join("hf-home"))
-        .env("HF_DATASETS_CACHE", d.join("hf-cache-out"))
-        .args(["-c", check, store.to_str().unwrap(), out.to_str().unwrap()])
-        .output()
-        .unwrap();
-    assert!(o.status.success() && o.stdout.trim_ascii() == b"ok", "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(lerobot_py(check, &[&store, &out], d).trim(), "ok");
     // no ffmpeg: the store without frames, and the note saying why
     let plain = d.join("plain");
     let o = pbrl_data_env(&[("PBRL_FFMPEG", None), ("PATH", Some("".as_ref()))], &[&"convert", &video, &"-o", &plain]);
