@@ -20,7 +20,9 @@ pub enum FromFormat {
     /// pbrl Parquet store directory.
     Parquet,
     /// LeRobot dataset directory (meta/info.json, data/chunk-*/*.parquet; format v2.1 or
-    /// v3.0): obs = the numeric observation.* features, reward = next.reward.
+    /// v3.0): obs = the numeric observation.* features, reward = next.reward, frames = the
+    /// first image feature, else the first video feature decoded by ffmpeg (PATH or
+    /// PBRL_FFMPEG).
     Lerobot,
 }
 
@@ -56,7 +58,8 @@ pub enum ToFormat {
     LirePickle,
     /// Export a store to a LeRobot v3.0 dataset directory (meta/info.json, meta/episodes,
     /// meta/tasks.parquet, meta/stats.json, data/chunk-*/file-*.parquet) that
-    /// LeRobotDataset(repo_id, root=OUT) loads; tasks are the episodes' source labels.
+    /// LeRobotDataset(repo_id, root=OUT) loads; tasks are the episodes' source labels, camera
+    /// frames an image feature.
     Lerobot,
 }
 
@@ -93,8 +96,9 @@ pub struct ConvertArgs {
     /// Input format (detected from the file when omitted).
     #[arg(long, value_enum)]
     pub from: Option<FromFormat>,
-    /// Robot recordings (ROS 2 bags in MCAP, JSON MCAP logs) through a topic map: which
-    /// fields make obs, action and reward, the tick, the alignment and the episode splits
+    /// Robot recordings (ROS 2 bags in MCAP, Foxglove protobuf or JSON MCAP logs) through a
+    /// topic map: which fields make obs, action, reward, termination and camera frames, the
+    /// tick, the alignment (last value or linear interpolation) and the episode splits
     /// (TOML; README "Robot recordings"). `pbrl-data inspect run.mcap` lists the topics and
     /// fields to map.
     #[arg(long, conflicts_with = "from")]
