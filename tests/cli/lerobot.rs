@@ -388,7 +388,18 @@ print('ok')
     let mp4 = cut.join("videos/observation.images.top/chunk-000/file-000.mp4");
     let bytes = std::fs::read(&mp4).unwrap();
     std::fs::write(&mp4, &bytes[..bytes.len() / 2]).unwrap();
-    for (name, ffmpeg, input, want) in [("no-ffmpeg", d.join("nope").into_os_string(), &video, "does not run as ffmpeg"), ("cut", ff.clone().into_os_string(), &cut, "file-000.mp4")] {
+    // an episode whose from_timestamp lies past the video's end
+    let late = d.join("late");
+    copy_tree(&video, &late);
+    py(
+        "import sys, pyarrow as pa, pyarrow.parquet as pq\np = sys.argv[1] + '/meta/episodes/chunk-000/file-000.parquet'\nt = pq.read_table(p)\nk = 'videos/observation.images.top/from_timestamp'\nt = t.set_column(t.schema.get_field_index(k), k, pa.array([0.0, 50.0]))\npq.write_table(t, p)",
+        &[&late],
+    );
+    for (name, ffmpeg, input, want) in [
+        ("no-ffmpeg", d.join("nope").into_os_string(), &video, "does not run as ffmpeg"),
+        ("cut", ff.clone().into_os_string(), &cut, "file-000.mp4"),
+        ("late", ff.clone().into_os_string(), &late, "the video has 23 frames and ends before frame 500, where episode 1 starts"),
+    ] {
         let out = d.join(format!("{name}-out"));
         let o = pbrl_data_env(&[("PBRL_FFMPEG", Some(ffmpeg.as_os_str()))], &[&"convert", input, &"-o", &out]);
         let e = String::from_utf8_lossy(&o.stderr);

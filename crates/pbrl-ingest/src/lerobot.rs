@@ -397,7 +397,9 @@ impl VideoCamera {
             *slot = Some(VideoFrames::open(&self.ffmpeg, &path)?);
         }
         let reader = slot.as_mut().expect("opened");
-        reader.skip_to(start).map_err(|_| Error::format(&path, format!("the video ends before frame {start}, where episode {e} starts (from_timestamp × {} fps)", self.fps)))?;
+        if !reader.skip_to(start)? {
+            return Err(Error::format(&path, format!("the video has {} frames and ends before frame {start}, where episode {e} starts (from_timestamp × {} fps)", reader.position(), self.fps)));
+        }
         let mut frames = Vec::with_capacity(n);
         while frames.len() < n {
             match reader.frame()? {

@@ -107,14 +107,14 @@ impl VideoFrames {
         }
     }
 
-    /// Skips frames until [`VideoFrames::position`] is `k` (an error past the end).
-    pub fn skip_to(&mut self, k: u64) -> Result<()> {
+    /// Skips frames until [`VideoFrames::position`] is `k`; false where the video ends first.
+    pub fn skip_to(&mut self, k: u64) -> Result<bool> {
         while self.next < k {
             if self.frame()?.is_none() {
-                return Err(Error::format(&self.path, format!("the video has {} frames, frame {k} was asked for", self.next)));
+                return Ok(false);
             }
         }
-        Ok(())
+        Ok(true)
     }
 }
 
