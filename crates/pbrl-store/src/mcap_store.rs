@@ -176,7 +176,18 @@ impl McapStoreWriter {
         }
         let (od, ad) = (self.opts.obs_dim, self.opts.action_dim);
         let first_row = self.transitions;
+        let target = self.opts.group_target_rows.unwrap_or(crate::DEFAULT_MCAP_CHUNK_ROWS).max(1);
+        // An episode longer than a chunk starts one of its own and is cut every `target` rows,
+        // so that a chunk (what a reader decompresses to reach any step of it) stays small
+        // however long a recording's episode is; shorter episodes never straddle chunks.
+        let long = ep.len() > target;
+        if long {
+            self.send_chunk()?;
+        }
         for t in 0..ep.len() {
+            if long && t > 0 && t % target == 0 {
+                self.send_chunk()?;
+            }
             let m = &mut self.msg;
             m.episode_id = ep.episode_id;
             m.step = t as u32;
@@ -217,8 +228,11 @@ impl McapStoreWriter {
         });
         self.stats.add_rows(&ep.obs);
         self.transitions += ep.len() as u64;
+        if long {
+            return self.send_chunk();
+        }
         self.chunk_rows += ep.len();
-        if self.chunk_rows >= self.opts.group_target_rows.unwrap_or(crate::DEFAULT_MCAP_CHUNK_ROWS) {
+        if self.chunk_rows >= target {
             self.send_chunk()?;
         }
         Ok(())

@@ -196,6 +196,28 @@ fn default_chunks_are_small_for_mcap_and_row_groups_large_for_parquet() {
     let meta = parquet::file::reader::SerializedFileReader::new(std::fs::File::open(&part).unwrap()).unwrap();
     use parquet::file::reader::FileReader;
     assert_eq!(meta.metadata().num_row_groups(), 1);
+    // one 2500-step episode between two short ones: it starts a chunk of its own and is cut
+    // every 1024 rows (1024 + 1024 + 452), the short ones keep theirs, so a chunk stays small
+    let mut long = Episode::new(1, "s", 2, 1);
+    for t in 0..2500 {
+        long.push_step(&[t as f32, 1.0], &[0.5], 0.0, &[t as f32 + 1.0, 1.0], false, t == 2499, None);
+    }
+    let m2 = dir.path().join("long.mcap");
+    let mut w = StoreWriter::create_kind(&m2, StoreKind::Mcap, StoreWriterOptions::new(2, 1)).unwrap();
+    for e in [&eps[0], &long, &eps[2]] {
+        w.write_episode(e).unwrap();
+    }
+    w.finish().unwrap();
+    let bytes = std::fs::read(&m2).unwrap();
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let starts: Vec<u64> = summary.chunk_indexes.iter().map(|c| c.message_start_time).collect();
+    // transition chunks start at rows 0 (the first short episode), 300, 1324, 2348, 2800 (the
+    // last short one), then the episode-summary chunk
+    assert_eq!(&starts[..5], &[0, 300, 1324, 2348, 2800], "{starts:?}");
+    let r = StoreReader::open(&m2).unwrap();
+    assert_eq!(r.read_episode(1).unwrap(), long);
+    assert_eq!(r.read_episode(2).unwrap(), eps[2]);
+    assert_eq!(r.read_steps_at(1, 1000, 50).unwrap().obs[0], 1000.0);
 }
 
 /// Steps `start..start + len` of `ep`, built from the whole episode.
@@ -211,7 +233,8 @@ fn steps_of(ep: &Episode, start: usize, len: usize) -> Episode {
 
 /// A segment's steps read alone (what a clip needs of a long episode) equal the same steps
 /// of the whole episode, in both flavours, across row-group, chunk and part-file
-/// boundaries, with the camera frames; steps outside the episode are refused.
+/// boundaries (an MCAP episode longer than a chunk is cut across several), with the camera
+/// frames; steps outside the episode are refused; whole episodes still read back equal.
 #[test]
 fn a_range_of_steps_reads_as_the_same_steps_of_the_whole_episode() {
     let dir = tempfile::tempdir().unwrap();
@@ -222,13 +245,19 @@ fn a_range_of_steps_reads_as_the_same_steps_of_the_whole_episode() {
     let frames = pbrl_store::Frames { encoding: "png".into(), source: "camera".into() };
     for (name, kind) in [("p", StoreKind::Parquet), ("m.mcap", StoreKind::Mcap)] {
         let path = dir.path().join(name);
-        let opts = StoreWriterOptions::new(5, 2).with_group_target_rows(100).with_file_target_rows(400).with_frames(Some(frames.clone()));
+        // chunks of 16 rows: most episodes are longer, so MCAP cuts them across chunks
+        let opts = StoreWriterOptions::new(5, 2).with_group_target_rows(16).with_file_target_rows(400).with_frames(Some(frames.clone()));
         let mut w = StoreWriter::create_kind(&path, kind, opts).unwrap();
         for e in &eps {
             w.write_episode(e).unwrap();
         }
         w.finish().unwrap();
         let r = StoreReader::open(&path).unwrap();
+        let streamed: Vec<Episode> = r.episodes().unwrap().map(|e| e.unwrap()).collect();
+        assert_eq!(streamed, eps, "{name}: streamed episodes differ");
+        for (pos, ep) in eps.iter().enumerate().step_by(3) {
+            assert_eq!(&r.read_episode_at(pos).unwrap(), ep, "{name}: episode {pos}");
+        }
         let mut checked = 0;
         for (pos, ep) in eps.iter().enumerate() {
             let n = ep.len();
