@@ -352,44 +352,35 @@ impl RobotLogSource {
             }
         };
         let numbers = |f: &FieldRef, v: &Value| -> Result<Vec<f64>> {
-            let x = v.at(&f.field).ok_or_else(|| Error::format(&path, format!("topic '{}' has no field '{}' (its fields: {})", f.topic, f.field, v.field_names().join(", "))))?;
-            x.numbers().ok_or_else(|| Error::format(&path, format!("topic '{}' field '{}' is not a number or an array of numbers", f.topic, f.field)))
+            field_of(&path, &f.topic, &f.field, v)?.numbers().ok_or_else(|| Error::format(&path, format!("topic '{}' field '{}' is not a number or an array of numbers", f.topic, f.field)))
         };
         // one tick at time τ: its values, those still waiting for a later message, or stale
         let take = |tau: u64, last: &HashMap<String, (u64, Value)>| -> Result<Option<Pending>> {
             let mut p = Pending { tau, values: Vec::with_capacity(fields.len()), waits: Vec::new(), frame: None, terminal: false };
             if let Some(f) = &map.frames {
-                let Some((t, v)) = last.get(&f.topic) else { return Ok(None) };
-                if *t > tau || tau - t > stale_ns {
-                    return Ok(None); // too old, or stamped after the tick (before a clock jump)
-                }
-                let x = v.at(&f.field).ok_or_else(|| Error::format(&path, format!("topic '{}' has no field '{}' (its fields: {})", f.topic, f.field, v.field_names().join(", "))))?;
-                let bytes = x.bytes().ok_or_else(|| Error::format(&path, format!("topic '{}' field '{}' is not a run of bytes (an encoded image)", f.topic, f.field)))?;
+                let Some((t, v)) = fresh(last, &f.topic, tau, stale_ns) else { return Ok(None) };
+                let bytes = field_of(&path, &f.topic, &f.field, v)?.bytes().ok_or_else(|| Error::format(&path, format!("topic '{}' field '{}' is not a run of bytes (an encoded image)", f.topic, f.field)))?;
                 if pbrl_store::frame_encoding(&bytes).is_none() {
                     return Err(Error::format(&path, format!("topic '{}' field '{}' at log_time {t} is neither a JPEG nor a PNG image (first bytes {:02x?}); raw images are not kept as frames", f.topic, f.field, &bytes[..bytes.len().min(4)])));
                 }
                 p.frame = Some(bytes);
             }
             for (i, (part, f, method)) in fields.iter().enumerate() {
-                let Some((t, v)) = last.get(&f.topic) else { return Ok(None) };
-                if *t > tau || tau - t > stale_ns {
-                    return Ok(None); // too old, or stamped after the tick (before a clock jump)
-                }
+                let Some((t, v)) = fresh(last, &f.topic, tau, stale_ns) else { return Ok(None) };
                 let nums = numbers(f, v)?;
                 if *part == "reward" && nums.len() != 1 {
                     return Err(Error::format(&path, format!("the reward field '{}' of topic '{}' holds {} numbers, not one", f.field, f.topic, nums.len())));
                 }
-                if *method == Method::Linear && *t < tau {
-                    p.waits.push(Wait { field: i, t0: *t, v0: nums.clone() });
+                if *method == Method::Linear && t < tau {
+                    p.waits.push(Wait { field: i, t0: t, v0: nums.clone() });
                 }
                 p.values.push(nums);
             }
             p.terminal = match &map.termination {
                 // the termination status at τ: its last value at or before it, 0 before the first
                 Some(f) => match last.get(&f.topic) {
-                    Some((_, v)) => match numbers(f, v).map_err(|_| ()).as_deref() {
-                        Ok([n]) => *n != 0.0,
-                        _ if v.at(&f.field).is_none() => return Err(Error::format(&path, format!("topic '{}' has no field '{}' (its fields: {})", f.topic, f.field, v.field_names().join(", ")))),
+                    Some((_, v)) => match field_of(&path, &f.topic, &f.field, v)?.numbers().as_deref() {
+                        Some([n]) => *n != 0.0,
                         _ => return Err(Error::format(&path, format!("the termination field '{}' of topic '{}' is not one number or bool", f.field, f.topic))),
                     },
                     None => false,
@@ -559,6 +550,17 @@ impl RobotLogSource {
         emit(None);
         Ok(())
     }
+}
+
+/// Field `field` of a message of `topic` (of the recording at `path`).
+fn field_of<'a>(path: &Path, topic: &str, field: &str, v: &'a Value) -> Result<&'a Value> {
+    v.at(field).ok_or_else(|| Error::format(path, format!("topic '{topic}' has no field '{field}' (its fields: {})", v.field_names().join(", "))))
+}
+
+/// A topic's last message, where it is recent enough for a tick at τ: at most `stale_ns`
+/// old, and not stamped after the tick (as before a clock jump).
+fn fresh<'a>(last: &'a HashMap<String, (u64, Value)>, topic: &str, tau: u64, stale_ns: u64) -> Option<(u64, &'a Value)> {
+    last.get(topic).filter(|(t, _)| *t <= tau && tau - t <= stale_ns).map(|(t, v)| (*t, v))
 }
 
 /// A tick taken in: each mapped field's numbers (in the map's order), those of its
