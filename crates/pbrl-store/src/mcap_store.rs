@@ -579,12 +579,7 @@ impl McapStoreReader {
     /// Reads the episode at `position` of the index (the chunk(s) its log-time range covers).
     pub fn read_episode_at(&self, position: usize) -> Result<Episode> {
         let meta = self.index.get(position).ok_or(Error::NoSuchEpisode { episode_id: position as u64 })?;
-        let mut msgs = TopicMessages::try_new(&self.path, &self.blob, &self.summary, TRANSITION_TOPIC, Some(self.times[position]))?;
-        let mut ep = Episode::for_meta(meta, self.manifest.obs_dim, self.manifest.action_dim);
-        while let Some(m) = msgs.next_decoded::<proto::Transition>() {
-            let (_, t) = m?;
-            self.append(&mut ep, t, 0)?;
-        }
+        let ep = self.read_range(position, 0, meta.length as usize)?;
         ep.check_length(meta, &self.path)?;
         Ok(ep)
     }
@@ -593,17 +588,31 @@ impl McapStoreReader {
     /// inside it): the messages of their log-time range only (each step's `log_time` is its
     /// row), so only the chunks they lie in are read.
     pub fn read_steps_at(&self, position: usize, start: usize, len: usize) -> Result<Episode> {
+        let ep = self.read_range(position, start, len)?;
+        if ep.len() != len {
+            let meta = &self.index[position];
+            return Err(Error::format(&self.path, format!("episode {} has {} of steps {start}..{} (the index says {} steps)", meta.episode_id, ep.len(), start + len, meta.length)));
+        }
+        Ok(ep)
+    }
+
+    /// The transitions of steps `start..start + len` of the episode at `position`.
+    fn read_range(&self, position: usize, start: usize, len: usize) -> Result<Episode> {
         let meta = self.index.get(position).ok_or(Error::NoSuchEpisode { episode_id: position as u64 })?;
-        let (first, _) = self.times[position];
-        let range = (first + start as u64, first + (start + len) as u64 - 1);
+        let (first, last) = self.times[position];
+        // pbrl's writer stamps each step with its row, so a range of steps is a range of
+        // log times; a foreign writer's clock may not be, and then the episode's whole range
+        // is read and the steps outside the range skipped
+        let rows = last - first + 1 == meta.length as u64;
+        let range = if rows { (first + start as u64, first + (start + len.max(1)) as u64 - 1) } else { (first, last) };
         let mut msgs = TopicMessages::try_new(&self.path, &self.blob, &self.summary, TRANSITION_TOPIC, Some(range))?;
         let mut ep = Episode::new(meta.episode_id, meta.source.clone(), self.manifest.obs_dim, self.manifest.action_dim);
         while let Some(m) = msgs.next_decoded::<proto::Transition>() {
             let (_, t) = m?;
+            if !rows && t.episode_id == meta.episode_id && !(start..start + len).contains(&(t.step as usize)) {
+                continue;
+            }
             self.append(&mut ep, t, start)?;
-        }
-        if ep.len() != len {
-            return Err(Error::format(&self.path, format!("episode {} has {} of steps {start}..{} (the index says {} steps)", meta.episode_id, ep.len(), start + len, meta.length)));
         }
         Ok(ep)
     }

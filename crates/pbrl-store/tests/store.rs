@@ -271,4 +271,14 @@ fn a_range_of_steps_reads_as_the_same_steps_of_the_whole_episode() {
         assert_eq!(checked, 5 * eps.len());
         assert!(matches!(r.read_steps_at(eps.len(), 0, 1), Err(Error::NoSuchEpisode { .. })));
     }
+    // a foreign writer's MCAP store (the Python mcap writer, log times in nanoseconds, not
+    // rows): the same steps as the whole episode's
+    let foreign = StoreReader::open(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/mcap/foreign_python.mcap")).unwrap();
+    for pos in 0..foreign.index().len() {
+        let ep = foreign.read_episode_at(pos).unwrap();
+        let n = ep.len();
+        for (start, len) in [(0, n), (n / 2, n - n / 2), (1.min(n - 1), 1)] {
+            assert_eq!(foreign.read_steps_at(pos, start, len).unwrap(), steps_of(&ep, start, len), "foreign episode {pos} steps {start}..{}", start + len);
+        }
+    }
 }
