@@ -163,10 +163,8 @@ impl Session {
         let second = (side == 1) != item.swapped;
         let (episode, start) = if second { (row.episode_1, row.start_1) } else { (row.episode_0, row.start_0) };
         let pos = self.reader.index().binary_search_by_key(&episode, |m| m.episode_id).map_err(|_| Error::Invalid(format!("episode {episode} is not in the store")))?;
-        if start as u64 + row.length as u64 > self.reader.index()[pos].length as u64 {
-            return Err(Error::Invalid(format!("segment {start}..{} runs past episode {episode}", start + row.length)));
-        }
-        // the segment's own steps only: a long recording's episode is not read for a clip
+        // the segment's own steps only (a long recording's episode is not read for a clip);
+        // steps past the episode's end are refused there
         let seg = self.reader.read_steps_at(pos, start as usize, row.length as usize)?;
         if let Some(frames) = seg.frames {
             return Ok(ClipSource::Frames(frames));
