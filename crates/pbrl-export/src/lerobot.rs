@@ -350,7 +350,8 @@ fn image_stats(frames: &[Vec<u8>]) -> std::result::Result<Stats, String> {
 /// One column's values of an episode, as Arrow, and as f64 for the statistics.
 fn column_array(c: &Column, values: &[f64]) -> ArrayRef {
     let flat: ArrayRef = match c.kind {
-        Kind::Float | Kind::Image => Arc::new(Float32Array::from_iter_values(values.iter().map(|&v| v as f32))),
+        Kind::Float => Arc::new(Float32Array::from_iter_values(values.iter().map(|&v| v as f32))),
+        Kind::Image => unreachable!("an image column is built from its frames (image_array)"),
         Kind::Int => Arc::new(Int64Array::from_iter_values(values.iter().map(|&v| v as i64))),
         Kind::Bool => Arc::new(BooleanArray::from(values.iter().map(|&v| v != 0.0).collect::<Vec<bool>>())),
     };
@@ -427,14 +428,12 @@ pub(crate) fn write(pass: &mut Pass<'_>, tmp: &Path, opts: &ExportOptions, has_s
         let writer = ArrowWriter::try_new(f, schema.clone(), Some(props())).map_err(|e| Error::write(&path, e))?;
         Ok(DataFile { writer, path, chunk, file, bytes: 0 })
     };
+    // what a LeRobot dataset cannot hold, said of the store
+    let unrepresentable = |message: String| Error::Unrepresentable { path: store.clone(), format: ExportFormat::LeRobot.name(), message };
     pass.each(|ep| {
         let t = ep.len();
         if let Some(step) = first_break_inside(ep) {
-            return Err(Error::Unrepresentable {
-                path: store.clone(),
-                format: ExportFormat::LeRobot.name(),
-                message: format!("episode {}: next_obs at step {step} differs from obs at step {} (LeRobot keeps one state per frame)", ep.episode_id, step + 1),
-            });
+            return Err(unrepresentable(format!("episode {}: next_obs at step {step} differs from obs at step {} (LeRobot keeps one state per frame)", ep.episode_id, step + 1)));
         }
         let last = (t - 1) * od;
         if ep.next_obs[last..].iter().zip(&ep.obs[last..]).any(|(a, b)| a.to_bits() != b.to_bits()) {
@@ -461,16 +460,16 @@ pub(crate) fn write(pass: &mut Pass<'_>, tmp: &Path, opts: &ExportOptions, has_s
         }
         let frames: &[Vec<u8>] = match (&image_name, &ep.frames) {
             (Some(_), Some(f)) => f,
-            (Some(_), None) => return Err(Error::Unrepresentable { path: store.clone(), format: ExportFormat::LeRobot.name(), message: format!("episode {} has no frames (the manifest says the store has them)", ep.episode_id) }),
+            (Some(_), None) => return Err(unrepresentable(format!("episode {} has no frames (the manifest says the store has them)", ep.episode_id))),
             (None, _) => &[],
         };
         if image_name.is_some() {
             // one image size for the feature, as info.json states it
             for (step, f) in frames.iter().enumerate() {
-                let size = pbrl_store::image::size(f).map_err(|e| Error::Unrepresentable { path: store.clone(), format: ExportFormat::LeRobot.name(), message: format!("episode {} step {step}: {e}", ep.episode_id) })?;
+                let size = pbrl_store::image::size(f).map_err(|e| unrepresentable(format!("episode {} step {step}: {e}", ep.episode_id)))?;
                 if *image_size.get_or_insert(size) != size {
                     let (w0, h0) = image_size.expect("set");
-                    return Err(Error::Unrepresentable { path: store.clone(), format: ExportFormat::LeRobot.name(), message: format!("episode {} step {step}: a {}x{} frame, the first is {w0}x{h0} (a LeRobot image feature has one shape)", ep.episode_id, size.0, size.1) });
+                    return Err(unrepresentable(format!("episode {} step {step}: a {}x{} frame, the first is {w0}x{h0} (a LeRobot image feature has one shape)", ep.episode_id, size.0, size.1)));
                 }
             }
             values.push(Vec::new());
@@ -504,7 +503,7 @@ pub(crate) fn write(pass: &mut Pass<'_>, tmp: &Path, opts: &ExportOptions, has_s
         let mut stats = Vec::with_capacity(columns.len());
         for (c, v) in columns.iter().zip(&values) {
             stats.push(match c.kind {
-                Kind::Image => image_stats(frames).map_err(|e| Error::Unrepresentable { path: store.clone(), format: ExportFormat::LeRobot.name(), message: format!("episode {}: {e}", ep.episode_id) })?,
+                Kind::Image => image_stats(frames).map_err(|e| unrepresentable(format!("episode {}: {e}", ep.episode_id)))?,
                 _ => episode_stats(v, c.width),
             });
         }

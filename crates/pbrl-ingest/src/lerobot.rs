@@ -176,10 +176,18 @@ pub fn read_info(root: &Path) -> Result<Info> {
 /// The dataset's frame files in order (`data/*/*.parquet`, sorted by chunk then file).
 pub fn data_files(root: &Path) -> Result<Vec<PathBuf>> {
     let data = root.join("data");
+    let files = chunked_parquet_files(&data)?;
+    if files.is_empty() {
+        return Err(Error::format(&data, "no parquet files under data/*/"));
+    }
+    Ok(files)
+}
+
+/// `dir/*/*.parquet` (LeRobot's `chunk-NNN/file-NNN.parquet` layout), sorted.
+fn chunked_parquet_files(dir: &Path) -> Result<Vec<PathBuf>> {
     let mut files = Vec::new();
-    let chunks = std::fs::read_dir(&data).map_err(|e| Error::io(&data, e))?;
-    for chunk in chunks {
-        let chunk = chunk.map_err(|e| Error::io(&data, e))?.path();
+    for chunk in std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))? {
+        let chunk = chunk.map_err(|e| Error::io(dir, e))?.path();
         if !chunk.is_dir() {
             continue;
         }
@@ -191,9 +199,6 @@ pub fn data_files(root: &Path) -> Result<Vec<PathBuf>> {
         }
     }
     files.sort();
-    if files.is_empty() {
-        return Err(Error::format(&data, "no parquet files under data/*/"));
-    }
     Ok(files)
 }
 
@@ -339,8 +344,9 @@ fn image_bytes(col: &ArrayRef, name: &str, path: &Path) -> Result<Vec<Vec<u8>>> 
 
 /// Where the store's frames come from.
 enum Camera {
-    /// An `image` feature: its encoded bytes in the frame rows.
-    Image(String),
+    /// An `image` feature (its name, and its first frame's encoding, which every frame must
+    /// share): the encoded bytes in the frame rows.
+    Image(String, &'static str),
     /// A `video` feature, decoded by `ffmpeg`.
     Video(VideoCamera),
 }
@@ -348,8 +354,16 @@ enum Camera {
 impl Camera {
     fn name(&self) -> &str {
         match self {
-            Camera::Image(name) => name,
+            Camera::Image(name, _) => name,
             Camera::Video(v) => &v.key,
+        }
+    }
+
+    /// The encoding of the frames it gives.
+    fn encoding(&self) -> &'static str {
+        match self {
+            Camera::Image(_, encoding) => encoding,
+            Camera::Video(_) => "jpeg", // ffmpeg's mjpeg
         }
     }
 }
@@ -435,20 +449,7 @@ fn fill_template(template: &str, key: &str, vars: &[(&str, u64)]) -> String {
 
 /// Each episode's video span of feature `key` from `meta/episodes/*/*.parquet` (v3.0).
 fn read_video_spans(root: &Path, key: &str) -> Result<std::collections::HashMap<i64, (u64, u64, f64)>> {
-    let dir = root.join("meta").join("episodes");
-    let mut files = Vec::new();
-    for chunk in std::fs::read_dir(&dir).map_err(|e| Error::io(&dir, e))? {
-        let chunk = chunk.map_err(|e| Error::io(&dir, e))?.path();
-        if chunk.is_dir() {
-            for f in std::fs::read_dir(&chunk).map_err(|e| Error::io(&chunk, e))? {
-                let f = f.map_err(|e| Error::io(&chunk, e))?.path();
-                if f.extension().is_some_and(|e| e == "parquet") {
-                    files.push(f);
-                }
-            }
-        }
-    }
-    files.sort();
+    let files = chunked_parquet_files(&root.join("meta").join("episodes"))?;
     let cols = ["episode_index".to_string(), format!("videos/{key}/chunk_index"), format!("videos/{key}/file_index"), format!("videos/{key}/from_timestamp")];
     let mut spans = std::collections::HashMap::new();
     for path in &files {
@@ -499,8 +500,6 @@ pub struct LeRobotSource {
     camera: Option<Camera>,
     /// Why a video feature is not carried, where one is not.
     video_left_out: Option<String>,
-    /// The encoding of the frames carried.
-    frame_encoding: Option<&'static str>,
 }
 
 impl LeRobotSource {
@@ -510,15 +509,13 @@ impl LeRobotSource {
         let files = data_files(root)?;
         let tasks = read_tasks(root)?;
         let default_label = root.file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "lerobot".into());
-        let mut s = LeRobotSource { root: root.to_path_buf(), info, files, tasks, label: opts.source_label.clone(), default_label, camera: None, video_left_out: None, frame_encoding: None };
+        let mut s = LeRobotSource { root: root.to_path_buf(), info, files, tasks, label: opts.source_label.clone(), default_label, camera: None, video_left_out: None };
         if let Some(name) = s.info.image.clone() {
-            s.frame_encoding = Some(s.first_frame_encoding(&name)?);
-            s.camera = Some(Camera::Image(name));
+            s.camera = Some(Camera::Image(name.clone(), s.first_frame_encoding(&name)?));
         } else if let Some((key, fps)) = s.info.video.clone() {
             match crate::video::find_ffmpeg().map_err(|e| Error::format(root, e))? {
                 Some(ffmpeg) => {
                     s.camera = Some(Camera::Video(VideoCamera::open(root, &s.info, &key, fps, ffmpeg)?));
-                    s.frame_encoding = Some("jpeg");
                 }
                 None => s.video_left_out = Some(format!("video feature '{key}' not carried: no ffmpeg on PATH (install ffmpeg, or name one with {})", crate::video::FFMPEG_ENV)),
             }
@@ -586,7 +583,8 @@ impl Source for LeRobotSource {
     }
 
     fn frames(&self) -> Option<pbrl_store::Frames> {
-        Some(pbrl_store::Frames { encoding: self.frame_encoding?.into(), source: self.camera.as_ref()?.name().to_string() })
+        let camera = self.camera.as_ref()?;
+        Some(pbrl_store::Frames { encoding: camera.encoding().into(), source: camera.name().to_string() })
     }
 
     fn manifest_extra(&self) -> serde_json::Map<String, serde_json::Value> {
@@ -609,7 +607,7 @@ impl Source for LeRobotSource {
         let (od, ad) = self.dims();
         let mut wanted: Vec<String> = self.info.obs.iter().map(|f| f.name.clone()).collect();
         wanted.extend(["action", "episode_index", "frame_index"].map(String::from));
-        if let Some(Camera::Image(image)) = &self.camera {
+        if let Some(Camera::Image(image, _)) = &self.camera {
             wanted.push(image.clone());
         }
         for (has, k) in [(self.info.has_reward, "next.reward"), (self.info.has_done, "next.done"), (self.info.has_success, "next.success"), (!self.tasks.is_empty(), "task_index")] {
@@ -664,7 +662,7 @@ impl Source for LeRobotSource {
         }
         notes.extend(self.video_left_out.clone());
         match &self.camera {
-            Some(Camera::Image(image)) => notes.push(format!("'{image}' kept as the store's frames")),
+            Some(Camera::Image(image, _)) => notes.push(format!("'{image}' kept as the store's frames")),
             Some(Camera::Video(v)) => notes.push(format!("'{}' decoded by {} into the store's JPEG frames", v.key, v.ffmpeg.display())),
             None => {}
         }
@@ -700,14 +698,15 @@ impl LeRobotSource {
         let success = if self.info.has_success { Some(flags("next.success")?) } else { None };
         let task = if self.tasks.is_empty() { None } else { Some(ints(col("task_index"), "task_index", path)?) };
         let mut images = match &self.camera {
-            Some(Camera::Image(name)) => Some(image_bytes(col(name), name, path)?),
+            Some(Camera::Image(name, enc)) => {
+                let images = image_bytes(col(name), name, path)?;
+                if let Some(i) = images.iter().position(|b| pbrl_store::frame_encoding(b) != Some(enc)) {
+                    return Err(Error::format(path, format!("'{name}' at episode {} frame {} is not {enc} like the first frame (a store keeps frames in one encoding)", episode[i], frame[i])));
+                }
+                Some(images)
+            }
             _ => None,
         };
-        if let (Some(images), Some(enc)) = (&images, self.frame_encoding) {
-            if let Some(i) = images.iter().position(|b| pbrl_store::frame_encoding(b) != Some(enc)) {
-                return Err(Error::format(path, format!("'{}' at episode {} frame {} is not {enc} like the first frame (a store keeps frames in one encoding)", self.info.image.as_deref().unwrap_or(""), episode[i], frame[i])));
-            }
-        }
         if let Some(r) = &reward {
             if let Some(i) = r.iter().position(|v| !v.is_finite()) {
                 return Err(Error::format(path, format!("next.reward is {} at episode {} frame {}", r[i], episode[i], frame[i])));
@@ -774,7 +773,7 @@ impl LeRobotSource {
             ep.success = Some(std::mem::take(&mut f.success));
         }
         match &self.camera {
-            Some(Camera::Image(_)) => ep.frames = Some(std::mem::take(&mut f.frames)),
+            Some(Camera::Image(..)) => ep.frames = Some(std::mem::take(&mut f.frames)),
             Some(Camera::Video(v)) => ep.frames = Some(v.frames(f.episode_index.expect("an episode with frames has an index"), t)?),
             None => {}
         }
