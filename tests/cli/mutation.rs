@@ -292,19 +292,6 @@ fn check(code: Option<i32>, stderr: &str, names: &[String], what: &str) {
     }
 }
 
-/// Copies `src` (a file or a directory) to `dst`.
-fn copy_tree(src: &Path, dst: &Path) {
-    if src.is_dir() {
-        std::fs::create_dir_all(dst).unwrap();
-        for e in std::fs::read_dir(src).unwrap() {
-            let e = e.unwrap();
-            copy_tree(&e.path(), &dst.join(e.file_name()));
-        }
-    } else {
-        std::fs::copy(src, dst).unwrap();
-    }
-}
-
 /// Mutates `inner` (a file of `input`, or `input` itself) MUTANTS times; each mutant is
 /// inspected and converted (to a Parquet store, or to MCAP for a Parquet store's files).
 fn survive(input: &Path, inner: &Path, g: &mut Gen, tally: &mut [usize; 2], kind: Kind) {

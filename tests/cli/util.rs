@@ -116,3 +116,16 @@ pub fn gap_store(dir: &Path) -> PathBuf {
     ok(&[&"convert", &gap, &"-o", &store]);
     store
 }
+
+/// Copies `src` (a file or a directory) to `dst`.
+pub fn copy_tree(src: &Path, dst: &Path) {
+    if src.is_dir() {
+        std::fs::create_dir_all(dst).unwrap();
+        for e in std::fs::read_dir(src).unwrap() {
+            let e = e.unwrap();
+            copy_tree(&e.path(), &dst.join(e.file_name()));
+        }
+    } else {
+        std::fs::copy(src, dst).unwrap();
+    }
+}
