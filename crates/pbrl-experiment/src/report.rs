@@ -98,11 +98,20 @@ enum Score {
     FinalReturn,
 }
 
+/// The plan's label counts from the fewest up: the order of the report's columns (the plan's
+/// own order is the order the runner takes them in, e.g. the most informative first).
+fn ascending_labels(plan: &Plan) -> Vec<usize> {
+    let mut labels = plan.labels.clone();
+    labels.sort_unstable();
+    labels.dedup();
+    labels
+}
+
 /// A table's header and rule: one column per (label count, algorithm).
 fn table_head(plan: &Plan) -> String {
     let mut s = String::from("| Dataset |");
     let mut rule = String::from("|---|");
-    for l in &plan.labels {
+    for l in ascending_labels(plan) {
         for a in &plan.algorithms {
             let _ = write!(s, " {} ({l}) |", a.display());
             rule.push_str("---|");
@@ -117,7 +126,7 @@ fn table(plan: &Plan, runs: &[RunResult], what: Score) -> String {
     for d in &plan.datasets {
         let unit = if scores_success(&d.env) || matches!(what, Score::FinalReturn) { "" } else { " (return)" };
         let _ = write!(s, "| {}{unit} |", d.name);
-        for &l in &plan.labels {
+        for l in ascending_labels(plan) {
             for a in &plan.algorithms {
                 let _ = write!(s, " {} |", cell(plan, &stats, &d.name, l, a.name()));
             }
@@ -139,7 +148,7 @@ fn drop_table(plan: &Plan, runs: &[RunResult]) -> String {
     for d in &plan.datasets {
         let success = scores_success(&d.env);
         let _ = write!(s, "| {}{} |", d.name, if success { "" } else { " (return)" });
-        for &l in &plan.labels {
+        for l in ascending_labels(plan) {
             for a in &plan.algorithms {
                 let key = (d.name.clone(), l as u64, a.name().to_string());
                 let c = match (fin.get(&key), best.get(&key)) {
@@ -237,7 +246,7 @@ pub struct IqmRow {
 pub fn iqm_rows(plan: &Plan, runs: &[RunResult]) -> Vec<IqmRow> {
     let datasets: Vec<&str> = plan.datasets.iter().filter(|d| scores_success(&d.env)).map(|d| d.name.as_str()).collect();
     let mut rows = Vec::new();
-    for &l in &plan.labels {
+    for l in ascending_labels(plan) {
         for a in &plan.algorithms {
             let tasks: Vec<Vec<f64>> = datasets.iter().map(|d| runs.iter().filter(|r| r.dataset == *d && r.labels == l && r.algorithm == a.name()).map(|r| 100.0 * r.final_success).collect()).collect();
             if datasets.is_empty() || tasks.iter().any(Vec::is_empty) {
@@ -417,5 +426,17 @@ mod tests {
         let mut bare = plan.clone();
         bare.references.clear();
         assert!(!markdown(&bare, &runs).contains("Beside the published numbers"));
+    }
+    #[test]
+    fn label_columns_run_from_the_fewest_labels_up_whatever_the_plans_order() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("p.toml");
+        let plan = "labels = [100, 1000, 50]\nalgorithms = [\"iql\"]\nseeds = [0]\nsteps = 10\neval_every = 5\n\
+            [[dataset]]\nname = \"a\"\nenv = \"metaworld:sweep-into-v3\"\nstore = \"s\"\n";
+        std::fs::write(&path, plan).unwrap();
+        let plan = Plan::load(&path).unwrap();
+        assert_eq!(plan.labels, [100, 1000, 50], "the runner's order is the plan's");
+        let head = table_head(&plan);
+        assert_eq!(head.lines().next().unwrap(), "| Dataset | IQL (50) | IQL (100) | IQL (1000) |");
     }
 }
