@@ -3,6 +3,7 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+mod doc_tables;
 mod label;
 mod transformer;
 
