@@ -3,8 +3,8 @@
 
     python3 tools/check_doc_tables.py docs/results/*.md      (exit 1 on any mismatch)
 
-A table is checked when the line before it (blank lines aside) is a marker comment, which a
-rendered page does not show:
+A table is checked when the line before it (blank lines aside) is a marker comment, at the
+start of a line, which a rendered page does not show:
 
     <!-- check-table csv=mixture-ratio/results.csv where=labels:1000,seed:0
          row=dataset:dial-turn-r{} col=algorithm:IQL=iql,PVO=pvo cell=final_success,best_success -->
@@ -29,7 +29,7 @@ import re
 import sys
 from pathlib import Path
 
-MARKER = re.compile(r"<!--\s*check-table\s+(.*?)\s*-->", re.S)
+MARKER = re.compile(r"^<!--\s*check-table\s+(.*?)\s*-->", re.S | re.M)  # at a line's start
 NUM = r"[-+−]?\d+(?:\.\d+)?"
 ONE = re.compile(rf"^({NUM})(?:\s*\(({NUM})\))?$")
 MEAN_STD = re.compile(rf"^({NUM})\s*±\s*({NUM})$")

@@ -18,7 +18,7 @@ d-r0.5,metaworld:dial-turn-v3,500,pt-iql,0,10,0.3,0.3,1,1,0.9,1,false
 ";
 
 fn doc(table: &str) -> String {
-    format!("# t\n\n<!-- check-table csv=r/results.csv where=labels:1000 row=dataset:d-r{{}} col=algorithm:IQL=iql,PT+IQL=pt-iql cell=final_success,best_success -->\n\n{table}\ntext after\n")
+    format!("# t, whose tables carry a `<!-- check-table … -->` marker\n\n<!-- check-table csv=r/results.csv where=labels:1000 row=dataset:d-r{{}} col=algorithm:IQL=iql,PT+IQL=pt-iql cell=final_success,best_success -->\n\n{table}\ntext after\n")
 }
 
 #[test]
