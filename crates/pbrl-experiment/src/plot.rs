@@ -229,13 +229,36 @@ pub fn draw_sweep(plan: &Plan, runs: &[RunResult], dir: &Path) -> Result<Option<
     Ok(Some(path))
 }
 
+/// The corner of the plot whose box (the legend's size, estimated from its lines and their
+/// lengths on the 960 × 540 picture) covers the fewest of the curves' points and segment
+/// midpoints, so that the legend hides as little as it can: upper left for rising learning
+/// curves, elsewhere for falling ones. Ties go to the upper left, then the upper right, lower
+/// right, lower left.
+fn legend_corner(curves: &[Curve], x_max: f64, y_lo: f64, y_hi: f64) -> SeriesLabelPosition {
+    let (w, h) = (x_max.max(1e-9), (y_hi - y_lo).max(1e-9));
+    // the plotting area is about 860 × 430 pixels; a legend line is about 20 pixels high, and
+    // 8 pixels a character plus 50 for its sample line and padding wide
+    let chars = curves.iter().map(|c| c.label.chars().count()).max().unwrap_or(0);
+    let (bw, bh) = (((chars * 8 + 50) as f64 / 860.0).min(0.9), ((curves.len() * 20 + 16) as f64 / 430.0).min(0.9));
+    let marks: Vec<(f64, f64)> = curves
+        .iter()
+        .flat_map(|c| c.points.iter().map(|p| (p.0, p.1)).chain(c.points.windows(2).map(|s| ((s[0].0 + s[1].0) / 2.0, (s[0].1 + s[1].1) / 2.0))))
+        .map(|(x, y)| (x / w, (y - y_lo) / h))
+        .collect();
+    let covered = |left: bool, upper: bool| marks.iter().filter(|&&(x, y)| (if left { x <= bw } else { x >= 1.0 - bw }) && (if upper { y >= 1.0 - bh } else { y <= bh })).count();
+    [(SeriesLabelPosition::UpperLeft, true, true), (SeriesLabelPosition::UpperRight, false, true), (SeriesLabelPosition::LowerRight, false, false), (SeriesLabelPosition::LowerLeft, true, false)]
+        .into_iter()
+        .min_by_key(|&(_, left, upper)| covered(left, upper))
+        .map_or(SeriesLabelPosition::UpperLeft, |(corner, _, _)| corner)
+}
+
 /// One plot, written under a temporary name and renamed.
 pub fn draw(path: &Path, title: &str, x: XAxis<'_>, y_desc: &str, percent: bool, curves: &[Curve]) -> Result<()> {
     font()?;
     let tmp = path.with_file_name(format!(".{}.tmp.png", path.file_stem().and_then(|s| s.to_str()).unwrap_or("plot")));
     let plot_err = |e: String| Error::Plot(format!("{}: {e}", path.display()));
     let x_max = x.max.unwrap_or_else(|| curves.iter().flat_map(|c| c.points.iter().map(|p| p.0)).fold(1.0, f64::max)).max(1e-9);
-    let (mut y_lo, mut y_hi) = if percent { (0.0, 100.0) } else { (f64::INFINITY, f64::NEG_INFINITY) };
+    let (mut y_lo, mut y_hi) = if percent { (0.0, 102.0) } else { (f64::INFINITY, f64::NEG_INFINITY) };
     if !percent {
         for p in curves.iter().flat_map(|c| &c.points) {
             y_lo = y_lo.min(p.1 - p.2);
@@ -252,7 +275,7 @@ pub fn draw(path: &Path, title: &str, x: XAxis<'_>, y_desc: &str, percent: bool,
             .margin(16)
             .x_label_area_size(44)
             .y_label_area_size(60)
-            .build_cartesian_2d(0.0..x_max * 1.02, y_lo..(if percent { 102.0 } else { y_hi }))?;
+            .build_cartesian_2d(0.0..x_max * 1.02, y_lo..y_hi)?;
         chart
             .configure_mesh()
             .x_desc(x.desc)
@@ -274,7 +297,7 @@ pub fn draw(path: &Path, title: &str, x: XAxis<'_>, y_desc: &str, percent: bool,
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 22, y)], colour.stroke_width(3)));
             chart.draw_series(c.points.iter().map(|p| Circle::new((p.0, p.1), 3, colour.filled())))?;
         }
-        chart.configure_series_labels().label_font(("sans-serif", 15)).background_style(WHITE.mix(0.85)).border_style(BLACK).position(SeriesLabelPosition::UpperLeft).draw()?;
+        chart.configure_series_labels().label_font(("sans-serif", 15)).background_style(WHITE.mix(0.85)).border_style(BLACK).position(legend_corner(curves, x_max, y_lo, y_hi)).draw()?;
         root.present()?;
         Ok(())
     })()
@@ -285,6 +308,20 @@ pub fn draw(path: &Path, title: &str, x: XAxis<'_>, y_desc: &str, percent: bool,
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_legend_goes_to_the_emptiest_corner() {
+        let curve = |points: &[(f64, f64)]| Curve { label: "c".into(), points: points.iter().map(|&(x, y)| (x, y, 0.0)).collect() };
+        let corner = |curves: &[Curve]| format!("{:?}", legend_corner(curves, 1.0, 0.0, 102.0));
+        // a rising learning curve leaves the upper left empty
+        assert_eq!(corner(&[curve(&[(0.0, 0.0), (0.5, 40.0), (1.0, 100.0)])]), "UpperLeft");
+        // success falling with the share of random data (mixture-ratio's plot): the upper
+        // left holds r = 0 and 0.25, the lower right r = 1; the upper right is empty
+        assert_eq!(corner(&[curve(&[(0.0, 100.0), (0.25, 100.0), (0.5, 84.0), (0.75, 80.0), (1.0, 0.0)]), curve(&[(0.0, 0.0), (0.5, 0.0), (1.0, 4.0)])]), "UpperRight");
+        // every upper corner taken: the lower right, then the lower left
+        assert_eq!(corner(&[curve(&[(0.0, 100.0), (1.0, 100.0)])]), "LowerRight");
+        assert_eq!(corner(&[curve(&[(0.0, 100.0), (1.0, 100.0)]), curve(&[(0.7, 0.0), (1.0, 0.0)])]), "LowerLeft");
+    }
 
     fn plan(text: &str) -> Plan {
         let dir = tempfile::tempdir().unwrap();
