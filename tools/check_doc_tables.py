@@ -23,6 +23,7 @@ A cell that is one number per `cell` column (`40`, `40 (52)`) quotes the one run
 quoted number agrees when it is the CSV's value rounded to the digits shown. Any other cell
 (`–`, `queued`, prose) is not a quote and is skipped.
 """
+import argparse
 import csv
 import math
 import re
@@ -132,10 +133,10 @@ def check_file(path):
     return checked, errors
 
 
-def main(paths):
-    if not paths:
-        print(__doc__.strip().split("\n")[2].strip(), file=sys.stderr)
-        return 2
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.strip().split("\n")[0], epilog="The marker's syntax is in this script's header.")
+    ap.add_argument("files", nargs="+", help="Markdown files (e.g. docs/results/*.md)")
+    paths = ap.parse_args().files
     total, failed = 0, []
     for p in paths:
         try:
@@ -152,4 +153,4 @@ def main(paths):
 
 
 if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:]))
+    sys.exit(main())

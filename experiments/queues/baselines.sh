@@ -9,6 +9,7 @@
 #   cp target/release/pbrl data/bin/pbrl     # a copy: a rebuild replaces target/release/pbrl
 #   bash tools/background.sh data/queue-baselines.log bash experiments/queues/baselines.sh
 set -euo pipefail
+. "$(dirname "$0")/../../tools/help.sh" "${1:-}"
 pbrl="${PBRL:-data/bin/pbrl}"
 e() { bash tools/experiment_queue.sh "$pbrl" experiments/metaworld-medium-expert.toml data/experiments/metaworld-medium-expert docs/results/metaworld-medium-expert-50k dial-turn "$@"; }
 r() { bash tools/experiment_queue.sh "$pbrl" experiments/metaworld-medium-replay.toml data/experiments/metaworld-medium-replay docs/results/metaworld-medium-replay "$@"; }

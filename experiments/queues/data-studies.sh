@@ -9,6 +9,7 @@
 #   cp target/release/pbrl data/bin/pbrl     # a copy: a rebuild replaces target/release/pbrl
 #   bash tools/background.sh data/queue-data-studies.log bash experiments/queues/data-studies.sh
 set -euo pipefail
+. "$(dirname "$0")/../../tools/help.sh" "${1:-}"
 pbrl="${PBRL:-data/bin/pbrl}"
 m() { bash tools/experiment_queue.sh "$pbrl" experiments/mixture-ratio.toml data/experiments/mixture-ratio docs/results/mixture-ratio "$@"; }
 f() { bash tools/experiment_queue.sh "$pbrl" experiments/feedback-count.toml data/experiments/feedback-count docs/results/feedback-count dial-turn-medium-expert "$@"; }
