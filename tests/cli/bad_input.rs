@@ -194,8 +194,15 @@ fn failure_midway_leaves_nothing() {
 
 #[test]
 fn interrupted_run_leaves_nothing() {
-    // A collection long enough to be interrupted mid-way; SIGINT goes to pbrl-data (whose
-    // handler removes the partial output) and its bridge processes.
+    // A collection long enough to be interrupted mid-way; SIGINT (Ctrl-C) or SIGTERM (kill,
+    // timeout) goes to pbrl-data, whose handler removes the partial output and its bridge
+    // processes.
+    for signal in ["INT", "TERM"] {
+        interrupted_run_leaves_nothing_after(signal);
+    }
+}
+
+fn interrupted_run_leaves_nothing_after(signal: &str) {
     let dir = tmp();
     let out = dir.path().join("long.mcap");
     let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_pbrl-data"))
@@ -213,16 +220,16 @@ fn interrupted_run_leaves_nothing() {
     }
     std::thread::sleep(std::time::Duration::from_millis(500));
     let pid = child.id() as i32;
-    assert_eq!(send_sigint(pid), 0);
+    assert_eq!(send_signal(signal, pid), 0);
     let status = child.wait().unwrap();
-    assert!(!status.success(), "an interrupted run must not report success");
+    assert!(!status.success(), "a run ended by SIG{signal} must not report success");
     let left: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
-    assert!(left.is_empty(), "left behind after SIGINT: {left:?}");
+    assert!(left.is_empty(), "left behind after SIG{signal}: {left:?}");
 }
 
-/// SIGINT through the `kill` command (no libc crate needed in the tests).
-fn send_sigint(pid: i32) -> i32 {
-    std::process::Command::new("kill").args(["-INT", &pid.to_string()]).status().map(|s| s.code().unwrap_or(1)).unwrap_or(1)
+/// A signal through the `kill` command (no libc crate needed in the tests).
+fn send_signal(signal: &str, pid: i32) -> i32 {
+    std::process::Command::new("kill").args([&format!("-{signal}"), &pid.to_string()]).status().map(|s| s.code().unwrap_or(1)).unwrap_or(1)
 }
 
 #[test]
