@@ -1,10 +1,13 @@
 //! A store whose reward column is a reward model's r̂, scaled as training scales it, so that
 //! other tools (d3rlpy, CORL, Minari, through `pbrl-data convert --to …`) train on a
 //! preference-learned reward. Two streaming passes over the store, one episode in memory:
-//! the first gathers raw r̂'s statistics for the scaling ([`crate::run::RewardStats`]), the
-//! second writes every episode with its reward replaced; everything else (observations,
+//! the first computes raw r̂ into a temporary file and gathers its statistics for the scaling
+//! ([`crate::run::RewardStats`]), the second writes every episode with its reward replaced by
+//! the scaled r̂ read back from that file (r̂ is computed once: a transformer's costs a window's
+//! forward pass per step); everything else (observations,
 //! actions, flags, episode ids and boundaries, sources) is copied as it is.
 use crate::reward::RewardModel;
+use crate::reward_cache::RewardCache;
 use crate::run::{RewardScale, RewardScaling, RewardSource, RewardStats};
 use crate::{Error, Result};
 use pbrl_store::{StoreReader, StoreWriter, StoreWriterOptions, WriteSummary};
@@ -32,11 +35,15 @@ pub fn relabel(store: &StoreReader, store_name: &str, model: &RewardModel, model
     let source = RewardSource::Model(model);
     let raw = |ep: &pbrl_store::Episode| -> Result<Vec<f32>> { Ok(Vec::<f32>::try_from(source.per_step(ep, m.obs_dim, m.action_dim).to_device(Device::Cpu).contiguous().view([-1]))?) };
     let mut stats = RewardStats::default();
-    for ep in store.episodes()? {
+    let mut cache = RewardCache::new(store.index())?;
+    for (pos, ep) in store.episodes()?.enumerate() {
         let ep = ep?;
-        stats.add(&tch::Tensor::from_slice(&raw(&ep)?));
+        let r = raw(&ep)?;
+        stats.add(&tch::Tensor::from_slice(&r));
+        cache.append(pos, ep.episode_id, &r)?;
         progress(0, ep.len() as u64);
     }
+    cache.check_complete()?;
     let scaling = stats.scaling(scale);
     let mut opts = StoreWriterOptions::new(m.obs_dim, m.action_dim).with_env(m.env.clone()).with_force(force).with_allow_non_finite(true).with_sources(m.sources.clone()).with_sim_state(m.sim_state.clone()).with_frames(m.frames.clone());
     opts.extra = m.extra.clone();
@@ -52,10 +59,10 @@ pub fn relabel(store: &StoreReader, store_name: &str, model: &RewardModel, model
         }),
     );
     let mut w = StoreWriter::create(out, opts)?;
-    for ep in store.episodes()? {
+    for (pos, ep) in store.episodes()?.enumerate() {
         let mut ep = ep?;
-        let r = raw(&ep)?;
-        ep.reward = r.into_iter().map(|x| scaling.apply(x)).collect();
+        cache.fill(pos, &mut ep)?;
+        ep.reward = ep.reward.iter().map(|&x| scaling.apply(x)).collect();
         w.write_episode(&ep)?;
         progress(1, ep.len() as u64);
     }
