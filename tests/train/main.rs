@@ -172,6 +172,35 @@ print('ok')";
         let e = String::from_utf8_lossy(&o.stderr);
         assert!(o.status.code() == Some(1) && e.contains(want) && e.trim().lines().count() == 1, "{want}: {e}");
     }
+    // tools/rhat_correlation.py takes r̂ from the model (numpy) or from the relabelled store:
+    // the same correlations (min-max is affine), the same pair shares, which are eval-reward's
+    // accuracy over the whole set and the training report's over its held-out rows; the
+    // oracle's labels are the true reward's order
+    let tool = |source: &Path| -> serde_json::Value {
+        let o = Command::new(python()).current_dir(root()).args(["tools/rhat_correlation.py".as_ref(), source.as_os_str(), s.as_os_str(), "--prefs".as_ref(), p.as_os_str(), "--json".as_ref()]).output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        serde_json::from_slice(&o.stdout).unwrap()
+    };
+    let (by_model, by_store) = (tool(&rm), tool(&out));
+    let accuracy = |j: &serde_json::Value, part: &str, what: &str| j["pairs"][part][what][0].as_f64().unwrap();
+    let eval: serde_json::Value = serde_json::from_slice(&ok("pbrl", &[&"eval-reward", &"--store", &s, &"--reward", &rm, &"--prefs", &p, &"--json", &"--threads", &"1"]).stdout).unwrap();
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(rm.with_extension("json")).unwrap()).unwrap();
+    for j in [&by_model, &by_store] {
+        assert!((accuracy(j, "all", "r_hat") - eval["accuracy"].as_f64().unwrap()).abs() < 1e-9, "{j} against {eval}");
+        assert!((accuracy(j, "all", "reward") - 1.0).abs() < 1e-12, "{j}");
+    }
+    assert!((accuracy(&by_model, "heldout", "r_hat") - report["report"]["heldout_accuracy"].as_f64().unwrap()).abs() < 1e-9, "{by_model}");
+    assert_eq!(by_model["pairs"], by_store["pairs"]);
+    for k in ["step", "segment of 25", "episode"] {
+        for c in ["pearson", "spearman"] {
+            let (x, y) = (by_model["correlation"][k][c].as_f64().unwrap(), by_store["correlation"][k][c].as_f64().unwrap());
+            assert!((x - y).abs() < 1e-4 && x > 0.0, "{k} {c}: {x} from the model, {y} from the relabelled store");
+        }
+    }
+    // a store that is not a relabel of it is refused, naming it
+    let o = Command::new(python()).current_dir(root()).args(["tools/rhat_correlation.py".as_ref(), s.as_os_str(), s.as_os_str()]).output().unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && e.contains("not a relabelled store") && e.contains(&*s.to_string_lossy()), "{e}");
     assert!(!dir.path().join("x").exists());
 }
 
