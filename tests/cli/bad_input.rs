@@ -197,12 +197,14 @@ fn interrupted_run_leaves_nothing() {
     // A collection long enough to be interrupted mid-way; SIGINT (Ctrl-C) or SIGTERM (kill,
     // timeout) goes to pbrl-data, whose handler removes the partial output and its bridge
     // processes.
-    for signal in ["INT", "TERM"] {
-        interrupted_run_leaves_nothing_after(signal);
+    // With its stderr a closed pipe (the runner that read it died), the handler's one line
+    // must not panic the handler away: it once did, and the process ran on, deaf to both.
+    for (signal, stderr_closed) in [("INT", false), ("TERM", false), ("TERM", true)] {
+        interrupted_run_leaves_nothing_after(signal, stderr_closed);
     }
 }
 
-fn interrupted_run_leaves_nothing_after(signal: &str) {
+fn interrupted_run_leaves_nothing_after(signal: &str, stderr_closed: bool) {
     let dir = tmp();
     let out = dir.path().join("long.mcap");
     let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_pbrl-data"))
@@ -212,6 +214,9 @@ fn interrupted_run_leaves_nothing_after(signal: &str) {
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
+    if stderr_closed {
+        drop(child.stderr.take());
+    }
     // Wait until the writer has started (its temporary file exists), then interrupt.
     let started = std::time::Instant::now();
     while std::fs::read_dir(dir.path()).unwrap().next().is_none() {
@@ -221,8 +226,18 @@ fn interrupted_run_leaves_nothing_after(signal: &str) {
     std::thread::sleep(std::time::Duration::from_millis(500));
     let pid = child.id() as i32;
     assert_eq!(send_signal(signal, pid), 0);
-    let status = child.wait().unwrap();
-    assert!(!status.success(), "a run ended by SIG{signal} must not report success");
+    let t = std::time::Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if t.elapsed().as_secs() >= 20 {
+            let _ = child.kill();
+            panic!("SIG{signal} (stderr closed: {stderr_closed}) did not end the collection within 20 s");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    };
+    assert_eq!(status.code(), Some(130), "a run ended by SIG{signal} exits 130 (stderr closed: {stderr_closed})");
     let left: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
     assert!(left.is_empty(), "left behind after SIG{signal}: {left:?}");
 }

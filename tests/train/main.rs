@@ -1719,6 +1719,42 @@ fn alive(pid: i32) -> bool {
     std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| s.rsplit_once(')').is_some_and(|(_, r)| r.split_whitespace().next() != Some("Z")))
 }
 
+/// A runner killed however it dies (here `kill -9`, which no handler sees) takes its running
+/// training with it (PR_SET_PDEATHSIG: SIGTERM, so the training's handler still runs): left
+/// running, it went on writing into its run directory, deaf to SIGINT and SIGTERM once its
+/// stderr pipe was gone, and a rerun of the plan would have found it in the way.
+#[test]
+fn a_killed_runner_takes_its_training_with_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let plan = dir.path().join("long.toml");
+    let head = TINY_IQL_HEAD.replace("steps = 40\n", "steps = 1000000\n").replace("eval_every = 40", "eval_every = 1000000");
+    std::fs::write(&plan, format!("name = \"long\"\n{head}\n[[dataset]]\nname = \"drawer-open\"\nenv = \"metaworld:drawer-open-v3\"\ncollect = {{ recipe = \"medium-expert\", episodes = 4, seed = 0 }}\n")).unwrap();
+    let out = dir.path().join("out");
+    let mut runner = Command::new(env!("CARGO_BIN_EXE_pbrl")).current_dir(root()).arg("experiment").arg(&plan).arg("-o").arg(&out).arg("-q")
+        .stdout(std::process::Stdio::null()).stderr(std::process::Stdio::piped()).spawn().unwrap();
+    let (runner_pid, out_s) = (runner.id() as i32, out.to_string_lossy().into_owned());
+    let t0 = std::time::Instant::now();
+    let train = loop {
+        assert!(t0.elapsed().as_secs() < 300, "no training started");
+        if let Some(s) = runner.try_wait().unwrap() {
+            panic!("the runner ended ({s}) before its training started: {}", String::from_utf8_lossy(&runner.wait_with_output().unwrap().stderr));
+        }
+        let found = processes().into_iter().find(|(_, ppid, c)| *ppid == runner_pid && c.len() > 2 && c[1] == "train" && c[2] == "iql" && c.iter().any(|a| a.starts_with(&out_s)));
+        if let Some((pid, _, _)) = found {
+            break pid;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    };
+    std::thread::sleep(std::time::Duration::from_millis(500));
+    unsafe { libc_kill(runner_pid, 9) };
+    let _ = runner.wait();
+    let t1 = std::time::Instant::now();
+    while alive(train) {
+        assert!(t1.elapsed().as_secs() < 10, "the killed runner's training ({train}) is still running");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+}
+
 /// A Ray head on 127.0.0.1 for one test: token authentication with a fresh token, its own
 /// temporary directory, stopped (its whole process group) on drop.
 struct RayHead {

@@ -1,6 +1,7 @@
 //! What the `pbrl` and `pbrl-data` binaries share, so that both behave the same:
 //!
-//! * [`outln!`]: stdout that ends the process quietly when it is a closed pipe (`| head`);
+//! * [`outln!`]: stdout that ends the process quietly when it is a closed pipe (`| head`),
+//!   and [`errln!`]: stderr that never panics;
 //! * [`start`]: parsing the flags (usage errors exit 2) and the interrupt handler (Ctrl-C
 //!   kills the simulator bridges, removes partial outputs and exits 130);
 //! * [`finish`]: an error as the one line `BINARY: error: outer: inner: …`, exit 1;
@@ -19,6 +20,17 @@ macro_rules! outln {
         if writeln!(std::io::stdout(), $($arg)*).is_err() {
             $crate::stdout_closed();
         }
+    }};
+}
+
+/// `eprintln!` that never panics: a note or a log line on a closed stderr (`2>&1 | head`, a
+/// runner that died) is dropped, where `eprintln!` would panic. What a process prints about
+/// its own end must not be what ends it.
+#[macro_export]
+macro_rules! errln {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stderr(), $($arg)*);
     }};
 }
 
@@ -51,7 +63,10 @@ pub fn start<C: Parser>(binary: &'static str) -> Result<C, ExitCode> {
         // destructors do not run on exit: stop the simulators and remove what was half written
         pbrl_sim::bridge::kill_all();
         pbrl_store::remove_pending_outputs();
-        eprintln!("{binary}: interrupted; partial output removed");
+        // not eprintln!, which panics when stderr is a closed pipe (a runner that died with
+        // this process's stderr): the panic ended this handler's thread and left the process
+        // running with SIGINT and SIGTERM caught and no one to act on them
+        errln!("{binary}: interrupted; partial output removed");
         exit_now(130);
     });
     Ok(cli)
@@ -64,7 +79,7 @@ pub fn finish(binary: &str, result: anyhow::Result<()>) -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) if is_broken_pipe(&e) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("{binary}: error: {}", bounded(&pbrl_store::one_line(e.chain()), MAX_ERROR_CHARS));
+            errln!("{binary}: error: {}", bounded(&pbrl_store::one_line(e.chain()), MAX_ERROR_CHARS));
             ExitCode::from(1)
         }
     }

@@ -278,7 +278,7 @@ pub fn run(args: ConvertArgs, quiet: bool) -> Result<()> {
         // One line per input, unless --quiet; notes (what was dropped or guessed) always.
         for i in &infos {
             if !quiet {
-                eprintln!(
+                pbrl_cli::errln!(
                     "{}: {} episodes, {} transitions ({}{})",
                     i.path,
                     i.episodes,
@@ -289,9 +289,9 @@ pub fn run(args: ConvertArgs, quiet: bool) -> Result<()> {
             }
             for n in &i.notes {
                 if quiet {
-                    eprintln!("{}: note: {n}", i.path);
+                    pbrl_cli::errln!("{}: note: {n}", i.path);
                 } else {
-                    eprintln!("  note: {n}");
+                    pbrl_cli::errln!("  note: {n}");
                 }
             }
         }
@@ -341,7 +341,7 @@ fn export(args: &ConvertArgs, format: pbrl_export::ExportFormat, quiet: bool) ->
         outln!("{}", serde_json::to_string_pretty(&out)?);
     } else {
         for d in &summary.dropped {
-            eprintln!("  note: not carried: {d}");
+            pbrl_cli::errln!("  note: not carried: {d}");
         }
         outln!("wrote {} ({}): {} episodes, {} transitions", summary.path, summary.format, summary.episodes, summary.transitions);
     }

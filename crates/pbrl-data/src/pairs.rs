@@ -317,7 +317,7 @@ pub fn run(args: PairsArgs, _quiet: bool) -> Result<()> {
             if set.meta.skipped_by_teacher > 0 { format!(", {} pairs skipped by the teacher", set.meta.skipped_by_teacher) } else { String::new() }
         );
         if set.meta.short_episodes > 0 {
-            eprintln!("note: {} episodes are too short to hold a segment of {} steps", set.meta.short_episodes, set.meta.segment_len);
+            pbrl_cli::errln!("note: {} episodes are too short to hold a segment of {} steps", set.meta.short_episodes, set.meta.segment_len);
         }
     }
     Ok(())

@@ -22,9 +22,6 @@ pub struct Tools {
     pub pbrl_data: PathBuf,
     /// `pbrl` (train reward, train iql|pvo).
     pub pbrl: PathBuf,
-    /// Kill the children when this process dies (a cluster task whose worker is killed must
-    /// not leave a training running that its retry would then find in the way).
-    pub die_with_runner: bool,
 }
 
 /// The last `steps_per_second` a run's `metrics.jsonl` logged (that of its last process).
@@ -33,17 +30,22 @@ fn last_steps_per_second(run_dir: &Path) -> Option<f64> {
     text.lines().rev().find_map(|l| serde_json::from_str::<serde_json::Value>(l).ok()?["steps_per_second"].as_f64())
 }
 
-/// Runs a child to completion; its stderr's last line is the error when it fails. With
-/// [`Tools::die_with_runner`] the child is killed when this process dies (Linux).
-fn run_child(tools: &Tools, what: &str, cmd: &mut Command) -> Result<String> {
+/// Runs a child to completion; its stderr's last line is the error when it fails. The child
+/// is sent SIGTERM when this process dies, however it dies (Linux's PR_SET_PDEATHSIG): a
+/// runner killed by `kill -9`, by a timeout or by its cluster worker's end must not leave a
+/// training running, which goes on writing into its run directory and which a rerun of the
+/// plan would then find in the way (seen: a queue stopped with its runner left a training
+/// that ran on for minutes). SIGTERM, not SIGKILL, so that the child's own handler removes
+/// what it had half written and stops its simulator bridges.
+fn run_child(what: &str, cmd: &mut Command) -> Result<String> {
     #[cfg(target_os = "linux")]
-    if tools.die_with_runner {
+    {
         use std::os::unix::process::CommandExt;
         let parent = std::process::id() as libc::pid_t;
         // SAFETY: prctl and getppid are async-signal-safe; nothing else runs between fork and exec.
         unsafe {
             cmd.pre_exec(move || {
-                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL) != 0 || libc::getppid() != parent {
+                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 || libc::getppid() != parent {
                     return Err(std::io::Error::other("the runner died before its child started"));
                 }
                 Ok(())
@@ -431,7 +433,7 @@ fn make_dataset(plan: &Plan, layout: &Layout, tools: &Tools, d: &Dataset, log: &
         let t = Instant::now();
         let mut cmd = Command::new(&tools.pbrl_data);
         cmd.arg("filter").arg(layout.store_of(source)).args(["--where", &f.predicate, "-q", "-o"]).arg(&store);
-        run_child(tools, &format!("filter {}", d.name), &mut cmd)?;
+        run_child(&format!("filter {}", d.name), &mut cmd)?;
         log(&format!("done    dataset {} in {:.0} s", d.name, t.elapsed().as_secs_f64()));
         return Ok(true);
     }
@@ -451,7 +453,7 @@ fn make_dataset(plan: &Plan, layout: &Layout, tools: &Tools, d: &Dataset, log: &
             cmd.args(["--trajectories", &n.to_string()]);
         }
         cmd.args(["-q", "-o"]).arg(&store);
-        run_child(tools, &format!("mix {}", d.name), &mut cmd)?;
+        run_child(&format!("mix {}", d.name), &mut cmd)?;
         log(&format!("done    dataset {} in {:.0} s", d.name, t.elapsed().as_secs_f64()));
         return Ok(true);
     }
@@ -477,7 +479,7 @@ fn make_dataset(plan: &Plan, layout: &Layout, tools: &Tools, d: &Dataset, log: &
         }
     }
     cmd.args(&c.args);
-    run_child(tools, &format!("collect {}", d.name), &mut cmd)?;
+    run_child(&format!("collect {}", d.name), &mut cmd)?;
     log(&format!("done    dataset {} in {:.0} s", d.name, t.elapsed().as_secs_f64()));
     Ok(true)
 }
@@ -497,7 +499,7 @@ fn train_reward(plan: &Plan, layout: &Layout, tools: &Tools, j: &RewardJob, what
     if !prefs.exists() {
         let mut cmd = Command::new(&tools.pbrl_data);
         cmd.arg("pairs").arg(&store).args(["-n", &j.labels.to_string(), "--segment-len", &plan.segment_len.to_string(), "--teacher", &plan.teacher, "--seed", &j.seed.to_string(), "-q"]).args(&plan.pairs_args).arg("-o").arg(&prefs);
-        run_child(tools, what, &mut cmd)?;
+        run_child(what, &mut cmd)?;
     }
     drop(_sampling);
     let mut cmd = Command::new(&tools.pbrl);
@@ -516,7 +518,7 @@ fn train_reward(plan: &Plan, layout: &Layout, tools: &Tools, j: &RewardJob, what
         }
     }
     cmd.args(extra).arg("-o").arg(&reward);
-    run_child(tools, what, &mut cmd)?;
+    run_child(what, &mut cmd)?;
     log(&format!("done    {what} in {:.0} s", t.elapsed().as_secs_f64()));
     Ok(true)
 }
@@ -531,7 +533,7 @@ fn train_dynamics(plan: &Plan, layout: &Layout, tools: &Tools, j: &DynamicsJob, 
     let t = Instant::now();
     let mut cmd = Command::new(&tools.pbrl);
     cmd.args(["train", "dynamics", "--store"]).arg(&store).args(["--seed", &j.seed.to_string(), "--threads", &plan.threads().to_string(), "-q"]).args(&plan.dynamics_args).arg("-o").arg(&model);
-    run_child(tools, what, &mut cmd)?;
+    run_child(what, &mut cmd)?;
     log(&format!("done    {what} in {:.0} s", t.elapsed().as_secs_f64()));
     Ok(true)
 }
@@ -579,7 +581,7 @@ fn train_run(plan: &Plan, layout: &Layout, tools: &Tools, j: &RunJob, what: &str
     } else {
         log(&format!("{:<7} {what}", if resumed { "resume" } else { "run" }));
         let t = Instant::now();
-        run_child(tools, what, &mut cmd)?;
+        run_child(what, &mut cmd)?;
         t.elapsed().as_secs_f64()
     };
     let curve = read_curve(&dir)?;

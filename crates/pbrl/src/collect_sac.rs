@@ -392,7 +392,7 @@ pub fn run(a: CollectArgs, quiet: bool) -> Result<()> {
                 if log_lines {
                     // no bar is drawn into a log file: one line per evaluation instead
                     let secs = started.elapsed().as_secs_f64();
-                    eprintln!("step {done}/{}: eval success {:.2} return {:.1} ({:.0} s, {:.1} steps/s)", a.steps, p.success_rate, p.mean_return, secs, (done - start) as f64 / secs.max(1e-9));
+                    pbrl_cli::errln!("step {done}/{}: eval success {:.2} return {:.1} ({:.0} s, {:.1} steps/s)", a.steps, p.success_rate, p.mean_return, secs, (done - start) as f64 / secs.max(1e-9));
                 }
                 curve.push(p);
             }

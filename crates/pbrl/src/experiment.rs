@@ -128,11 +128,11 @@ pub(crate) fn run(a: ExperimentArgs, quiet: bool) -> Result<()> {
     if !pbrl_data.is_file() {
         bail!("{}: pbrl-data not found beside pbrl (build the workspace: cargo build --release)", pbrl_data.display());
     }
-    let tools = runner::Tools { pbrl_data, pbrl: exe, die_with_runner: a.job.is_some() };
+    let tools = runner::Tools { pbrl_data, pbrl: exe };
     let t = std::time::Instant::now();
     let log = |line: &str| {
         if !quiet {
-            eprintln!("{line}");
+            pbrl_cli::errln!("{line}");
         }
     };
     let slice = plan.slice(&a.datasets, &a.algorithms, &a.seeds)?.slice_labels(&a.labels)?;

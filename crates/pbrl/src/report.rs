@@ -60,6 +60,6 @@ pub(crate) fn run(a: ReportArgs) -> Result<()> {
             left(h)
         );
     }
-    eprintln!("wrote {} ({} runs)", path.display(), runs.len());
+    pbrl_cli::errln!("wrote {} ({} runs)", path.display(), runs.len());
     Ok(())
 }
