@@ -2,6 +2,8 @@
 # Runs a long job (an experiment grid, a long benchmark) detached and at low priority, so
 # that builds and interactive work keep the cores:
 #   bash tools/background.sh [--filler] LOG COMMAND [ARGS...]      (prints the job's PID)
+# Stop it with everything it started: kill -TERM -- -PID (the job leads its own process
+# group; a training then removes what it had half written and keeps its last checkpoint).
 # The job gets its own session (it survives the shell that started it), `nice 10`, one
 # torch/BLAS thread, and nice 10 for its scheduler autogroup: with autogroups on (Linux's
 # default, /proc/sys/kernel/sched_autogroup_enabled), a new session is a group of its own
