@@ -1528,7 +1528,17 @@ fn sac_replay_resumes_after_a_kill_to_the_same_store() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("different flags"), "{}", String::from_utf8_lossy(&o.stderr));
     let mut resume = flags(&b);
     resume.push("--resume".into());
-    let rb = Command::new(env!("CARGO_BIN_EXE_pbrl")).current_dir(root()).args(&resume).output().unwrap();
+    // while one collection resumes from the checkpoint, a second one is refused, naming it
+    let first = Command::new(env!("CARGO_BIN_EXE_pbrl")).current_dir(root()).args(&resume).stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped()).spawn().unwrap();
+    let t0 = std::time::Instant::now();
+    while std::fs::read_to_string(ckpt.join(".lock")).ok().and_then(|s| s.trim().parse::<u32>().ok()) != Some(first.id()) {
+        assert!(t0.elapsed().as_secs() < 60, "the resumed collection never claimed its checkpoint");
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    let second = Command::new(env!("CARGO_BIN_EXE_pbrl")).current_dir(root()).args(&resume).output().unwrap();
+    let e = String::from_utf8_lossy(&second.stderr);
+    assert!(second.status.code() == Some(1) && e.trim().lines().count() == 1 && e.contains("in use by another collection") && e.contains(&first.id().to_string()), "{e}");
+    let rb = first.wait_with_output().unwrap();
     assert!(rb.status.success(), "{}", String::from_utf8_lossy(&rb.stderr));
     let (sa, sb): (serde_json::Value, serde_json::Value) = (serde_json::from_slice(&ra.stdout).unwrap(), serde_json::from_slice(&rb.stdout).unwrap());
     assert_eq!((&sa["eval"], &sa["final"], &sa["updates"]), (&sb["eval"], &sb["final"], &sb["updates"]));

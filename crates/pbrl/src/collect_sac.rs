@@ -275,6 +275,12 @@ pub fn run(a: CollectArgs, quiet: bool) -> Result<()> {
     if family != "metaworld" && family != "dmc" {
         bail!("environment '{}' is not metaworld:TASK-v3 or dmc:DOMAIN-TASK", a.env);
     }
+    // One collection per checkpoint: a second one resuming from it (two runners, or a runner
+    // and a hand-started `--resume`) would write its checkpoints over the first's. Claimed at
+    // the start when it exists, else when the first checkpoint is written, so that a
+    // collection stopped before then leaves nothing.
+    let claim = |ckpt: &std::path::Path| pbrl_store::DirLock::acquire(ckpt, "another collection");
+    let mut claimed = if ckpt.is_dir() { Some(claim(&ckpt)?) } else { None };
     pbrl_learn::configure_cpu(a.threads, a.flush_denormals)?;
     tch::manual_seed(a.seed as i64);
     let loc = BridgeLocation::find()?;
@@ -410,6 +416,9 @@ pub fn run(a: CollectArgs, quiet: bool) -> Result<()> {
                 // as bits: serde_json's float parsing is not exact in the last digit
                 "eval": curve.iter().map(|p| serde_json::json!([p.step, p.success_rate.to_bits(), p.mean_return.to_bits()])).collect::<Vec<_>>(),
             });
+            if claimed.is_none() {
+                claimed = Some(claim(&ckpt)?);
+            }
             save_checkpoint(&ckpt, &state, tensors)?;
             next_checkpoint = (done / a.checkpoint_every + 1) * a.checkpoint_every;
         }
@@ -423,6 +432,7 @@ pub fn run(a: CollectArgs, quiet: bool) -> Result<()> {
     writer.set_extra("sac", summary.clone());
     writer.finish().with_context(|| format!("failed to finish '{}'", a.output.display()))?;
     let _ = std::fs::remove_dir_all(&ckpt);
+    drop(claimed);
     if a.json {
         outln!("{}", serde_json::to_string(&summary)?);
     } else if !quiet {
