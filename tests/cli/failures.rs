@@ -43,6 +43,8 @@ while True:
             reply(1, b"fake bridge: step failed"); continue
         if bad and mode == "exit":
             sys.exit(9)
+        if bad and mode == "hang":
+            import time; time.sleep(3600)
         r = float("nan") if bad and mode == "nan" else 0.5
         reply(0, struct.pack("<3ffBBB", float(steps), 0.0, 0.0, r, 0, 0, int(steps == 5)))
     elif op == 4:
@@ -174,6 +176,29 @@ fn a_failing_bridge_or_writer_ends_the_collection_at_once() {
         let e = wait_boxed(collect_cmd(&out, "200", Some((&tools, mode))).spawn().unwrap(), mode, |_, _| false);
         assert_failed_cleanly(&e, &out, 1, want, mode);
         assert!(e.secs < 20.0, "{mode}: took {:.1} s", e.secs);
+    }
+}
+
+/// A simulator that stops answering (alive, silent) is killed after PBRL_BRIDGE_TIMEOUT and
+/// named in one line; the collection ends cleanly instead of waiting forever. A limit that is
+/// not a positive number of seconds is refused, naming the variable.
+#[test]
+fn a_silent_bridge_is_killed_after_the_reply_timeout() {
+    let dir = tmp();
+    let tools = fake_tools(dir.path());
+    let out_dir = dir.path().join("hang");
+    std::fs::create_dir(&out_dir).unwrap();
+    let out = out_dir.join("store");
+    let mut c = collect_cmd(&out, "200", Some((&tools, "hang")));
+    c.env("PBRL_BRIDGE_TIMEOUT", "2");
+    let e = wait_boxed(c.spawn().unwrap(), "hang", |_, _| false);
+    assert_failed_cleanly(&e, &out, 1, "simulator bridge did not answer 'step' within 2 s", "hang");
+    assert!(e.secs < 20.0, "hang: took {:.1} s", e.secs);
+    for bad in ["0", "-3", "soon", "inf"] {
+        let mut c = collect_cmd(&out, "4", Some((&tools, "ok")));
+        c.env("PBRL_BRIDGE_TIMEOUT", bad);
+        let e = wait_boxed(c.spawn().unwrap(), bad, |_, _| false);
+        assert_failed_cleanly(&e, &out, 1, "PBRL_BRIDGE_TIMEOUT", bad);
     }
 }
 

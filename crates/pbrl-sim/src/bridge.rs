@@ -14,6 +14,22 @@ const OP_QUIT: u8 = 5;
 const OP_STATE: u8 = 6;
 const OP_RENDER: u8 = 7;
 
+/// The environment variable that sets how long a bridge may take to answer one request.
+pub const TIMEOUT_VAR: &str = "PBRL_BRIDGE_TIMEOUT";
+
+/// How long a bridge may take to start answering one request: `PBRL_BRIDGE_TIMEOUT` seconds,
+/// 300 by default (a Meta-World `make` imports for a few seconds; a step or a frame takes
+/// milliseconds).
+pub fn reply_timeout() -> Result<std::time::Duration> {
+    match std::env::var(TIMEOUT_VAR) {
+        Err(_) => Ok(std::time::Duration::from_secs(300)),
+        Ok(v) => match v.trim().parse::<f64>() {
+            Ok(s) if s > 0.0 && s.is_finite() && s < 1e9 => Ok(std::time::Duration::from_secs_f64(s)),
+            _ => Err(Error::Bridge(format!("{TIMEOUT_VAR}={v:?}: not a positive number of seconds"))),
+        },
+    }
+}
+
 /// Where the bridge script and its Python interpreter are.
 #[derive(Debug, Clone)]
 pub struct BridgeLocation {
@@ -199,6 +215,7 @@ impl Bridge {
         if sent.is_err() {
             return Err(self.died("stopped"));
         }
+        self.wait_for_reply(op)?;
         let mut head = [0u8; 5];
         if self.stdout.read_exact(&mut head).is_err() {
             return Err(self.died("exited"));
@@ -212,6 +229,46 @@ impl Bridge {
             return Err(Error::Bridge(String::from_utf8_lossy(&self.buf).into_owned()));
         }
         Ok(std::mem::take(&mut self.buf))
+    }
+
+    /// Waits until the bridge's reply to `op` starts (or its stdout closes), at most
+    /// [`reply_timeout`] (5 s for the goodbye of a bridge being dropped): a simulator that
+    /// stops answering (a MuJoCo or driver hang) is killed and named, rather than leaving
+    /// the command waiting forever.
+    fn wait_for_reply(&mut self, op: u8) -> Result<()> {
+        if !self.stdout.buffer().is_empty() {
+            return Ok(());
+        }
+        let limit = if op == OP_QUIT { std::time::Duration::from_secs(5) } else { reply_timeout()? };
+        #[cfg(unix)]
+        {
+            use std::os::unix::io::AsRawFd;
+            let fd = self.stdout.get_ref().as_raw_fd();
+            let deadline = std::time::Instant::now() + limit;
+            loop {
+                let left = deadline.saturating_duration_since(std::time::Instant::now());
+                let mut p = libc::pollfd { fd, events: libc::POLLIN, revents: 0 };
+                let ms = left.as_millis().min(i32::MAX as u128) as i32;
+                // SAFETY: one valid pollfd for the duration of the call.
+                let n = unsafe { libc::poll(&mut p, 1, ms) };
+                if n > 0 {
+                    return Ok(()); // readable, closed or failed: read_exact says which
+                }
+                if n < 0 && std::io::Error::last_os_error().kind() == std::io::ErrorKind::Interrupted {
+                    continue;
+                }
+                if n < 0 {
+                    return Ok(());
+                }
+                if left.is_zero() || std::time::Instant::now() >= deadline {
+                    let _ = self.child.kill(); // reaped on drop, where it leaves LIVE first
+                    let what = match op { OP_MAKE => "make", OP_RESET => "reset", OP_STEP => "step", OP_EXPERT => "expert", OP_STATE => "state", OP_RENDER => "render", _ => "request" };
+                    return Err(Error::Bridge(format!("simulator bridge did not answer '{what}' within {} s (killed; {TIMEOUT_VAR} sets the limit)", limit.as_secs_f64())));
+                }
+            }
+        }
+        #[cfg(not(unix))]
+        Ok(())
     }
 
     fn floats(bytes: &[u8], n: usize, what: &str) -> Result<Vec<f32>> {
