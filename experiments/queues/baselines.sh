@@ -13,8 +13,8 @@
 set -euo pipefail
 . "$(dirname "$0")/../../tools/help.sh" "${1:-}"
 pbrl="${PBRL:-data/bin/pbrl}"
-e() { bash tools/experiment_queue.sh "$pbrl" experiments/metaworld-medium-expert.toml data/experiments/metaworld-medium-expert docs/results/metaworld-medium-expert-50k dial-turn "$@"; }
-r() { bash tools/experiment_queue.sh "$pbrl" experiments/metaworld-medium-replay.toml data/experiments/metaworld-medium-replay docs/results/metaworld-medium-replay "$@"; }
+e() { bash tools/experiment_queue.sh "$pbrl" experiments/metaworld-medium-expert.toml data/experiments/metaworld-medium-expert docs/results/metaworld-medium-expert-50k dial-turn "$@" || true; }
+r() { bash tools/experiment_queue.sh "$pbrl" experiments/metaworld-medium-replay.toml data/experiments/metaworld-medium-replay docs/results/metaworld-medium-replay "$@" || true; }
 r drawer-open 0:pt-iql:1000 0:ipl:1000 0:dppo:1000 0:pt-pvo:1000
 e 0:ipl:1000 0:pt-iql:1000 0:dppo:1000 0:pt-pvo:1000 1:ipl:1000
 e 1:pt-iql:1000 1:dppo:1000 1:pt-pvo:1000 2:ipl:1000 2:pt-iql:1000 2:dppo:1000 2:pt-pvo:1000

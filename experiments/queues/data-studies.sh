@@ -11,9 +11,9 @@
 set -euo pipefail
 . "$(dirname "$0")/../../tools/help.sh" "${1:-}"
 pbrl="${PBRL:-data/bin/pbrl}"
-m() { bash tools/experiment_queue.sh "$pbrl" experiments/mixture-ratio.toml data/experiments/mixture-ratio docs/results/mixture-ratio "$@"; }
-f() { bash tools/experiment_queue.sh "$pbrl" experiments/feedback-count.toml data/experiments/feedback-count docs/results/feedback-count dial-turn-medium-expert "$@"; }
-e() { bash tools/experiment_queue.sh "$pbrl" experiments/metaworld-medium-expert.toml data/experiments/metaworld-medium-expert docs/results/metaworld-medium-expert-50k "$@"; }
+m() { bash tools/experiment_queue.sh "$pbrl" experiments/mixture-ratio.toml data/experiments/mixture-ratio docs/results/mixture-ratio "$@" || true; }
+f() { bash tools/experiment_queue.sh "$pbrl" experiments/feedback-count.toml data/experiments/feedback-count docs/results/feedback-count dial-turn-medium-expert "$@" || true; }
+e() { bash tools/experiment_queue.sh "$pbrl" experiments/metaworld-medium-expert.toml data/experiments/metaworld-medium-expert docs/results/metaworld-medium-expert-50k "$@" || true; }
 m dial-turn-r0.5 0:iql 0:pvo 0:appo
 m dial-turn-r0 0:iql 0:pvo 0:appo
 m dial-turn-r1 0:iql 0:pvo 0:appo

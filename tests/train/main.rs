@@ -1729,6 +1729,32 @@ fn alive(pid: i32) -> bool {
     std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| s.rsplit_once(')').is_some_and(|(_, r)| r.split_whitespace().next() != Some("Z")))
 }
 
+/// `tools/experiment_queue.sh` runs every cell in order through PBRL with the plan's flags; a
+/// cell that fails is logged and the queue goes on (exit status: how many failed). PBRL here
+/// is a stand-in that records its arguments and fails for seed 1.
+#[test]
+fn the_experiment_queue_goes_on_past_a_failed_cell() {
+    let dir = tempfile::tempdir().unwrap();
+    let (fake, calls) = (dir.path().join("fake-pbrl"), dir.path().join("calls"));
+    std::fs::write(&fake, format!("#!/bin/sh\necho \"$*\" >> {}\ncase \"$*\" in *'--seeds 1'*) echo 'pbrl: error: boom' >&2; exit 1;; esac\n", calls.display())).unwrap();
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(&fake, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let o = Command::new("bash").current_dir(root()).arg("tools/experiment_queue.sh").arg(&fake).args(["plan.toml", "out", "arch", "drawer-open", "0:iql", "1:pvo:500", "2:pvo"]).output().unwrap();
+    let log = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(o.status.code(), Some(1), "{log}{}", String::from_utf8_lossy(&o.stderr));
+    let calls = std::fs::read_to_string(&calls).unwrap();
+    let want = [
+        "experiment plan.toml -o out --archive arch --datasets drawer-open --algorithms iql --seeds 0",
+        "experiment plan.toml -o out --archive arch --datasets drawer-open --algorithms pvo --seeds 1 --labels 500",
+        "experiment plan.toml -o out --archive arch --datasets drawer-open --algorithms pvo --seeds 2",
+    ];
+    assert_eq!(calls.lines().collect::<Vec<_>>(), want);
+    assert!(log.contains("done drawer-open iql seed 0") && log.contains("failed drawer-open pvo seed 1 labels 500 (exit 1)") && log.contains("done drawer-open pvo seed 2"), "{log}");
+    // a cell that is not SEED:ALGORITHM is a usage error before anything runs
+    let o = Command::new("bash").current_dir(root()).arg("tools/experiment_queue.sh").arg(&fake).args(["plan.toml", "out", "arch", "drawer-open", "iql"]).output().unwrap();
+    assert_eq!(o.status.code(), Some(2));
+}
+
 /// A runner killed however it dies (here `kill -9`, which no handler sees) takes its running
 /// training with it (PR_SET_PDEATHSIG: SIGTERM, so the training's handler still runs): left
 /// running, it went on writing into its run directory, deaf to SIGINT and SIGTERM once its
