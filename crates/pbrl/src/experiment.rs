@@ -61,7 +61,7 @@ const PLAN_HELP: &str = r#"A plan (every key but the [[dataset]] tables, labels,
 
   name = "Meta-World medium-expert"
   labels = [500, 1000]              # preference labels per reward model
-  algorithms = ["iql", "pvo", "pvo-p64"]   # iql, pvo, xql, td3bc, appo, pac, ipl, or a [[variant]]
+  algorithms = ["iql", "pvo", "pvo-p64"]   # iql, pvo, xql, td3bc, appo, pac, ipl, dppo, or a [[variant]]
   seeds = [0, 1, 2]                 # pairs, reward model, training and evaluation seeds
   steps = 6000                      # gradient steps per run (default 250000)
   eval_every = 2000                 # evaluations (and checkpoints); steps must be a multiple
@@ -101,6 +101,11 @@ const PLAN_HELP: &str = r#"A plan (every key but the [[dataset]] tables, labels,
   name = "pvo-model"                # runner fits one per dataset and seed (pbrl train dynamics,
   algorithm = "pvo"                 # flags from dynamics_args) into OUT_DIR/dynamics/
   transition_model = true
+
+  [[variant]]                       # the paper's PT column: IQL on the Preference Transformer's
+  name = "pt-iql"                   # r-hat (the runner trains it on the same preference set,
+  algorithm = "iql"                 # flags from transformer_args, epochs transformer_epochs)
+  reward_model = "transformer"
 
   [[variant]]                       # the upper bound: IQL on the store's true reward
   name = "iql-true-reward"          # (--true-reward: no reward model is trained for it;
