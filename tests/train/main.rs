@@ -1729,6 +1729,25 @@ fn alive(pid: i32) -> bool {
     std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| s.rsplit_once(')').is_some_and(|(_, r)| r.split_whitespace().next() != Some("Z")))
 }
 
+/// The example plan that `pbrl experiment --help` prints is a plan pbrl accepts as it is (a
+/// newcomer copies it): its jobs are listed, one per dataset, reward model and run.
+#[test]
+fn the_example_plan_in_the_help_is_a_valid_plan() {
+    let dir = tempfile::tempdir().unwrap();
+    let help = String::from_utf8(ok("pbrl", &[&"experiment", &"--help"]).stdout).unwrap();
+    let start = help.find("A plan (every key").expect("the help has an example plan");
+    let body: String = help[start..].lines().skip(1).take_while(|l| !l.starts_with("Reward models are shared")).map(|l| format!("{}\n", l.strip_prefix("  ").unwrap_or(l))).collect();
+    let plan = dir.path().join("example.toml");
+    std::fs::write(&plan, &body).unwrap();
+    let listed = ok("pbrl", &[&"experiment", &plan, &"-o", &dir.path().join("out"), &"--list-jobs", &"--json"]);
+    let jobs: Vec<String> = serde_json::from_slice::<serde_json::Value>(&listed.stdout).unwrap().as_array().unwrap().iter().map(|j| j["id"].as_str().unwrap().to_string()).collect();
+    for want in ["dataset:drawer-open", "dataset:drawer-open-100k", "reward:drawer-open-L500-s0", "run:drawer-open-L1000-pvo-p64-s2"] {
+        assert!(jobs.iter().any(|j| j == want), "{want} not among {jobs:?}");
+    }
+    // 2 datasets x 2 label counts x 3 seeds reward models, x 3 algorithms runs, and the two collections
+    assert_eq!(jobs.iter().filter(|j| j.starts_with("run:")).count(), 2 * 2 * 3 * 3, "{jobs:?}");
+}
+
 /// `tools/experiment_queue.sh` runs every cell in order through PBRL with the plan's flags; a
 /// cell that fails is logged and the queue goes on (exit status: how many failed). PBRL here
 /// is a stand-in that records its arguments and fails for seed 1.
