@@ -191,6 +191,7 @@ pub fn markdown(plan: &Plan, runs: &[RunResult]) -> String {
     let _ = writeln!(s, "Mean best minus mean final over the seeds found, in points of success rate (return for DMControl). A drop of more than {COLLAPSE_POINTS} points on a success-scored dataset is marked **collapse** (a cell collapses when its mean final success is not within {COLLAPSE_POINTS} points of its mean best evaluation).\n");
     s.push_str(&drop_table(plan, runs));
     s.push_str(&diverged_critics(runs));
+    s.push_str(&store_copies(runs));
     s.push_str("\n## Mean return at the final evaluation\n\n");
     s.push_str(&table(plan, runs, Score::FinalReturn));
     let rows = iqm_rows(plan, runs);
@@ -223,6 +224,42 @@ fn diverged_critics(runs: &[RunResult]) -> String {
     s.push_str("| Dataset | Labels | Algorithm | Seed | Left the range at step | Mean target Q, min … max | Range |\n|---|---|---|---|---|---|---|\n");
     for (r, step, [lo, hi], [q_lo, q_hi]) in left {
         let _ = writeln!(s, "| {} | {} | {} | {} | {step:.0} | {q_lo:.1} … {q_hi:.1} | [{lo:.0}, {hi:.0}] |", r.dataset, r.labels, r.algorithm, r.seed);
+    }
+    s
+}
+
+/// The section listing the datasets whose runs trained on stores made separately (different
+/// manifests: the store was made again between them, e.g. a SAC buffer collected anew on
+/// another machine); empty when every dataset's runs saw one store. A manifest records how
+/// the store was made too (a collection's wall time), so two makings of the same data differ
+/// in it: the section says which runs saw which making, not that the data differ. Runs that
+/// record no manifest are left out.
+fn store_copies(runs: &[RunResult]) -> String {
+    let mut by_dataset: Vec<(&str, Vec<(&str, Vec<&RunResult>)>)> = Vec::new();
+    for r in runs {
+        let Some(sha) = r.store_manifest_sha256.as_deref() else { continue };
+        let i = by_dataset.iter().position(|(d, _)| *d == r.dataset).unwrap_or_else(|| {
+            by_dataset.push((&r.dataset, Vec::new()));
+            by_dataset.len() - 1
+        });
+        let copies = &mut by_dataset[i].1;
+        match copies.iter_mut().find(|(s, _)| *s == sha) {
+            Some((_, v)) => v.push(r),
+            None => copies.push((sha, vec![r])),
+        }
+    }
+    by_dataset.retain(|(_, copies)| copies.len() > 1);
+    if by_dataset.is_empty() {
+        return String::new();
+    }
+    let mut s = String::from("\n## Datasets whose store was made more than once\n\n");
+    s.push_str("These datasets' runs trained on stores made separately: their `config.json`s record different store manifests (`store_manifest_sha256`). A manifest also records how the store was made (a SAC collection's wall time), so this does not say the data differ: a collection with the same recipe, seed and threads reproduces its data on one machine, and the results files say where a store made again elsewhere was compared with the first. The cells of the tables above mix the makings listed here.\n\n");
+    s.push_str("| Dataset | Store manifest (SHA-256) | Runs |\n|---|---|---|\n");
+    for (dataset, copies) in by_dataset {
+        for (sha, rs) in copies {
+            let names: Vec<String> = rs.iter().map(|r| format!("{} ({}) s{}", r.algorithm, r.labels, r.seed)).collect();
+            let _ = writeln!(s, "| {dataset} | `{}…` | {} |", &sha[..sha.len().min(12)], names.join(", "));
+        }
     }
     s
 }
@@ -384,6 +421,7 @@ mod tests {
             resumed: false,
             curve: vec![],
             health: None,
+            store_manifest_sha256: None,
         };
         let runs = [
             run("a", "iql", 0, 0.72, 1.0),
@@ -427,6 +465,44 @@ mod tests {
         bare.references.clear();
         assert!(!markdown(&bare, &runs).contains("Beside the published numbers"));
     }
+    #[test]
+    fn runs_on_different_copies_of_a_dataset_are_listed() {
+        let run = |dataset: &str, algorithm: &str, seed: u64, sha: Option<&str>| RunResult {
+            dataset: dataset.into(),
+            env: "metaworld:drawer-open-v3".into(),
+            labels: 1000,
+            algorithm: algorithm.into(),
+            seed,
+            steps: 10,
+            final_success: 0.5,
+            best_success: 0.5,
+            final_return: 1.0,
+            best_return: 1.0,
+            reward_heldout_accuracy: None,
+            wall_seconds: 1.0,
+            resumed: false,
+            curve: vec![],
+            health: None,
+            store_manifest_sha256: sha.map(str::to_string),
+        };
+        let (old, new) = ("207bf001aaaaaaaaaaaaaaaa", "c72fbd6cbbbbbbbbbbbbbbbb");
+        let runs = vec![
+            run("a", "iql", 0, Some(old)),
+            run("a", "pvo", 0, Some(old)),
+            run("a", "ipl", 0, Some(new)),
+            run("a", "dppo", 1, None),
+            run("b", "iql", 0, Some(new)),
+            run("b", "pvo", 0, Some(new)),
+        ];
+        let s = store_copies(&runs);
+        assert!(s.contains("## Datasets whose store was made more than once"), "{s}");
+        let rows: Vec<&str> = s.lines().filter(|l| l.starts_with("| a |") || l.starts_with("| b |")).collect();
+        assert_eq!(rows, ["| a | `207bf001aaaa…` | iql (1000) s0, pvo (1000) s0 |", "| a | `c72fbd6cbbbb…` | ipl (1000) s0 |"]);
+        // one copy per dataset (or no manifest recorded): no section
+        assert_eq!(store_copies(&runs[4..]), "");
+        assert_eq!(store_copies(&[run("a", "iql", 0, None), run("a", "pvo", 0, Some(old))]), "");
+    }
+
     #[test]
     fn label_columns_run_from_the_fewest_labels_up_whatever_the_plans_order() {
         let dir = tempfile::tempdir().unwrap();

@@ -53,6 +53,19 @@ pub struct RunResult {
     /// whenever the result is (so archived runs have it too); not part of `result.json`.
     #[serde(skip)]
     pub health: Option<Health>,
+    /// The SHA-256 of the manifest of the store the run trained on (its `config.json`'s
+    /// `store_manifest_sha256`), read whenever the result is: two runs of one dataset with
+    /// different ones trained on different data (a store made again elsewhere); not part of
+    /// `result.json`.
+    #[serde(skip)]
+    pub store_manifest_sha256: Option<String>,
+}
+
+/// The `store_manifest_sha256` of the run in `run_dir` (from its `config.json`), if it
+/// records one.
+pub fn read_store_sha(run_dir: &Path) -> Option<String> {
+    let text = std::fs::read_to_string(run_dir.join("config.json")).ok()?;
+    serde_json::from_str::<serde_json::Value>(&text).ok()?["store_manifest_sha256"].as_str().map(str::to_string)
 }
 
 /// Evaluations logged in a run's `metrics.jsonl`.

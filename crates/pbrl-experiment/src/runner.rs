@@ -603,6 +603,7 @@ fn train_run(plan: &Plan, layout: &Layout, tools: &Tools, j: &RunJob, what: &str
         resumed,
         curve,
         health: crate::health::run_health(&dir),
+        store_manifest_sha256: crate::result::read_store_sha(&dir),
     };
     write_atomic(&dir.join("result.json"), serde_json::to_string_pretty(&result).expect("serialisable"))?;
     archive_run(plan, layout, j)?;
@@ -693,6 +694,7 @@ fn finished_in(plan: &Plan, dirs: impl Fn(&RunJob) -> Vec<PathBuf>) -> Result<Ve
             let text = std::fs::read_to_string(&p).map_err(|e| Error::Io(p.clone(), e))?;
             let mut r: RunResult = serde_json::from_str(&text).map_err(|e| Error::Run(format!("{}: {e}", p.display())))?;
             r.health = crate::health::run_health(&d);
+            r.store_manifest_sha256 = crate::result::read_store_sha(&d);
             v.push(r);
         }
     }
@@ -824,7 +826,7 @@ mod tests {
         let layout = Layout { root: dir.path().join("out"), archive: Some(dir.path().join("archive")) };
         let jobs = plan.run_jobs();
         let write = |run_dir: PathBuf, seed: u64, final_success: f64| {
-            let r = RunResult { dataset: "a".into(), env: "dmc:walker-walk".into(), labels: 100, algorithm: "iql".into(), seed, steps: 10, final_success, best_success: final_success, final_return: 1.0, best_return: 1.0, reward_heldout_accuracy: None, wall_seconds: 1.0, resumed: false, curve: vec![], health: None };
+            let r = RunResult { dataset: "a".into(), env: "dmc:walker-walk".into(), labels: 100, algorithm: "iql".into(), seed, steps: 10, final_success, best_success: final_success, final_return: 1.0, best_return: 1.0, reward_heldout_accuracy: None, wall_seconds: 1.0, resumed: false, curve: vec![], health: None, store_manifest_sha256: None };
             std::fs::create_dir_all(&run_dir).unwrap();
             std::fs::write(run_dir.join("result.json"), serde_json::to_string(&r).unwrap()).unwrap();
         };
