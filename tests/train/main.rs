@@ -98,6 +98,57 @@ print(good / tot)
     assert!((numpy_acc - held).abs() < 1e-9, "numpy accuracy {numpy_acc} vs reported {held}");
 }
 
+/// A reward model's raw r̂ over a store is computed by the first run and kept beside the
+/// model (NAME.STORE.rhat): a second run reads it and matches the first; a run or relabel on
+/// a file altered by hand learns from the altered r̂ (so it is what they read); a file that
+/// is not whole is computed again, rewritten, and the run matches the first again.
+#[test]
+fn a_reward_models_rhat_is_computed_once_and_kept_beside_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (s, p) = data(d);
+    let rm = d.join("r.safetensors");
+    ok("pbrl", &[&"train", &"reward", &"--store", &s, &"--prefs", &p, &"-o", &rm, &"--epochs", &"3", &"--ensemble", &"2", &"--threads", &"1", &"-q"]);
+    let train = |name: &str| -> PathBuf {
+        let out = d.join(name);
+        ok("pbrl", &[&"train", &"iql", &"--store", &s, &"--reward", &rm, &"-o", &out, &"--steps", &"60", &"--log-every", &"20", &"--threads", &"1", &"--hidden", &"32,32", &"-q"]);
+        out
+    };
+    let metrics = |run: &Path| -> Vec<serde_json::Value> {
+        std::fs::read_to_string(run.join("metrics.jsonl")).unwrap().lines().map(|l| {
+            let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
+            v.as_object_mut().unwrap().remove("steps_per_second");
+            v
+        }).collect()
+    };
+    let scaling = |run: &Path| -> serde_json::Value { serde_json::from_slice::<serde_json::Value>(&std::fs::read(run.join("config.json")).unwrap()).unwrap()["reward_hat_scaling"].clone() };
+    let a = train("a");
+    let saved: Vec<PathBuf> = std::fs::read_dir(d).unwrap().map(|e| e.unwrap().path()).filter(|p| p.extension().is_some_and(|x| x == "rhat")).collect();
+    assert_eq!(saved.len(), 1, "{saved:?}");
+    let file = &saved[0];
+    assert!(file.file_name().unwrap().to_str().unwrap().starts_with("r."), "{}", file.display());
+    let bytes = std::fs::read(file).unwrap();
+    let header = 14 + u32::from_le_bytes(bytes[10..14].try_into().unwrap()) as usize;
+    let transitions = serde_json::from_slice::<serde_json::Value>(&std::fs::read(s.join("manifest.json")).unwrap()).unwrap()["transitions"].as_u64().unwrap() as usize;
+    assert_eq!((&bytes[..10], bytes.len()), (&b"PBRL-RHAT\n"[..], header + 4 * transitions));
+    // read back: the same run
+    let b = train("b");
+    assert_eq!((metrics(&a), scaling(&a)), (metrics(&b), scaling(&b)));
+    // altered by hand to a constant 0.5: that is the r̂ the next run and a relabel see
+    let mut altered = bytes[..header].to_vec();
+    altered.extend(std::iter::repeat(0.5f32.to_le_bytes()).take(transitions).flatten());
+    std::fs::write(file, &altered).unwrap();
+    let c = train("c");
+    assert_eq!((scaling(&c)["min"].as_f64(), scaling(&c)["mean"].as_f64(), scaling(&c)["std"].as_f64()), (Some(0.5), Some(0.5), Some(0.0)), "{}", scaling(&c));
+    let j: serde_json::Value = serde_json::from_slice(&ok("pbrl", &[&"relabel", &s, &"--reward", &rm, &"-o", &d.join("relabelled"), &"--threads", &"1", &"--json"]).stdout).unwrap();
+    assert_eq!((j["scaling"]["min"].as_f64(), j["scaling"]["mean"].as_f64(), j["scaling"]["std"].as_f64()), (Some(0.5), Some(0.5), Some(0.0)), "{j}");
+    // not whole (4 bytes short): computed again and rewritten
+    std::fs::write(file, &bytes[..bytes.len() - 4]).unwrap();
+    let e = train("e");
+    assert_eq!((metrics(&a), scaling(&a)), (metrics(&e), scaling(&e)));
+    assert_eq!(std::fs::read(file).unwrap(), bytes);
+}
+
 /// `pbrl relabel`: the output's reward is the model's r̂ recomputed by numpy from the saved
 /// weights, min-max scaled over the store (to 1e-5); every other column, the episode
 /// boundaries and the sources are the input's; the manifest records the model, its sha256

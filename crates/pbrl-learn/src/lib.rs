@@ -26,7 +26,7 @@ pub mod policy;
 pub mod preference_transformer;
 pub mod relabel;
 pub mod reward;
-mod reward_cache;
+pub mod reward_cache;
 pub mod run;
 pub mod select;
 pub mod sac;

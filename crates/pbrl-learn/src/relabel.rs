@@ -1,18 +1,19 @@
 //! A store whose reward column is a reward model's r̂, scaled as training scales it, so that
 //! other tools (d3rlpy, CORL, Minari, through `pbrl-data convert --to …`) train on a
 //! preference-learned reward. Two streaming passes over the store, one episode in memory:
-//! the first computes raw r̂ into a temporary file and gathers its statistics for the scaling
-//! ([`crate::run::RewardStats`]), the second writes every episode with its reward replaced by
-//! the scaled r̂ read back from that file (r̂ is computed once: a transformer's costs a window's
-//! forward pass per step); everything else (observations,
+//! the first computes raw r̂ and its statistics for the scaling ([`crate::run::RewardStats`])
+//! into the file kept beside the model ([`crate::reward_cache::SavedRewardKey`]; read from
+//! there instead when an earlier run or relabel of the model on this store left it), the
+//! second writes every episode with its reward replaced by the scaled r̂ read back from that
+//! file (r̂ is computed once: a transformer's costs a window's forward pass per step);
+//! everything else (observations,
 //! actions, flags, episode ids and boundaries, sources) is copied as it is.
 use crate::reward::RewardModel;
-use crate::reward_cache::RewardCache;
-use crate::run::{RewardScale, RewardScaling, RewardSource, RewardStats};
+use crate::reward_cache::SavedRewardKey;
+use crate::run::{RewardScale, RewardScaling, RewardSource};
 use crate::{Error, Result};
 use pbrl_store::{StoreReader, StoreWriter, StoreWriterOptions, WriteSummary};
 use std::path::Path;
-use tch::Device;
 
 /// What [`relabel`] wrote.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -32,18 +33,10 @@ pub fn relabel(store: &StoreReader, store_name: &str, model: &RewardModel, model
     if model.dims() != (m.obs_dim, m.action_dim) {
         return Err(Error::Invalid(format!("{}: the reward model is for obs/action {}/{}, the store has {}/{}", model_path.display(), model.dims().0, model.dims().1, m.obs_dim, m.action_dim)));
     }
-    let source = RewardSource::Model(model);
-    let raw = |ep: &pbrl_store::Episode| -> Result<Vec<f32>> { Ok(Vec::<f32>::try_from(source.per_step(ep, m.obs_dim, m.action_dim).to_device(Device::Cpu).contiguous().view([-1]))?) };
-    let mut stats = RewardStats::default();
-    let mut cache = RewardCache::new(store.index())?;
-    for (pos, ep) in store.episodes()?.enumerate() {
-        let ep = ep?;
-        let r = raw(&ep)?;
-        stats.add(&tch::Tensor::from_slice(&r));
-        cache.append(pos, ep.episode_id, &r)?;
-        progress(0, ep.len() as u64);
-    }
-    cache.check_complete()?;
+    // raw r̂ once, from the file an earlier run or relabel of this model on this store left
+    // beside the model when it is there, else computed and left there
+    let key = SavedRewardKey::for_model(model_path, &pbrl_pairs::prefs::manifest_sha256(m))?;
+    let (cache, stats) = crate::run::reward_range(store, RewardSource::Model(model), Some(&key), &mut |n| progress(0, n))?;
     let scaling = stats.scaling(scale);
     let mut opts = StoreWriterOptions::new(m.obs_dim, m.action_dim).with_env(m.env.clone()).with_force(force).with_allow_non_finite(true).with_sources(m.sources.clone()).with_sim_state(m.sim_state.clone()).with_frames(m.frames.clone());
     opts.extra = m.extra.clone();

@@ -6,7 +6,7 @@
 use crate::agent::{Agent, LabelledPairBatch, SegmentPairBatch, TransitionBatch};
 use crate::policy::GaussianPolicy;
 use crate::reward::{RewardModel, OBS_STD_EPS};
-use crate::reward_cache::RewardCache;
+use crate::reward_cache::{RewardCache, SavedRewardKey};
 use crate::{Error, Result};
 use pbrl_pairs::batch::PairBatch;
 use pbrl_pairs::rng::Rng;
@@ -167,6 +167,10 @@ pub struct RunOptions {
     /// labelled pairs from; left out of config.json for the others.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub prefs: Option<String>,
+    /// Where the reward model's raw r̂ over this store is kept between runs (read when it is
+    /// there and whole, else computed and written); none: computed for this process only.
+    #[serde(skip)]
+    pub saved_reward: Option<crate::reward_cache::SavedRewardKey>,
 }
 
 /// The labelled pairs of a preference set in memory, normalised as the replay normalises
@@ -466,22 +470,13 @@ impl StreamingReplay {
     /// store's own) range, mean and standard deviation over the whole store (one streaming
     /// pass), then fills the buffer up to the budget with it scaled as `scale` says.
     #[allow(clippy::too_many_arguments)]
-    pub fn start(store_path: &Path, store: &StoreReader, reward: RewardSource<'_>, scale: RewardScale, budget_bytes: u64, segment_len: u32, seed: u64, resume: Option<&ReplayState>) -> Result<Self> {
+    pub fn start(store_path: &Path, store: &StoreReader, reward: RewardSource<'_>, scale: RewardScale, budget_bytes: u64, segment_len: u32, seed: u64, resume: Option<&ReplayState>, saved: Option<&SavedRewardKey>) -> Result<Self> {
         let m = store.manifest();
-        let (od, ad) = (m.obs_dim, m.action_dim);
         let n = store.index().len();
         if n == 0 {
             return Err(Error::Invalid("the store has no episodes".into()));
         }
-        let mut stats = RewardStats::default();
-        let mut cache = RewardCache::new(store.index())?;
-        for (pos, ep) in store.episodes()?.enumerate() {
-            let ep = ep?;
-            let r = reward.per_step(&ep, od, ad);
-            cache.append(pos, ep.episode_id, &Vec::<f32>::try_from(r.to_device(Device::Cpu).contiguous().view([-1]))?)?;
-            stats.add(&r);
-        }
-        cache.check_complete()?;
+        let (cache, stats) = reward_range(store, reward, saved, &mut |_| {})?;
         let sc = stats.scaling(scale);
         let (lo, span, r_mean, r_std) = (sc.min, (sc.max - sc.min).max(1e-12), sc.mean, sc.std);
         let (shift, divisor, clamp_unit) = (sc.shift, sc.divisor, sc.clamp_unit);
@@ -689,6 +684,36 @@ fn pair_tensors(b: &PairBatch, od: usize, ad: usize, device: Device) -> SegmentP
     }
 }
 
+/// The raw reward of every transition of `store` in a [`RewardCache`] and its statistics: read
+/// from `saved` when its file is there and whole (a reward model's r̂ from an earlier run),
+/// else computed in one streaming pass and, for a reward model, written there (a failure to
+/// write it only costs the next run the pass). `progress` hears of every episode's steps.
+pub(crate) fn reward_range(store: &StoreReader, reward: RewardSource<'_>, saved: Option<&SavedRewardKey>, progress: &mut dyn FnMut(u64)) -> Result<(RewardCache, RewardStats)> {
+    let saved = saved.filter(|_| matches!(reward, RewardSource::Model(_)));
+    let mut stats = RewardStats::default();
+    if let Some(cache) = saved.and_then(|k| RewardCache::load(k, store.index())) {
+        cache.for_each_episode(|r| {
+            stats.add(&Tensor::from_slice(r));
+            progress(r.len() as u64);
+        })?;
+        return Ok((cache, stats));
+    }
+    let m = store.manifest();
+    let mut cache = RewardCache::new(store.index())?;
+    for (pos, ep) in store.episodes()?.enumerate() {
+        let ep = ep?;
+        let r = Vec::<f32>::try_from(reward.per_step(&ep, m.obs_dim, m.action_dim).to_device(Device::Cpu).contiguous().view([-1]))?;
+        stats.add(&Tensor::from_slice(&r));
+        cache.append(pos, ep.episode_id, &r)?;
+        progress(r.len() as u64);
+    }
+    cache.check_complete()?;
+    if let Some(k) = saved {
+        let _ = cache.save(k);
+    }
+    Ok((cache, stats))
+}
+
 /// Trains the agent that `make_agent(obs_dim, action_dim)` builds (after seeding libtorch
 /// with the run's seed) on `store` with the rewards `reward` gives, writing `config.json`,
 /// `metrics.jsonl`, checkpoints, `policy.safetensors` and `policy.json` into `out_dir`.
@@ -740,7 +765,7 @@ pub fn train<A: Agent>(
         std::fs::write(&cpath, serde_json::to_string_pretty(&config).unwrap()).map_err(|e| io(&cpath, e))?;
         None
     };
-    let mut replay = StreamingReplay::start(store_path, store, reward, opts.reward_scale, opts.memory_bytes, shape.segment_len, opts.seed, resumed.as_ref().map(|c| &c.replay))?;
+    let mut replay = StreamingReplay::start(store_path, store, reward, opts.reward_scale, opts.memory_bytes, shape.segment_len, opts.seed, resumed.as_ref().map(|c| &c.replay), opts.saved_reward.as_ref())?;
     let labelled = match (shape.labelled_pairs, &opts.prefs) {
         (0, _) => None,
         (_, None) => return Err(Error::Invalid(format!("{} learns from preference labels: give the preference set (--prefs)", agent.algorithm()))),

@@ -9,7 +9,9 @@ use std::path::PathBuf;
 pub(crate) struct RelabelArgs {
     /// Trajectory store to relabel (local or s3://…).
     pub(crate) store: PathBuf,
-    /// Reward model from `pbrl train reward` (NAME.safetensors with NAME.json beside it).
+    /// Reward model from `pbrl train reward` (NAME.safetensors with NAME.json beside it). Its
+    /// raw r̂ over the store is computed once and kept beside it as NAME.STORE.rhat (4 bytes a
+    /// transition), which later runs and relabels of the same model and store read.
     #[arg(long)]
     pub(crate) reward: PathBuf,
     /// Output store (NAME.mcap or a Parquet directory).

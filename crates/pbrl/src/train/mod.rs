@@ -94,7 +94,9 @@ impl Compute {
 /// `--true-reward` (exactly one).
 #[derive(Args)]
 pub(crate) struct RewardFlags {
-    /// Reward model from `pbrl train reward` (NAME.safetensors with NAME.json beside it).
+    /// Reward model from `pbrl train reward` (NAME.safetensors with NAME.json beside it). Its
+    /// raw r̂ over the store is computed once and kept beside it as NAME.STORE.rhat (4 bytes a
+    /// transition), which later runs and relabels of the same model and store read.
     #[arg(long, required_unless_present = "true_reward")]
     pub(crate) reward: Option<PathBuf>,
     /// Learn from the store's own reward column instead of a reward model: the ground truth
@@ -307,7 +309,12 @@ pub(crate) fn train_agent<A: pbrl_learn::agent::Agent>(a: TrainArgs, learn: Lear
     let reward = model.as_ref().map_or(pbrl_learn::run::RewardSource::Store, pbrl_learn::run::RewardSource::Model);
     let memory_bytes = pbrl_learn::run::parse_size(&a.memory).context("--memory")?;
     let reward_scale: pbrl_learn::run::RewardScale = a.reward_scale.into();
-    let opts = pbrl_learn::run::RunOptions { steps: a.steps, seed: a.seed, log_every: a.log_every, memory_bytes, refresh_every: a.refresh_every, checkpoint_every: a.checkpoint_every, resume: a.resume, reward_model: reward_label, eval_every: if a.eval.is_some() { a.eval_every } else { 0 }, reward_scale, flush_denormals: a.compute.flush_denormals, prefs };
+    // a reward model's r̂ over this store, kept beside the model for the next run of it
+    let saved_reward = match &learn {
+        Learn::Model(p) => Some(pbrl_learn::reward_cache::SavedRewardKey::for_model(p, &pbrl_pairs::prefs::manifest_sha256(reader.manifest()))?),
+        Learn::TrueReward | Learn::Labels(_) => None,
+    };
+    let opts = pbrl_learn::run::RunOptions { steps: a.steps, seed: a.seed, log_every: a.log_every, memory_bytes, refresh_every: a.refresh_every, checkpoint_every: a.checkpoint_every, resume: a.resume, reward_model: reward_label, eval_every: if a.eval.is_some() { a.eval_every } else { 0 }, reward_scale, flush_denormals: a.compute.flush_denormals, prefs, saved_reward };
     let loc = match &a.eval {
         Some(_) => Some(pbrl_sim::bridge::BridgeLocation::find()?),
         None => None,
