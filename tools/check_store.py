@@ -10,6 +10,11 @@
     check_store.py engines --store S
         Reads a Parquet store with pyarrow, polars and duckdb (or an MCAP store with the
         mcap reader) and requires all of them to agree with the episode index.
+    check_store.py content-hash --store S
+        Recomputes the store's content hash (pbrl_store::content: SHA-256 over its episodes
+        in store order, as the writer records it in the manifest's `content_sha256`) from
+        what pyarrow or the mcap reader reads, prints it, and requires it to equal the
+        manifest's when the manifest has one.
     check_store.py export --store S --format F EXPORT
         Loads EXPORT (written by `pbrl-data convert S --to F`) the way the tools that use
         the format do: h5py with the keys CORL/d3rlpy read (d4rl-hdf5), `minari.load_dataset`
@@ -539,6 +544,41 @@ def check_export(args):
     print(f"ok: {args.format} export holds the store's {len(eps)} episodes")
 
 
+def content_hash(manifest, eps):
+    """The store's content hash, written from the layout pbrl_store::content documents."""
+    import hashlib
+    import struct
+    h = hashlib.sha256()
+    h.update(b"pbrl-content-1")
+    h.update(struct.pack("<II", manifest["obs_dim"], manifest["action_dim"]))
+    for e in eps:
+        n = len(e["reward"])
+        src = e["source"].encode()
+        h.update(struct.pack("<QI", e["episode_id"], len(src)) + src + struct.pack("<I", n))
+        for k in ("obs", "action", "reward", "next_obs"):
+            h.update(np.ascontiguousarray(e[k], dtype="<f4").tobytes())
+        for k in ("terminated", "truncated"):
+            h.update(np.asarray(e[k], bool).astype(np.uint8).tobytes())
+        succ, states, frames = e.get("success"), e.get("sim_state"), e.get("frames")
+        h.update(b"\0" if succ is None else b"\1" + np.asarray(succ, bool).astype(np.uint8).tobytes())
+        h.update(b"\0" if states is None else b"\1" + np.ascontiguousarray(states, dtype="<f4").tobytes())
+        if frames is None:
+            h.update(b"\0")
+        else:
+            h.update(b"\1")
+            for f in frames:
+                h.update(struct.pack("<I", len(f)) + bytes(f))
+    return h.hexdigest()
+
+
+def check_content_hash(args):
+    manifest, _, eps = read_store(args.store)
+    got = content_hash(manifest, eps)
+    recorded = manifest.get("content_sha256")
+    need(recorded is None or recorded == got, f"content hash {got}, the manifest records {recorded}")
+    print(got)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -552,13 +592,15 @@ def main():
     c.add_argument("inputs", nargs="+")
     e = sub.add_parser("engines")
     e.add_argument("--store", required=True)
+    h = sub.add_parser("content-hash")
+    h.add_argument("--store", required=True)
     x = sub.add_parser("export")
     x.add_argument("--store", required=True)
     x.add_argument("--format", required=True)
     x.add_argument("export")
     args = ap.parse_args()
     try:
-        {"compare": compare, "engines": engines, "export": check_export}[args.cmd](args)
+        {"compare": compare, "engines": engines, "content-hash": check_content_hash, "export": check_export}[args.cmd](args)
     except Mismatch as m:
         print(f"mismatch: {m}", file=sys.stderr)
         sys.exit(1)

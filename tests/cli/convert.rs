@@ -27,7 +27,45 @@ fn convert_and_check(format: &str, inputs: &[&str], extra: &[&str]) {
             check.push(p);
         }
         check_store(&check);
+        // the manifest's content hash is the one Python computes from what it reads
+        check_store(&[&"content-hash", &"--store", &out]);
     }
+}
+
+/// The content hash (manifest `content_sha256`) is the data's, not the store's: a Parquet and
+/// an MCAP store of one input, and a store converted from a store, record the same one; a
+/// store with other episodes records another. Recomputed by tools/check_store.py from what
+/// pyarrow and the mcap reader read, with camera frames (LeRobot) and simulator states (a
+/// Meta-World collection) too.
+#[test]
+fn the_content_hash_is_the_datas_whatever_the_store() {
+    let dir = tmp();
+    let d = dir.path();
+    let hash = |store: &std::path::Path| -> String {
+        let j: serde_json::Value = serde_json::from_slice(&ok(&[&"inspect", &"--json", &store]).stdout).unwrap();
+        let h = j["content_sha256"].as_str().unwrap_or_else(|| panic!("inspect shows no content_sha256: {j}")).to_string();
+        assert_eq!(h.len(), 64);
+        check_store(&[&"content-hash", &"--store", &store]);
+        h
+    };
+    let input = fixture("lire/np2_p4_ends_seed0.pkl");
+    let (p, m, back) = (d.join("p"), d.join("m.mcap"), d.join("back"));
+    ok(&[&"convert", &input, &"-o", &p, &"-q"]);
+    ok(&[&"convert", &input, &"-o", &m, &"-q"]);
+    ok(&[&"convert", &m, &"-o", &back, &"-q"]);
+    let h = hash(&p);
+    assert_eq!((hash(&m), hash(&back)), (h.clone(), h.clone()));
+    let sub = d.join("sub");
+    ok(&[&"filter", &p, &"--where", &"episode_id > 0", &"-o", &sub, &"-q"]);
+    assert_ne!(hash(&sub), h, "other episodes, another hash");
+    let frames = d.join("frames");
+    ok(&[&"convert", &fixture("lerobot/pick"), &"-o", &frames, &"-q"]);
+    hash(&frames);
+    let states = d.join("states");
+    ok(&[&"collect", &"--env", &"metaworld:drawer-open-v3", &"--recipe", &"random", &"--episodes", &"2", &"-o", &states, &"-q"]);
+    let m: serde_json::Value = serde_json::from_slice(&std::fs::read(states.join("manifest.json")).unwrap()).unwrap();
+    assert!(m["sim_state"].is_object(), "{m}");
+    hash(&states);
 }
 
 #[test]

@@ -76,6 +76,10 @@ struct Summary {
     /// The per-step camera frames, where the store or input has them.
     #[serde(skip_serializing_if = "Option::is_none")]
     frames: Option<pbrl_store::Frames>,
+    /// The store's content hash (`pbrl_store::content`), where its manifest records one:
+    /// equal for two stores exactly when they hold the same data.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    content_sha256: Option<String>,
 }
 
 fn summarise(path: String, kind: String, env: Option<String>, dims: (usize, usize), index: &[EpisodeMeta], inputs: Vec<SourceInfo>) -> Summary {
@@ -116,6 +120,7 @@ fn summarise(path: String, kind: String, env: Option<String>, dims: (usize, usiz
         obs_std: None,
         lerobot: None,
         frames: None,
+        content_sha256: None,
     }
 }
 
@@ -311,6 +316,7 @@ pub fn run(args: InspectArgs, quiet: bool) -> Result<()> {
             s.obs_std = Some(m.obs_std.clone());
             s.lerobot = m.extra.get("lerobot").cloned();
             s.frames = m.frames.clone();
+            s.content_sha256 = m.extra.get(pbrl_store::CONTENT_SHA256).and_then(|v| v.as_str()).map(str::to_string);
             s
         }
         _ => {
@@ -348,6 +354,9 @@ fn print_human(s: &Summary) {
     outln!("  episodes     {}", s.episodes);
     outln!("  transitions  {}", s.transitions);
     outln!("  obs_dim      {}    action_dim {}", s.obs_dim, s.action_dim);
+    if let Some(c) = &s.content_sha256 {
+        outln!("  content      sha256 {c}");
+    }
     if let Some(l) = &s.lerobot {
         // the features the observation and action were made of, with their dimension names
         let describe = |f: &serde_json::Value| {

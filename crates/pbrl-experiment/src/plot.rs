@@ -331,7 +331,7 @@ mod tests {
     }
 
     fn run(dataset: &str, labels: usize, algorithm: &str, seed: u64, final_success: f64) -> RunResult {
-        RunResult { dataset: dataset.into(), env: "metaworld:dial-turn-v3".into(), labels, algorithm: algorithm.into(), seed, steps: 10, final_success, best_success: final_success, final_return: 0.0, best_return: 0.0, reward_heldout_accuracy: None, wall_seconds: 1.0, resumed: false, curve: vec![], health: None, store_manifest_sha256: None }
+        RunResult { dataset: dataset.into(), env: "metaworld:dial-turn-v3".into(), labels, algorithm: algorithm.into(), seed, steps: 10, final_success, best_success: final_success, final_return: 0.0, best_return: 0.0, reward_heldout_accuracy: None, wall_seconds: 1.0, resumed: false, curve: vec![], health: None, store_manifest_sha256: None, store_content_sha256: None }
     }
 
     const HEAD: &str = "seeds = [0, 1]\nsteps = 10\neval_every = 10\nalgorithms = [\"iql\", \"pvo\"]\n";

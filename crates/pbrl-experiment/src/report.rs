@@ -228,39 +228,46 @@ fn diverged_critics(runs: &[RunResult]) -> String {
     s
 }
 
-/// The section listing the datasets whose runs trained on stores made separately (different
-/// manifests: the store was made again between them, e.g. a SAC buffer collected anew on
-/// another machine); empty when every dataset's runs saw one store. A manifest records how
-/// the store was made too (a collection's wall time), so two makings of the same data differ
-/// in it: the section says which runs saw which making, not that the data differ. Runs that
-/// record no manifest are left out.
+/// The section listing the datasets whose runs trained on more than one store: compared by
+/// the content hash of the data where every run of the dataset records one (stores written
+/// since 2026-12-25: then the runs saw different data), else by the store manifest (then the
+/// store was made more than once, which does not say the data differ: a manifest records how
+/// the store was made too, e.g. a collection's wall time). Empty when every dataset's runs saw
+/// one store. Runs that record neither are left out.
 fn store_copies(runs: &[RunResult]) -> String {
-    let mut by_dataset: Vec<(&str, Vec<(&str, Vec<&RunResult>)>)> = Vec::new();
+    let mut datasets: Vec<&str> = Vec::new();
     for r in runs {
-        let Some(sha) = r.store_manifest_sha256.as_deref() else { continue };
-        let i = by_dataset.iter().position(|(d, _)| *d == r.dataset).unwrap_or_else(|| {
-            by_dataset.push((&r.dataset, Vec::new()));
-            by_dataset.len() - 1
-        });
-        let copies = &mut by_dataset[i].1;
-        match copies.iter_mut().find(|(s, _)| *s == sha) {
-            Some((_, v)) => v.push(r),
-            None => copies.push((sha, vec![r])),
+        if !datasets.contains(&r.dataset.as_str()) {
+            datasets.push(&r.dataset);
         }
     }
-    by_dataset.retain(|(_, copies)| copies.len() > 1);
-    if by_dataset.is_empty() {
-        return String::new();
-    }
-    let mut s = String::from("\n## Datasets whose store was made more than once\n\n");
-    s.push_str("These datasets' runs trained on stores made separately: their `config.json`s record different store manifests (`store_manifest_sha256`). A manifest also records how the store was made (a SAC collection's wall time), so this does not say the data differ: a collection with the same recipe, seed and threads reproduces its data on one machine, and the results files say where a store made again elsewhere was compared with the first. The cells of the tables above mix the makings listed here.\n\n");
-    s.push_str("| Dataset | Store manifest (SHA-256) | Runs |\n|---|---|---|\n");
-    for (dataset, copies) in by_dataset {
+    let mut rows = String::new();
+    for dataset in datasets {
+        let of: Vec<&RunResult> = runs.iter().filter(|r| r.dataset == dataset && r.store_manifest_sha256.is_some()).collect();
+        let by_content = !of.is_empty() && of.iter().all(|r| r.store_content_sha256.is_some());
+        let mut copies: Vec<(&str, Vec<&RunResult>)> = Vec::new();
+        for r in of {
+            let key = if by_content { r.store_content_sha256.as_deref() } else { r.store_manifest_sha256.as_deref() }.unwrap_or_default();
+            match copies.iter_mut().find(|(k, _)| *k == key) {
+                Some((_, v)) => v.push(r),
+                None => copies.push((key, vec![r])),
+            }
+        }
+        if copies.len() < 2 {
+            continue;
+        }
         for (sha, rs) in copies {
             let names: Vec<String> = rs.iter().map(|r| format!("{} ({}) s{}", r.algorithm, r.labels, r.seed)).collect();
-            let _ = writeln!(s, "| {dataset} | `{}…` | {} |", &sha[..sha.len().min(12)], names.join(", "));
+            let _ = writeln!(rows, "| {dataset} | {} | `{}…` | {} |", if by_content { "data (content hash)" } else { "store manifest" }, &sha[..sha.len().min(12)], names.join(", "));
         }
     }
+    if rows.is_empty() {
+        return String::new();
+    }
+    let mut s = String::from("\n## Datasets whose runs saw more than one store\n\n");
+    s.push_str("These datasets' runs trained on different stores, by their `config.json`s. Compared by the content hash of the data (`store_content_sha256`, recorded for stores written since 2026-12-25), different hashes mean different data. Compared by the store manifest (`store_manifest_sha256`, where a run records no content hash), they mean the store was made more than once, not that the data differ: a manifest also records how the store was made (a SAC collection's wall time); a collection with the same recipe, seed and threads reproduces its data on one machine, and the results files say where a store made again elsewhere was compared with the first. The cells of the tables above mix the stores listed here.\n\n");
+    s.push_str("| Dataset | Compared by | SHA-256 | Runs |\n|---|---|---|---|\n");
+    s.push_str(&rows);
     s
 }
 
@@ -422,6 +429,7 @@ mod tests {
             curve: vec![],
             health: None,
             store_manifest_sha256: None,
+            store_content_sha256: None,
         };
         let runs = [
             run("a", "iql", 0, 0.72, 1.0),
@@ -467,7 +475,7 @@ mod tests {
     }
     #[test]
     fn runs_on_different_copies_of_a_dataset_are_listed() {
-        let run = |dataset: &str, algorithm: &str, seed: u64, sha: Option<&str>| RunResult {
+        let run = |dataset: &str, algorithm: &str, seed: u64, manifest: Option<&str>, content: Option<&str>| RunResult {
             dataset: dataset.into(),
             env: "metaworld:drawer-open-v3".into(),
             labels: 1000,
@@ -483,24 +491,38 @@ mod tests {
             resumed: false,
             curve: vec![],
             health: None,
-            store_manifest_sha256: sha.map(str::to_string),
+            store_manifest_sha256: manifest.map(str::to_string),
+            store_content_sha256: content.map(str::to_string),
         };
-        let (old, new) = ("207bf001aaaaaaaaaaaaaaaa", "c72fbd6cbbbbbbbbbbbbbbbb");
+        let (old, new, data) = (Some("207bf001aaaaaaaaaaaaaaaa"), Some("c72fbd6cbbbbbbbbbbbbbbbb"), Some("0123456789abcdefabcdef"));
         let runs = vec![
-            run("a", "iql", 0, Some(old)),
-            run("a", "pvo", 0, Some(old)),
-            run("a", "ipl", 0, Some(new)),
-            run("a", "dppo", 1, None),
-            run("b", "iql", 0, Some(new)),
-            run("b", "pvo", 0, Some(new)),
+            // a: runs without content hashes, on two makings: compared by manifest
+            run("a", "iql", 0, old, None),
+            run("a", "pvo", 0, old, None),
+            run("a", "ipl", 0, new, data),
+            run("a", "dppo", 1, None, None),
+            // b: two makings of the same data: one store by content
+            run("b", "iql", 0, old, data),
+            run("b", "pvo", 0, new, data),
+            // c: different data
+            run("c", "iql", 0, old, data),
+            run("c", "pvo", 0, old, Some("fedcba9876543210fedcba")),
         ];
         let s = store_copies(&runs);
-        assert!(s.contains("## Datasets whose store was made more than once"), "{s}");
-        let rows: Vec<&str> = s.lines().filter(|l| l.starts_with("| a |") || l.starts_with("| b |")).collect();
-        assert_eq!(rows, ["| a | `207bf001aaaa…` | iql (1000) s0, pvo (1000) s0 |", "| a | `c72fbd6cbbbb…` | ipl (1000) s0 |"]);
-        // one copy per dataset (or no manifest recorded): no section
-        assert_eq!(store_copies(&runs[4..]), "");
-        assert_eq!(store_copies(&[run("a", "iql", 0, None), run("a", "pvo", 0, Some(old))]), "");
+        assert!(s.contains("## Datasets whose runs saw more than one store"), "{s}");
+        let rows: Vec<&str> = s.lines().filter(|l| l.starts_with("| a |") || l.starts_with("| b |") || l.starts_with("| c |")).collect();
+        assert_eq!(
+            rows,
+            [
+                "| a | store manifest | `207bf001aaaa…` | iql (1000) s0, pvo (1000) s0 |",
+                "| a | store manifest | `c72fbd6cbbbb…` | ipl (1000) s0 |",
+                "| c | data (content hash) | `0123456789ab…` | iql (1000) s0 |",
+                "| c | data (content hash) | `fedcba987654…` | pvo (1000) s0 |",
+            ]
+        );
+        // one store per dataset (or none recorded): no section
+        assert_eq!(store_copies(&runs[4..6]), "");
+        assert_eq!(store_copies(&[run("a", "iql", 0, None, None), run("a", "pvo", 0, old, None)]), "");
     }
 
     #[test]

@@ -59,13 +59,19 @@ pub struct RunResult {
     /// `result.json`.
     #[serde(skip)]
     pub store_manifest_sha256: Option<String>,
+    /// The content hash of that store's data (`store_content_sha256`: stores written since
+    /// 2026-12-25 record one), which two makings of the same data share; not part of
+    /// `result.json`.
+    #[serde(skip)]
+    pub store_content_sha256: Option<String>,
 }
 
-/// The `store_manifest_sha256` of the run in `run_dir` (from its `config.json`), if it
-/// records one.
-pub fn read_store_sha(run_dir: &Path) -> Option<String> {
-    let text = std::fs::read_to_string(run_dir.join("config.json")).ok()?;
-    serde_json::from_str::<serde_json::Value>(&text).ok()?["store_manifest_sha256"].as_str().map(str::to_string)
+/// The `store_manifest_sha256` and `store_content_sha256` of the run in `run_dir` (from its
+/// `config.json`), where it records them.
+pub fn read_store_shas(run_dir: &Path) -> (Option<String>, Option<String>) {
+    let Some(v) = std::fs::read_to_string(run_dir.join("config.json")).ok().and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok()) else { return (None, None) };
+    let get = |k: &str| v[k].as_str().map(str::to_string);
+    (get("store_manifest_sha256"), get("store_content_sha256"))
 }
 
 /// Evaluations logged in a run's `metrics.jsonl`.

@@ -587,6 +587,7 @@ fn train_run(plan: &Plan, layout: &Layout, tools: &Tools, j: &RunJob, what: &str
     let curve = read_curve(&dir)?;
     let last = curve.last().cloned().ok_or_else(|| Error::Run(format!("{what}: no evaluation in {}", dir.join("metrics.jsonl").display())))?;
     let accuracy = reward.and_then(|p| std::fs::read_to_string(p.with_extension("json")).ok()).and_then(|s| serde_json::from_str::<serde_json::Value>(&s).ok()).and_then(|v| v["report"]["heldout_accuracy"].as_f64());
+    let (store_manifest_sha256, store_content_sha256) = crate::result::read_store_shas(&dir);
     let result = RunResult {
         dataset: d.name.clone(),
         env: d.env.clone(),
@@ -603,7 +604,8 @@ fn train_run(plan: &Plan, layout: &Layout, tools: &Tools, j: &RunJob, what: &str
         resumed,
         curve,
         health: crate::health::run_health(&dir),
-        store_manifest_sha256: crate::result::read_store_sha(&dir),
+        store_manifest_sha256,
+        store_content_sha256,
     };
     write_atomic(&dir.join("result.json"), serde_json::to_string_pretty(&result).expect("serialisable"))?;
     archive_run(plan, layout, j)?;
@@ -694,7 +696,7 @@ fn finished_in(plan: &Plan, dirs: impl Fn(&RunJob) -> Vec<PathBuf>) -> Result<Ve
             let text = std::fs::read_to_string(&p).map_err(|e| Error::Io(p.clone(), e))?;
             let mut r: RunResult = serde_json::from_str(&text).map_err(|e| Error::Run(format!("{}: {e}", p.display())))?;
             r.health = crate::health::run_health(&d);
-            r.store_manifest_sha256 = crate::result::read_store_sha(&d);
+            (r.store_manifest_sha256, r.store_content_sha256) = crate::result::read_store_shas(&d);
             v.push(r);
         }
     }
@@ -826,7 +828,7 @@ mod tests {
         let layout = Layout { root: dir.path().join("out"), archive: Some(dir.path().join("archive")) };
         let jobs = plan.run_jobs();
         let write = |run_dir: PathBuf, seed: u64, final_success: f64| {
-            let r = RunResult { dataset: "a".into(), env: "dmc:walker-walk".into(), labels: 100, algorithm: "iql".into(), seed, steps: 10, final_success, best_success: final_success, final_return: 1.0, best_return: 1.0, reward_heldout_accuracy: None, wall_seconds: 1.0, resumed: false, curve: vec![], health: None, store_manifest_sha256: None };
+            let r = RunResult { dataset: "a".into(), env: "dmc:walker-walk".into(), labels: 100, algorithm: "iql".into(), seed, steps: 10, final_success, best_success: final_success, final_return: 1.0, best_return: 1.0, reward_heldout_accuracy: None, wall_seconds: 1.0, resumed: false, curve: vec![], health: None, store_manifest_sha256: None, store_content_sha256: None };
             std::fs::create_dir_all(&run_dir).unwrap();
             std::fs::write(run_dir.join("result.json"), serde_json::to_string(&r).unwrap()).unwrap();
         };

@@ -743,7 +743,11 @@ pub fn train<A: Agent>(
         return Err(Error::Invalid(format!("no episode holds a segment of {} steps", shape.segment_len)));
     }
     let io = |p: &Path, e: std::io::Error| Error::Io { path: p.to_path_buf(), source: e };
-    let config = serde_json::json!({ "algorithm": agent.algorithm(), "agent": agent.config(), "run": opts, "store": store_path, "store_manifest_sha256": pbrl_pairs::prefs::manifest_sha256(m) });
+    let mut config = serde_json::json!({ "algorithm": agent.algorithm(), "agent": agent.config(), "run": opts, "store": store_path, "store_manifest_sha256": pbrl_pairs::prefs::manifest_sha256(m) });
+    // what the data is, apart from how the store was made (stores written since 2026-12-25)
+    if let Some(c) = m.extra.get(pbrl_store::CONTENT_SHA256) {
+        config["store_content_sha256"] = c.clone();
+    }
     let cpath = out_dir.join("config.json");
     let mpath = out_dir.join("metrics.jsonl");
     // One process per run directory (a second `--resume` would interleave its metrics and

@@ -28,6 +28,7 @@
 #![deny(missing_docs)]
 
 pub mod atomic;
+pub mod content;
 mod episode;
 mod error;
 pub mod image;
@@ -312,6 +313,9 @@ pub struct StoreWriter {
     last_episode: Option<u64>,
     written: u64,
     poisoned: bool,
+    /// The content hash of the episodes written so far (the manifest's `content_sha256`),
+    /// computed on a thread of its own so that it does not slow the writing.
+    content: content::HashThread,
 }
 
 impl StoreWriter {
@@ -333,7 +337,8 @@ impl StoreWriter {
             StoreKind::Parquet => Encoder::Parquet(Box::new(parquet_store::ParquetStoreWriter::try_new(local, opts.clone())?)),
             StoreKind::Mcap => Encoder::Mcap(Box::new(mcap_store::McapStoreWriter::try_new(local, opts.clone())?)),
         };
-        Ok(StoreWriter { encoder, staged, opts, last_episode: None, written: 0, poisoned: false })
+        let content = content::HashThread::start(opts.obs_dim, opts.action_dim);
+        Ok(StoreWriter { encoder, staged, opts, last_episode: None, written: 0, poisoned: false, content })
     }
 
     /// Appends one episode. Episode ids must increase; after a failed write every further
@@ -358,6 +363,7 @@ impl StoreWriter {
             Encoder::Parquet(w) => w.encode_episode(ep)?,
             Encoder::Mcap(w) => w.encode_episode(ep)?,
         }
+        self.content.add(ep);
         self.last_episode = Some(ep.episode_id);
         self.written += 1;
         Ok(())
@@ -386,9 +392,12 @@ impl StoreWriter {
     }
 
     /// Writes the index and manifest and moves the store to its final name.
-    pub fn finish(self) -> Result<WriteSummary> {
+    pub fn finish(mut self) -> Result<WriteSummary> {
         if self.poisoned {
             return Err(Error::Poisoned);
+        }
+        if let Some(hash) = std::mem::replace(&mut self.content, content::HashThread::idle()).finish() {
+            self.set_extra(CONTENT_SHA256, serde_json::Value::String(hash));
         }
         let mut summary = match self.encoder {
             Encoder::Parquet(w) => w.finish()?,
@@ -401,6 +410,9 @@ impl StoreWriter {
         Ok(summary)
     }
 }
+
+/// The manifest field holding the store's content hash ([`content`]).
+pub const CONTENT_SHA256: &str = "content_sha256";
 
 /// What marks a store in a bucket as complete, uploaded last: a Parquet store's manifest; an
 /// MCAP store is one object (one upload, multipart above 8 MiB, visible only when whole).
