@@ -55,6 +55,20 @@ fn the_content_hash_is_the_datas_whatever_the_store() {
     ok(&[&"convert", &m, &"-o", &back, &"-q"]);
     let h = hash(&p);
     assert_eq!((hash(&m), hash(&back)), (h.clone(), h.clone()));
+    // --verify recomputes it from the episodes: equal here; a manifest whose hash is not the
+    // data's (a store changed after it was written) is a one-line error naming the store
+    for store in [&p, &m] {
+        let j: serde_json::Value = serde_json::from_slice(&ok(&[&"inspect", &"--verify", &"--json", store]).stdout).unwrap();
+        assert_eq!(j["verified"].as_str(), Some(h.as_str()), "{j}");
+    }
+    let changed = d.join("changed");
+    ok(&[&"convert", &input, &"-o", &changed, &"-q"]);
+    let mpath = changed.join("manifest.json");
+    let text = std::fs::read_to_string(&mpath).unwrap().replace(&h, &"0".repeat(64));
+    std::fs::write(&mpath, text).unwrap();
+    let r = pbrl_data(&[&"inspect", &"--verify", &changed]);
+    let e = String::from_utf8_lossy(&r.stderr);
+    assert!(r.status.code() == Some(1) && e.trim().lines().count() == 1 && e.contains("do not match the manifest's content_sha256") && e.contains(&*changed.to_string_lossy()), "{e}");
     let sub = d.join("sub");
     ok(&[&"filter", &p, &"--where", &"episode_id > 0", &"-o", &sub, &"-q"]);
     assert_ne!(hash(&sub), h, "other episodes, another hash");

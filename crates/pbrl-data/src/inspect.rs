@@ -22,6 +22,11 @@ pub struct InspectArgs {
     /// Episode length for the fixed-length fallback of raw inputs.
     #[arg(long)]
     pub episode_len: Option<usize>,
+    /// Read every episode of a store and recompute its content hash: the store is intact when
+    /// it equals the one its manifest recorded (`content_sha256`, stores written since
+    /// 2026-12-25); a mismatch is an error. One episode in memory at a time.
+    #[arg(long)]
+    pub verify: bool,
 }
 
 #[derive(Serialize)]
@@ -80,6 +85,10 @@ struct Summary {
     /// equal for two stores exactly when they hold the same data.
     #[serde(skip_serializing_if = "Option::is_none")]
     content_sha256: Option<String>,
+    /// With `--verify`: the content hash recomputed from the episodes (equal to the
+    /// manifest's, else the command failed).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    verified: Option<String>,
 }
 
 fn summarise(path: String, kind: String, env: Option<String>, dims: (usize, usize), index: &[EpisodeMeta], inputs: Vec<SourceInfo>) -> Summary {
@@ -121,6 +130,7 @@ fn summarise(path: String, kind: String, env: Option<String>, dims: (usize, usiz
         lerobot: None,
         frames: None,
         content_sha256: None,
+        verified: None,
     }
 }
 
@@ -317,6 +327,9 @@ pub fn run(args: InspectArgs, quiet: bool) -> Result<()> {
             s.lerobot = m.extra.get("lerobot").cloned();
             s.frames = m.frames.clone();
             s.content_sha256 = m.extra.get(pbrl_store::CONTENT_SHA256).and_then(|v| v.as_str()).map(str::to_string);
+            if args.verify {
+                s.verified = Some(verify(&r, &shown, s.content_sha256.as_deref(), quiet || args.json)?);
+            }
             s
         }
         _ => {
@@ -348,6 +361,26 @@ pub fn run(args: InspectArgs, quiet: bool) -> Result<()> {
     Ok(())
 }
 
+/// Recomputes the content hash of store `r` from its episodes and requires it to equal
+/// `recorded` (when the manifest records one).
+fn verify(r: &StoreReader, shown: &str, recorded: Option<&str>, quiet: bool) -> Result<String> {
+    let m = r.manifest();
+    let bar = transitions_bar(quiet, Some(m.transitions));
+    bar.set_message("verify");
+    let mut h = pbrl_store::content::ContentHash::new(m.obs_dim, m.action_dim);
+    for ep in r.episodes().with_context(|| format!("failed to read store '{shown}'"))? {
+        let ep = ep.with_context(|| format!("failed to read store '{shown}'"))?;
+        bar.inc(ep.len() as u64);
+        h.add(&ep);
+    }
+    bar.finish_and_clear();
+    let got = h.hex();
+    match recorded {
+        Some(want) if want != got => anyhow::bail!("{shown}: the data do not match the manifest's content_sha256 (recorded {}…, recomputed {}…): the store was changed or damaged after it was written", &want[..want.len().min(12)], &got[..12]),
+        _ => Ok(got),
+    }
+}
+
 fn print_human(s: &Summary) {
     outln!("{}  ({})", s.path, s.kind);
     outln!("  env          {}", s.env.as_deref().unwrap_or("(not recorded)"));
@@ -355,7 +388,9 @@ fn print_human(s: &Summary) {
     outln!("  transitions  {}", s.transitions);
     outln!("  obs_dim      {}    action_dim {}", s.obs_dim, s.action_dim);
     if let Some(c) = &s.content_sha256 {
-        outln!("  content      sha256 {c}");
+        outln!("  content      sha256 {c}{}", if s.verified.is_some() { "  (verified: the data match)" } else { "" });
+    } else if let Some(v) = &s.verified {
+        outln!("  content      sha256 {v}  (recomputed; the manifest records none)");
     }
     if let Some(l) = &s.lerobot {
         // the features the observation and action were made of, with their dimension names
