@@ -72,8 +72,9 @@ impl ContentHash {
     }
 }
 
-/// A [`ContentHash`] updated on a thread of its own from copies of the episodes (at most 8
-/// waiting, so memory stays bounded), so that a writer's own thread does not hash.
+/// A [`ContentHash`] updated on a thread of its own from copies of the episodes, so that a
+/// writer's own thread does not hash. At most one copy waits (a store of camera frames has
+/// episodes of tens of megabytes): the hash runs at about 1.5 GB/s, faster than the writing.
 pub struct HashThread {
     tx: Option<std::sync::mpsc::SyncSender<Episode>>,
     handle: Option<std::thread::JoinHandle<String>>,
@@ -82,7 +83,7 @@ pub struct HashThread {
 impl HashThread {
     /// Starts the hashing thread of a store of these widths.
     pub fn start(obs_dim: usize, action_dim: usize) -> Self {
-        let (tx, rx) = std::sync::mpsc::sync_channel::<Episode>(8);
+        let (tx, rx) = std::sync::mpsc::sync_channel::<Episode>(1);
         let handle = std::thread::spawn(move || {
             let mut h = ContentHash::new(obs_dim, action_dim);
             for ep in rx {
