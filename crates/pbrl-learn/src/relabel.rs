@@ -25,17 +25,18 @@ pub struct Relabelled {
 }
 
 /// Writes `store` with its reward column replaced by `model`'s r̂ scaled by `scale` into
-/// `out`. `model_path` and `model_sha256` are recorded in the manifest's `relabel` field
-/// with the scaling; `progress` hears of every episode of each pass (`pass` 0 then 1).
+/// `out`. `model_path` and the SHA-256 of its bytes are recorded in the manifest's `relabel`
+/// field with the scaling; `progress` hears of every episode of each pass (`pass` 0 then 1).
 #[allow(clippy::too_many_arguments)]
-pub fn relabel(store: &StoreReader, store_name: &str, model: &RewardModel, model_path: &Path, model_sha256: &str, scale: RewardScale, out: &Path, force: bool, progress: &mut dyn FnMut(usize, u64)) -> Result<Relabelled> {
+pub fn relabel(store: &StoreReader, store_name: &str, model: &RewardModel, model_path: &Path, scale: RewardScale, out: &Path, force: bool, progress: &mut dyn FnMut(usize, u64)) -> Result<Relabelled> {
     let m = store.manifest();
     if model.dims() != (m.obs_dim, m.action_dim) {
         return Err(Error::Invalid(format!("{}: the reward model is for obs/action {}/{}, the store has {}/{}", model_path.display(), model.dims().0, model.dims().1, m.obs_dim, m.action_dim)));
     }
     // raw r̂ once, from the file an earlier run or relabel of this model on this store left
     // beside the model when it is there, else computed and left there
-    let key = SavedRewardKey::for_model(model_path, &pbrl_pairs::prefs::manifest_sha256(m))?;
+    let store_sha256 = pbrl_pairs::prefs::manifest_sha256(m);
+    let key = SavedRewardKey::for_model(model_path, &store_sha256)?;
     let (cache, stats) = crate::run::reward_range(store, RewardSource::Model(model), Some(&key), &mut |n| progress(0, n))?;
     let scaling = stats.scaling(scale);
     let mut opts = StoreWriterOptions::new(m.obs_dim, m.action_dim).with_env(m.env.clone()).with_force(force).with_allow_non_finite(true).with_sources(m.sources.clone()).with_sim_state(m.sim_state.clone()).with_frames(m.frames.clone());
@@ -44,9 +45,9 @@ pub fn relabel(store: &StoreReader, store_name: &str, model: &RewardModel, model
         "relabel".into(),
         serde_json::json!({
             "input": store_name,
-            "input_manifest_sha256": pbrl_pairs::prefs::manifest_sha256(m),
+            "input_manifest_sha256": store_sha256,
             "reward_model": model_path.display().to_string(),
-            "reward_model_sha256": model_sha256,
+            "reward_model_sha256": key.model_sha256,
             "reward": "the reward model's r̂ (the ensemble mean r̂(s, a), or the transformer's r̂ at the end of its window), then (r̂ − shift) / divisor, clamped to [0, 1] for min-max",
             "scaling": scaling,
         }),

@@ -125,13 +125,19 @@ impl RewardCache {
         result
     }
 
+    /// The raw r̂ of episode position `pos`.
+    fn read(&self, pos: usize) -> std::io::Result<Vec<f32>> {
+        use std::os::unix::fs::FileExt;
+        let (first, len) = self.rows[pos];
+        let mut bytes = vec![0u8; len as usize * 4];
+        self.file.read_exact_at(&mut bytes, self.data_offset + first * 4)?;
+        Ok(bytes.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect())
+    }
+
     /// Calls `f` with the raw r̂ of every episode, in index order.
     pub(crate) fn for_each_episode(&self, mut f: impl FnMut(&[f32])) -> Result<()> {
-        use std::os::unix::fs::FileExt;
-        for &(first, len) in &self.rows {
-            let mut bytes = vec![0u8; len as usize * 4];
-            self.file.read_exact_at(&mut bytes, self.data_offset + first * 4).map_err(|e| Error::Invalid(format!("r̂ file: {e}")))?;
-            f(&bytes.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect::<Vec<f32>>());
+        for pos in 0..self.rows.len() {
+            f(&self.read(pos).map_err(|e| Error::Invalid(format!("r̂ file: {e}")))?);
         }
         Ok(())
     }
@@ -162,15 +168,12 @@ impl RewardCache {
 
     /// Replaces `ep.reward` by the raw r̂ of episode position `pos`.
     pub(crate) fn fill(&self, pos: usize, ep: &mut Episode) -> pbrl_store::Result<()> {
-        use std::os::unix::fs::FileExt;
-        let (first, len) = self.rows[pos];
+        let len = self.rows[pos].1;
         if self.episode_ids[pos] != ep.episode_id || len as usize != ep.len() {
             let e = std::io::Error::new(std::io::ErrorKind::InvalidData, format!("episode {} at position {pos} is not the one whose r̂ was computed (episode {}, {len} steps)", ep.episode_id, self.episode_ids[pos]));
             return Err(pbrl_store::Error::Io { path: std::env::temp_dir(), source: e });
         }
-        let mut bytes = vec![0u8; len as usize * 4];
-        self.file.read_exact_at(&mut bytes, self.data_offset + first * 4).map_err(|e| pbrl_store::Error::Io { path: std::env::temp_dir(), source: e })?;
-        ep.reward = bytes.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+        ep.reward = self.read(pos).map_err(|e| pbrl_store::Error::Io { path: std::env::temp_dir(), source: e })?;
         Ok(())
     }
 }

@@ -702,8 +702,9 @@ pub(crate) fn reward_range(store: &StoreReader, reward: RewardSource<'_>, saved:
     let mut cache = RewardCache::new(store.index())?;
     for (pos, ep) in store.episodes()?.enumerate() {
         let ep = ep?;
-        let r = Vec::<f32>::try_from(reward.per_step(&ep, m.obs_dim, m.action_dim).to_device(Device::Cpu).contiguous().view([-1]))?;
-        stats.add(&Tensor::from_slice(&r));
+        let t = reward.per_step(&ep, m.obs_dim, m.action_dim).to_device(Device::Cpu);
+        stats.add(&t);
+        let r = Vec::<f32>::try_from(t.contiguous().view([-1]))?;
         cache.append(pos, ep.episode_id, &r)?;
         progress(r.len() as u64);
     }

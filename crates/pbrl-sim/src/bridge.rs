@@ -127,6 +127,8 @@ pub struct Bridge {
     /// The environment's widths, time limit and expert tasks.
     pub info: EnvInfo,
     buf: Vec<u8>,
+    /// How long a reply may take to start ([`reply_timeout`], read once at spawn).
+    timeout: std::time::Duration,
 }
 
 impl Bridge {
@@ -165,6 +167,7 @@ impl Bridge {
                 });
             }
         }
+        let timeout = reply_timeout()?;
         let mut child = cmd.spawn().map_err(|e| Error::Bridge(format!("cannot start {} {}: {e}", loc.python.display(), loc.script.display())))?;
         LIVE.lock().unwrap_or_else(|e| e.into_inner()).push(child.id());
         let stderr = Arc::new(Mutex::new(String::new()));
@@ -188,7 +191,7 @@ impl Bridge {
         }
         let stdin = BufWriter::new(child.stdin.take().expect("piped stdin"));
         let stdout = BufReader::new(child.stdout.take().expect("piped stdout"));
-        let mut b = Bridge { child, stdin, stdout, stderr, info: EnvInfo { obs_dim: 0, action_dim: 0, max_steps: 0, tasks: vec![], state_kind: None, state_layout: vec![] }, buf: Vec::new() };
+        let mut b = Bridge { child, stdin, stdout, stderr, info: EnvInfo { obs_dim: 0, action_dim: 0, max_steps: 0, tasks: vec![], state_kind: None, state_layout: vec![] }, buf: Vec::new(), timeout };
         let spec = serde_json::json!({ "env": env, "seed": seed }).to_string();
         let reply = b.call(OP_MAKE, spec.as_bytes())?;
         b.info = serde_json::from_slice(&reply).map_err(|e| Error::Bridge(format!("bad MAKE reply: {e}")))?;
@@ -239,7 +242,7 @@ impl Bridge {
         if !self.stdout.buffer().is_empty() {
             return Ok(());
         }
-        let limit = if op == OP_QUIT { std::time::Duration::from_secs(5) } else { reply_timeout()? };
+        let limit = if op == OP_QUIT { self.timeout.min(std::time::Duration::from_secs(5)) } else { self.timeout };
         #[cfg(unix)]
         {
             use std::os::unix::io::AsRawFd;

@@ -41,15 +41,10 @@ pub(crate) fn run(a: RelabelArgs, quiet: bool) -> Result<()> {
     let shown = a.store.display().to_string();
     let reader = StoreReader::open(&a.store).with_context(|| format!("failed to open store '{shown}'"))?;
     let model = pbrl_learn::reward::RewardModel::load(&a.reward, tch::Device::Cpu).with_context(|| format!("failed to load reward model '{}'", a.reward.display()))?;
-    let sha = {
-        use sha2::Digest;
-        let bytes = std::fs::read(&a.reward).with_context(|| format!("cannot read '{}'", a.reward.display()))?;
-        sha2::Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect::<String>()
-    };
     let total = reader.manifest().transitions;
     let bar = pbrl_cli::bar(2 * total, "{spinner} relabel [{bar:30}] {pos}/{len} transitions, two passes ({per_sec}, {eta})", quiet || a.json);
     let t = std::time::Instant::now();
-    let r = pbrl_learn::relabel::relabel(&reader, &shown, &model, &a.reward, &sha, a.reward_scale.into(), &a.output, a.force, &mut |_, n| bar.inc(n))
+    let r = pbrl_learn::relabel::relabel(&reader, &shown, &model, &a.reward, a.reward_scale.into(), &a.output, a.force, &mut |_, n| bar.inc(n))
         .with_context(|| format!("failed to relabel '{shown}' into '{}'", a.output.display()))?;
     bar.finish_and_clear();
     let secs = t.elapsed().as_secs_f64();
