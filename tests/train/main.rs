@@ -776,6 +776,12 @@ fn eval_loop_expert_succeeds_random_fails_trained_policy_runs() {
     let msg = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(1), "{msg}");
     assert!(msg.contains("failed to load policy"), "{msg}");
+    // A policy path that does not exist is named as it was given, not as its parent's policy.json.
+    let missing = dir.path().join("no-such-run");
+    let o = run("pbrl", &[&"eval", &"--policy", &missing, &"--env", &"metaworld:drawer-open-v3", &"--episodes", &"1"]);
+    let msg = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{msg}");
+    assert!(msg.contains(&format!("{}: No such file or directory", missing.display())), "{msg}");
 }
 
 #[test]

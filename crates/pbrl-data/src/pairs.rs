@@ -297,7 +297,7 @@ pub fn run(args: PairsArgs, _quiet: bool) -> Result<()> {
                 embed: args.embed,
             };
             if opts.pairs == 0 {
-                bail!("-n must be at least 1");
+                bail!("-n/--pairs must be at least 1");
             }
             prefs::sample_preferences(&reader, &shown, &opts).with_context(|| format!("failed to sample pairs from '{shown}'"))?
         }

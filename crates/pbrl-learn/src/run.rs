@@ -906,6 +906,7 @@ impl LoadedPolicy {
     /// Loads `policy.json` + `policy.safetensors` from a run directory (or the directory of
     /// a given `policy.safetensors`).
     pub fn load(path: &Path) -> Result<LoadedPolicy> {
+        std::fs::metadata(path).map_err(|e| Error::Io { path: path.to_path_buf(), source: e })?;
         let dir = if path.is_dir() { path.to_path_buf() } else { path.parent().map(Path::to_path_buf).unwrap_or_default() };
         let jpath = dir.join("policy.json");
         let text = std::fs::read_to_string(&jpath).map_err(|e| Error::Io { path: jpath.clone(), source: e })?;
