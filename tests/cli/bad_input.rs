@@ -45,6 +45,39 @@ fn mutated(src: &Path, f: impl FnOnce(&mut Vec<u8>)) -> (tempfile::TempDir, std:
 }
 
 #[test]
+fn a_file_that_crashes_libhdf5_is_an_error_like_any_other() {
+    // One flipped bit of the Minari fixture's main_data.hdf5 (byte 14983, bit 1), found by the
+    // mutation search (tests/cli/mutation.rs with PBRL_MUTANT_SEED=7): libhdf5 1.10.8 follows
+    // a wild pointer reading it and the process died of SIGSEGV, silently, leaving its
+    // temporary output behind. The HDF5 readers now run in a child process.
+    use sha2::Digest;
+    let src = fixture("minari/pendulum-random-v0");
+    let main = std::fs::read(src.join("data/main_data.hdf5")).unwrap();
+    let sha: String = sha2::Sha256::digest(&main).iter().map(|b| format!("{b:02x}")).collect();
+    assert_eq!(
+        sha, "a30056ff04ee1de0be8bd789ff54ff246fcbc1339d3f8de2bf30c4e7d8091abe",
+        "the Minari fixture was made again: find a mutant that crashes libhdf5 (PBRL_MUTANT_SEED=7 PBRL_MUTANT_KEEP=DIR, the mutation test) and put its bit here"
+    );
+    let dir = tmp();
+    let input = dir.path().join("damaged-minari");
+    copy_tree(&src, &input);
+    let mut bytes = main.clone();
+    bytes[14983] ^= 0b10;
+    std::fs::write(input.join("data/main_data.hdf5"), &bytes).unwrap();
+    let crashed = "damaged-minari: the HDF5 library crashed reading its data/main_data.hdf5 (SIGSEGV), so the file is damaged";
+    fails(&input, &[], &[crashed]);
+    // inspect says the same
+    let r = pbrl_data(&[&"inspect", &input]);
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert_eq!(r.status.code(), Some(1), "{err}");
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(err.starts_with("pbrl-data: error: ") && err.contains(crashed), "{err}");
+    // and the undamaged dataset still reads, through the same child process
+    let r = pbrl_data(&[&"inspect", &src, &"--json"]);
+    assert_eq!(r.status.code(), Some(0), "{}", String::from_utf8_lossy(&r.stderr));
+}
+
+#[test]
 fn missing_file() {
     fails(Path::new("fixtures/does-not-exist.pkl"), &[], &["no such file"]);
 }

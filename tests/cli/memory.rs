@@ -24,7 +24,9 @@ fn make_inputs(dir: &Path, n: usize) {
 /// the minimum keeps that signal and drops the timing noise. (Measured, min of 3: D4RL
 /// 46 → 52 MiB from 80k to 320k rows and 56 at 960k: a slow residue, inside libhdf5's
 /// reads or the allocator, not in our buffers — heaptrack shows the peak heap in the row
-/// groups in flight.)
+/// groups in flight. Since 2026-12-25 an HDF5 input is read by a child process
+/// (`pbrl_ingest::hdf5_process`) and the D4RL figure is the parent's peak plus the child's,
+/// an upper bound of the two together: 68 → 68 MiB, where one process measured 48 → 51.)
 fn peak(out: &Path, args: &[&dyn AsRef<std::ffi::OsStr>]) -> u64 {
     (0..3)
         .map(|_| {

@@ -12,7 +12,9 @@
 //!
 //! Every run must end within a time box, without a panic; a failure must be exit 1 with one
 //! printable line on stderr that names the file, and leave nothing behind. `PBRL_MUTANTS=N`
-//! runs N of each kind per file instead of the default (a longer search).
+//! runs N of each kind per file instead of the default (a longer search), and
+//! `PBRL_MUTANT_SEED=S` (an integer) draws other mutants than the default seed's;
+//! `PBRL_MUTANT_KEEP=DIR` also writes every mutant to DIR, to replay a failure by hand.
 use crate::util::*;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -264,7 +266,12 @@ fn run_boxed(args: &[&std::ffi::OsStr], what: &str) -> (Option<i32>, String) {
     let t0 = Instant::now();
     loop {
         if let Some(status) = child.try_wait().unwrap() {
-            return (status.code(), drain.join().unwrap());
+            use std::os::unix::process::ExitStatusExt;
+            let mut err = drain.join().unwrap();
+            if let Some(sig) = status.signal() {
+                err.push_str(&format!("[killed by signal {sig}]"));
+            }
+            return (status.code(), err);
         }
         if t0.elapsed() > TIME_BOX {
             let _ = child.kill();
@@ -310,6 +317,13 @@ fn survive(input: &Path, inner: &Path, g: &mut Gen, tally: &mut [usize; 2], kind
             },
         };
         std::fs::write(&target, &bytes).unwrap();
+        // PBRL_MUTANT_KEEP=DIR: every mutant is also written to DIR (to replay a failure by hand)
+        if let Some(keep) = std::env::var_os("PBRL_MUTANT_KEEP") {
+            let name = inner.strip_prefix(root()).unwrap_or(inner).to_string_lossy().replace('/', "_");
+            let kept = Path::new(&keep).join(format!("{name}.{}{m}", ["bytes", "structure"][kind as usize]));
+            std::fs::create_dir_all(&keep).unwrap();
+            std::fs::write(kept, &bytes).unwrap();
+        }
         let what = |cmd: &str| format!("{cmd} {} mutant {m} ({how})", inner.strip_prefix(root()).unwrap_or(inner).display());
         let names = vec![copy.file_name().unwrap().to_string_lossy().into_owned(), target.file_name().unwrap().to_string_lossy().into_owned()];
         let (code, err) = run_boxed(&["inspect".as_ref(), copy.as_os_str()], &what("inspect"));
@@ -345,7 +359,8 @@ fn files_under(p: &Path) -> Vec<PathBuf> {
 
 #[test]
 fn every_reader_survives_seeded_mutants() {
-    let mut g = Gen(0x9E37_79B9_7F4A_7C15);
+    let seed = std::env::var("PBRL_MUTANT_SEED").ok().and_then(|v| v.parse::<u64>().ok()).unwrap_or(0x9E37_79B9_7F4A_7C15);
+    let mut g = Gen(seed.max(1)); // xorshift's state must not be 0
     let mut tally = [0usize; 2];
     let mut inputs: Vec<PathBuf> = ["lire", "ipl", "d4rl", "mcap", "robot"].iter().flat_map(|d| files_under(&fixture(d))).filter(|f| f.extension().is_none_or(|e| e != "json")).collect();
     inputs.sort();

@@ -136,3 +136,16 @@ pub fn peak_rss_bytes() -> Option<u64> {
     let kb: u64 = status.lines().find(|l| l.starts_with("VmHWM:"))?.split_whitespace().nth(1)?.parse().ok()?;
     Some(kb * 1024)
 }
+
+/// [`peak_rss_bytes`] plus the largest peak of the children this process has waited for
+/// (`getrusage(RUSAGE_CHILDREN)`): for a command whose reading ran in a child (an HDF5
+/// input), an upper bound of what the two held at once.
+pub fn peak_rss_with_children_bytes() -> Option<u64> {
+    let own = peak_rss_bytes()?;
+    // SAFETY: getrusage writes one rusage into the zeroed struct it is given.
+    let children_kb = unsafe {
+        let mut u: libc::rusage = std::mem::zeroed();
+        if libc::getrusage(libc::RUSAGE_CHILDREN, &mut u) == 0 { u.ru_maxrss.max(0) as u64 } else { 0 }
+    };
+    Some(own + children_kb * 1024)
+}

@@ -271,8 +271,9 @@ pub fn run(args: ConvertArgs, quiet: bool) -> Result<()> {
     let all_stores = sources.iter().all(|(_, s)| matches!(s.format(), Format::Mcap | Format::Parquet));
     writer.set_sources(if all_stores && !upstream.is_empty() { upstream } else { infos.clone() });
     let summary = writer.finish().with_context(|| format!("failed to finish '{}'", args.output.display()))?;
+    drop(sources); // an HDF5 input's reader process ends here, and its peak is counted
     if args.json {
-        let out = serde_json::json!({ "output": summary, "inputs": infos, "peak_rss_bytes": pbrl_cli::peak_rss_bytes() });
+        let out = serde_json::json!({ "output": summary, "inputs": infos, "peak_rss_bytes": pbrl_cli::peak_rss_with_children_bytes() });
         outln!("{}", serde_json::to_string_pretty(&out)?);
     } else {
         // One line per input, unless --quiet; notes (what was dropped or guessed) always.

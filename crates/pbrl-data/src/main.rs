@@ -70,6 +70,10 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    // a reader child of an HDF5 input serves it and ends here; the parent reads those in one
+    if let Some(code) = pbrl_ingest::hdf5_process::serve_reader_or_isolate() {
+        return code;
+    }
     let cli = match pbrl_cli::start::<Cli>("pbrl-data") {
         Ok(c) => c,
         Err(code) => return code,

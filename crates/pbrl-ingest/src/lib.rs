@@ -24,6 +24,7 @@
 #![deny(missing_docs)]
 
 pub mod hdf5_formats;
+pub mod hdf5_process;
 pub mod labels;
 pub mod lerobot;
 pub mod lire;
@@ -161,7 +162,7 @@ impl Format {
 }
 
 /// Options common to all readers.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
 pub struct IngestOptions {
     /// Source label for every episode (default: the input's file stem; stores keep theirs).
     pub source_label: Option<String>,
@@ -264,6 +265,8 @@ pub fn open_source(path: &Path, format: Option<Format>, opts: &IngestOptions) ->
     Ok(match format {
         Format::LirePickle => Box::new(lire::LireSource::open(path, opts)?),
         Format::IplNpz => Box::new(npz::IplNpzSource::open(path, opts)?),
+        // libhdf5 can crash on a damaged file: in a child process where the binary allows it
+        Format::D4rlHdf5 | Format::Minari if hdf5_process::isolated() => Box::new(hdf5_process::ChildSource::open(path, format, opts)?),
         Format::D4rlHdf5 => Box::new(hdf5_formats::D4rlSource::open(path, opts)?),
         Format::Minari => Box::new(hdf5_formats::MinariSource::open(path, opts)?),
         Format::Mcap | Format::Parquet => Box::new(store::StoreSource::open(path, format, opts)?),
