@@ -455,6 +455,15 @@ print(json.dumps(np.tanh(h).reshape(-1).tolist()))
     for (a, b) in ours.iter().zip(&theirs) {
         assert!((*a as f64 - b).abs() < 1e-5, "{a} vs {b}");
     }
+    // and so does the policy of tools/reward_terms.py (its float64 numpy_nets forward)
+    let code = "import sys, json, numpy as np; sys.path.insert(0, sys.argv[3]); import reward_terms\nact = reward_terms.load_policy(sys.argv[1]); obs = np.array(json.loads(sys.argv[2]), np.float32)\nprint(json.dumps(np.concatenate([act(o) for o in obs.reshape(5, -1)]).tolist()))";
+    let o = Command::new(python()).arg("-c").arg(code).arg(&runs[0]).arg(serde_json::to_string(obs).unwrap()).arg(root().join("tools")).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let theirs: Vec<f64> = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(theirs.len(), ours.len());
+    for (a, b) in ours.iter().zip(&theirs) {
+        assert!((*a as f64 - b).abs() < 1e-5, "reward_terms.py: {a} vs {b}");
+    }
 }
 
 #[test]
