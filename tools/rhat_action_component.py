@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""How MLP reward models score one action component set to two values, on a store's states.
+"""How reward models, critics and policies treat one action component, on a store's states.
 
     tools/.venv/bin/python tools/rhat_action_component.py STORE MODEL.safetensors... \
         [--component 3] [--low -1] [--high 1] [--states 20000] [--seed 0]
@@ -10,8 +10,17 @@ dataset's action is kept but for component `--component` (0-based; Meta-World's 
 numpy as tools/rhat_correlation.py does) is printed for both, with the share of states on
 which `--high` scores higher. It tells whether a reward model, not the agent, favours a value
 of that component (docs/results/feedback-count.md, "success without reward").
+
+A MODEL may also be a checkpoint of an IQL or PVO run (RUN_DIR/checkpoint-N.safetensors,
+with RUN_DIR/policy.json for the observation normalisation): then it prints, for the same
+states, the advantage min(Q1, Q2)(s, a) - V(s) of the dataset's actions (the target critics', as
+AWR weights them) split by the component's sign, and the overall mean (to set beside the
+run's logged `adv_mean`), the target critics' min(Q1, Q2) at `--high` minus at `--low` (and on which
+share of states it is above 0), and the share of states where the policy's deterministic
+action has the component above 0.
 """
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -19,7 +28,45 @@ import numpy as np
 import pyarrow.parquet as pq
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from numpy_nets import forward, load_safetensors, sub_network  # noqa: E402
 from rhat_correlation import parts_of, read_model, reward_hat  # noqa: E402
+
+
+def is_checkpoint(path):
+    return "q.w0" in load_safetensors(path)
+
+
+def critic_and_policy(path, obs, act, a):
+    run = Path(path).parent
+    spec = json.loads((run / "policy.json").read_text())
+    x = (obs - np.asarray(spec["obs_mean"])) / (np.asarray(spec["obs_std"]) + spec["obs_std_eps"])
+    w = {k: v.astype(np.float64) for k, v in load_safetensors(path).items()}
+    layers = len([k for k in w if k.startswith("q.w")])
+
+    def q_min(actions, net="q_target"):
+        # the twin critics are one batched MLP: q.w{i} [2, in, out], q.b{i} [2, 1, out]; the
+        # advantages that weight AWR are the target critics' (IQL's and PVO's update_pi)
+        h0 = np.concatenate([x, actions], 1)
+        outs = []
+        for k in range(2):
+            z = h0
+            for i in range(layers):
+                z = z @ w[f"{net}.w{i}"][k] + w[f"{net}.b{i}"][k]
+                if i < layers - 1:
+                    z = np.maximum(z, 0)
+            outs.append(z[:, 0])
+        return np.minimum(*outs)
+
+    v = forward(sub_network(w, "v"), x)[0][:, 0]
+    adv = q_min(act) - v
+    pos = act[:, a.component] > 0
+    lo, hi = act.copy(), act.copy()
+    lo[:, a.component], hi[:, a.component] = a.low, a.high
+    dq = q_min(hi) - q_min(lo)
+    pi = np.tanh(forward(sub_network(w, "pi.mean"), x)[0])
+    print(f"{path}: advantage of the dataset's actions {adv.mean():+.3f} ({adv[pos].mean():+.3f} with the component > 0, {adv[~pos].mean():+.3f} with it <= 0); "
+          f"Q at {a.high:g} minus at {a.low:g} {dq.mean():+.3f} (> 0 on {100 * np.mean(dq > 0):.1f} % of states); "
+          f"the policy's component > 0 on {100 * np.mean(pi[:, a.component] > 0):.1f} % of states")
 
 
 def main():
@@ -40,6 +87,9 @@ def main():
     if not 0 <= a.component < act.shape[1]:
         sys.exit(f"error: --component {a.component}: the store's actions have {act.shape[1]} components")
     for m in a.models:
+        if is_checkpoint(m):
+            critic_and_policy(m, obs, act, a)
+            continue
         w, meta = read_model(m)
         lo, hi = act.copy(), act.copy()
         lo[:, a.component], hi[:, a.component] = a.low, a.high
