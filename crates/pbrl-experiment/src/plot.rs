@@ -151,15 +151,26 @@ impl Sweep {
     }
 }
 
+/// Which final number a sweep plots.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SweepScore {
+    /// The success rate in % where the environment scores success (Meta-World), else the
+    /// return: the score the tables report.
+    Score,
+    /// The true return everywhere: on Meta-World, what the labels' teacher ranks by (a task
+    /// can be solved at a reward of 0; `docs/results/feedback-count.md`).
+    Return,
+}
+
 /// The final score of every (algorithm, label count) against the random ratio of the plan's
 /// mixtures, or of every (dataset, algorithm) against the label count: mean and population
 /// std over the seeds found, the points sorted by x. Cells without runs are left out.
-pub fn sweep_curves(plan: &Plan, runs: &[RunResult], sweep: Sweep) -> Vec<Curve> {
+pub fn sweep_curves(plan: &Plan, runs: &[RunResult], sweep: Sweep, score: SweepScore) -> Vec<Curve> {
     let stats = |group: Vec<&RunResult>| -> Option<(f64, f64, usize)> {
         if group.is_empty() {
             return None;
         }
-        let ys: Vec<f64> = group.iter().map(|r| if scores_success(&r.env) { 100.0 * r.final_success } else { r.final_return }).collect();
+        let ys: Vec<f64> = group.iter().map(|r| if score == SweepScore::Score && scores_success(&r.env) { 100.0 * r.final_success } else { r.final_return }).collect();
         let n = ys.len() as f64;
         let mean = ys.iter().sum::<f64>() / n;
         Some((mean, (ys.iter().map(|y| (y - mean).powi(2)).sum::<f64>() / n).sqrt(), ys.len()))
@@ -209,24 +220,31 @@ pub fn sweep_curves(plan: &Plan, runs: &[RunResult], sweep: Sweep) -> Vec<Curve>
 }
 
 /// `plots/random-ratio.png` or `plots/labels.png`: the final score against what the plan
-/// varies ([`Sweep::of`]), mean ± std over seeds; nothing when it varies nothing or no cell
-/// has runs.
-pub fn draw_sweep(plan: &Plan, runs: &[RunResult], dir: &Path) -> Result<Option<PathBuf>> {
-    let Some(sweep) = Sweep::of(plan) else { return Ok(None) };
-    let curves = sweep_curves(plan, runs, sweep);
-    if curves.is_empty() {
-        return Ok(None);
-    }
-    std::fs::create_dir_all(dir).map_err(|e| Error::Io(dir.to_path_buf(), e))?;
+/// varies ([`Sweep::of`]), mean ± std over seeds; for a plan scored by success, also
+/// `plots/random-ratio-return.png` or `plots/labels-return.png`, the final true return
+/// against the same. Nothing when the plan varies nothing or no cell has runs.
+pub fn draw_sweep(plan: &Plan, runs: &[RunResult], dir: &Path) -> Result<Vec<PathBuf>> {
+    let Some(sweep) = Sweep::of(plan) else { return Ok(Vec::new()) };
     let success = plan.datasets.iter().all(|d| scores_success(&d.env));
-    let y = if success { "final success rate (%)" } else { "final return" };
-    let (file, axis, title) = match sweep {
-        Sweep::RandomRatio => ("random-ratio.png", XAxis { desc: "share of random trajectories r", decimals: 2, max: Some(1.0) }, "Final score against the share of random trajectories"),
-        Sweep::Labels => ("labels.png", XAxis { desc: "preference labels", decimals: 0, max: plan.labels.iter().max().map(|&l| l as f64) }, "Final score against the number of preference labels"),
-    };
-    let path = dir.join(file);
-    draw(&path, title, axis, y, success, &curves)?;
-    Ok(Some(path))
+    let scores: &[SweepScore] = if success { &[SweepScore::Score, SweepScore::Return] } else { &[SweepScore::Score] };
+    let mut written = Vec::new();
+    for &score in scores {
+        let curves = sweep_curves(plan, runs, sweep, score);
+        if curves.is_empty() {
+            continue;
+        }
+        std::fs::create_dir_all(dir).map_err(|e| Error::Io(dir.to_path_buf(), e))?;
+        let percent = success && score == SweepScore::Score;
+        let (y, what, suffix) = if percent { ("final success rate (%)", "score", "") } else { ("final return", "return", if success { "-return" } else { "" }) };
+        let (stem, axis, against) = match sweep {
+            Sweep::RandomRatio => ("random-ratio", XAxis { desc: "share of random trajectories r", decimals: 2, max: Some(1.0) }, "the share of random trajectories"),
+            Sweep::Labels => ("labels", XAxis { desc: "preference labels", decimals: 0, max: plan.labels.iter().max().map(|&l| l as f64) }, "the number of preference labels"),
+        };
+        let path = dir.join(format!("{stem}{suffix}.png"));
+        draw(&path, &format!("Final {what} against {against}"), axis, y, percent, &curves)?;
+        written.push(path);
+    }
+    Ok(written)
 }
 
 /// The corner of the plot whose box (the legend's size, estimated from its lines and their
@@ -347,7 +365,7 @@ mod tests {
         let p = plan(&format!("{HEAD}labels = [1000]\n{POOLS}{}{}", mix("half", 0.5), mix("none", 0.0)));
         assert_eq!(Sweep::of(&p), Some(Sweep::RandomRatio));
         let runs = vec![run("half", 1000, "iql", 0, 0.2), run("half", 1000, "iql", 1, 0.6), run("none", 1000, "iql", 0, 1.0), run("none", 1000, "iql", 1, 0.8), run("none", 1000, "pvo", 0, 0.5)];
-        let c = sweep_curves(&p, &runs, Sweep::RandomRatio);
+        let c = sweep_curves(&p, &runs, Sweep::RandomRatio, SweepScore::Score);
         assert_eq!(c.len(), 2, "{c:?}");
         assert_eq!(c[0].label, "IQL (1000 labels, 2 seeds)");
         // population std: |0.2 − 0.6| / 2 = 0.2 → 20 points; |1.0 − 0.8| / 2 → 10
@@ -358,15 +376,34 @@ mod tests {
         let q = plan(&format!("{HEAD}labels = [100, 50]\n[[dataset]]\nname = \"d\"\nenv = \"metaworld:dial-turn-v3\"\nstore = \"d\"\n"));
         assert_eq!(Sweep::of(&q), Some(Sweep::Labels));
         let runs = vec![run("d", 100, "pvo", 0, 0.4), run("d", 50, "pvo", 0, 0.1), run("d", 50, "pvo", 1, 0.3)];
-        let c = sweep_curves(&q, &runs, Sweep::Labels);
+        let c = sweep_curves(&q, &runs, Sweep::Labels, SweepScore::Score);
         assert_eq!((c.len(), c[0].label.as_str()), (1, "PVO (2 seeds)"));
         assert!(near(c[0].points[0], (50.0, 20.0, 10.0)) && near(c[0].points[1], (100.0, 40.0, 0.0)), "{:?}", c[0].points);
         // a plan that varies neither draws nothing
         let one = plan(&format!("{HEAD}labels = [100]\n[[dataset]]\nname = \"d\"\nenv = \"metaworld:dial-turn-v3\"\nstore = \"d\"\n"));
         assert_eq!(Sweep::of(&one), None);
         let dir = tempfile::tempdir().unwrap();
-        assert_eq!(draw_sweep(&one, &runs, dir.path()).unwrap(), None);
-        let png = draw_sweep(&q, &runs, dir.path()).unwrap().unwrap();
-        assert_eq!(&std::fs::read(png).unwrap()[..4], b"\x89PNG");
+        assert_eq!(draw_sweep(&one, &runs, dir.path()).unwrap(), Vec::<PathBuf>::new());
+        // a success-scored plan: the success plot and the return plot beside it
+        let pngs = draw_sweep(&q, &runs, dir.path()).unwrap();
+        assert_eq!(pngs, vec![dir.path().join("labels.png"), dir.path().join("labels-return.png")]);
+        for png in &pngs {
+            assert_eq!(&std::fs::read(png).unwrap()[..4], b"\x89PNG");
+        }
+        // the return curves plot final_return, with the same grouping: 1 and 3 at 50, 5 at 100
+        let with_return = |mut r: RunResult, ret: f64| {
+            r.final_return = ret;
+            r
+        };
+        let runs = vec![with_return(run("d", 100, "pvo", 0, 0.4), 5.0), with_return(run("d", 50, "pvo", 0, 0.1), 1.0), with_return(run("d", 50, "pvo", 1, 0.3), 3.0)];
+        let c = sweep_curves(&q, &runs, Sweep::Labels, SweepScore::Return);
+        assert!(near(c[0].points[0], (50.0, 2.0, 1.0)) && near(c[0].points[1], (100.0, 5.0, 0.0)), "{:?}", c[0].points);
+        // a plan scored by return (DMControl) draws one plot, of the return, under the plain name
+        let dmc = plan(&format!("{HEAD}labels = [100, 50]\n[[dataset]]\nname = \"d\"\nenv = \"dmc:walker-walk\"\nstore = \"d\"\n"));
+        let runs: Vec<RunResult> = runs.into_iter().map(|mut r| { r.env = "dmc:walker-walk".into(); r }).collect();
+        let dir = tempfile::tempdir().unwrap();
+        assert_eq!(draw_sweep(&dmc, &runs, dir.path()).unwrap(), vec![dir.path().join("labels.png")]);
+        let c = sweep_curves(&dmc, &runs, Sweep::Labels, SweepScore::Score);
+        assert!(near(c[0].points[0], (50.0, 2.0, 1.0)), "{:?}", c[0].points);
     }
 }
