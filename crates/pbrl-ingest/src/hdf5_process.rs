@@ -353,7 +353,10 @@ impl ChildSource {
 
     /// The error for a stream that stopped or went wrong: how the child ended.
     fn died(&mut self, read: std::io::Error) -> Error {
-        let status = self.child.wait();
+        if read.kind() != std::io::ErrorKind::UnexpectedEof {
+            let _ = self.child.kill(); // a garbled stream: the child may still be writing
+        }
+        let status = self.wait_briefly();
         if let Some(t) = self.stderr_thread.take() {
             let _ = t.join();
         }
@@ -361,14 +364,13 @@ impl ChildSource {
             let k = self.stderr.lock().unwrap_or_else(|e| e.into_inner());
             String::from_utf8_lossy(&k).lines().rev().find(|l| !l.trim().is_empty()).map(|l| format!("; it said: {}", crate::excerpt(l.trim()))).unwrap_or_default()
         };
-        use std::os::unix::process::ExitStatusExt;
         let how = match status {
-            Ok(s) if s.signal().is_some_and(|sig| [libc_sig::HUP, libc_sig::INT, libc_sig::KILL, libc_sig::TERM].contains(&sig)) => {
-                format!("the HDF5 reader process was stopped ({})", signal_name(s.signal().unwrap_or(0)))
+            Ok(s) if signal_of(&s).is_some_and(|sig| [libc_sig::HUP, libc_sig::INT, libc_sig::KILL, libc_sig::TERM].contains(&sig)) => {
+                format!("the HDF5 reader process was stopped ({})", signal_name(signal_of(&s).unwrap_or(0)))
             }
-            Ok(s) if s.signal().is_some() => {
+            Ok(s) if signal_of(&s).is_some() => {
                 let what = if self.format == Format::Minari { "its data/main_data.hdf5" } else { "it" };
-                format!("the HDF5 library crashed reading {what} ({}), so the file is damaged (truncated or corrupt?){said}", signal_name(s.signal().unwrap_or(0)))
+                format!("the HDF5 library crashed reading {what} ({}), so the file is damaged (truncated or corrupt?){said}", signal_name(signal_of(&s).unwrap_or(0)))
             }
             Ok(s) if !s.success() => format!("the HDF5 reader process failed ({s}){said}"),
             Ok(_) => format!("the HDF5 reader process ended its stream early ({read}){said}"),
@@ -377,9 +379,37 @@ impl ChildSource {
         Error::format(&self.path, how)
     }
 
+    /// The child's status once it has ended: it closed its output, so it is ending; one that
+    /// has not ended 10 s later is killed (a wait must not hang the parent).
+    fn wait_briefly(&mut self) -> std::io::Result<std::process::ExitStatus> {
+        let t0 = std::time::Instant::now();
+        while t0.elapsed() < std::time::Duration::from_secs(10) {
+            if let Some(s) = self.child.try_wait()? {
+                return Ok(s);
+            }
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        }
+        let _ = self.child.kill();
+        self.child.wait()
+    }
+
     fn garbled(&mut self, expected: &str) -> Error {
         let _ = self.child.kill();
         Error::format(&self.path, format!("the HDF5 reader process sent something other than {expected}"))
+    }
+}
+
+/// The signal that ended the child, where the platform has signals.
+fn signal_of(status: &std::process::ExitStatus) -> Option<i32> {
+    #[cfg(unix)]
+    {
+        use std::os::unix::process::ExitStatusExt;
+        status.signal()
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = status;
+        None
     }
 }
 
