@@ -28,6 +28,7 @@ import numpy as np
 import pyarrow.parquet as pq
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from advantage_check import twin  # noqa: E402
 from numpy_nets import forward, load_safetensors, sub_network  # noqa: E402
 from rhat_correlation import parts_of, read_model, reward_hat  # noqa: E402
 
@@ -41,21 +42,10 @@ def critic_and_policy(path, obs, act, a):
     spec = json.loads((run / "policy.json").read_text())
     x = (obs - np.asarray(spec["obs_mean"])) / (np.asarray(spec["obs_std"]) + spec["obs_std_eps"])
     w = {k: v.astype(np.float64) for k, v in load_safetensors(path).items()}
-    layers = len([k for k in w if k.startswith("q.w")])
 
-    def q_min(actions, net="q_target"):
-        # the twin critics are one batched MLP: q.w{i} [2, in, out], q.b{i} [2, 1, out]; the
-        # advantages that weight AWR are the target critics' (IQL's and PVO's update_pi)
-        h0 = np.concatenate([x, actions], 1)
-        outs = []
-        for k in range(2):
-            z = h0
-            for i in range(layers):
-                z = z @ w[f"{net}.w{i}"][k] + w[f"{net}.b{i}"][k]
-                if i < layers - 1:
-                    z = np.maximum(z, 0)
-            outs.append(z[:, 0])
-        return np.minimum(*outs)
+    def q_min(actions):
+        # the advantages that weight AWR are the target critics' (IQL's and PVO's update_pi)
+        return twin(w, "q_target", np.concatenate([x, actions], 1)).min(0)
 
     v = forward(sub_network(w, "v"), x)[0][:, 0]
     adv = q_min(act) - v
