@@ -17,7 +17,10 @@ states, the advantage min(Q1, Q2)(s, a) - V(s) of the dataset's actions (the tar
 AWR weights them) split by the component's sign, and the overall mean (to set beside the
 run's logged `adv_mean`), the target critics' min(Q1, Q2) at `--high` minus at `--low` (and on which
 share of states it is above 0), and the share of states where the policy's deterministic
-action has the component above 0.
+action has the component above 0. For an IQL run on an MLP reward model (whose Q is fitted by
+TD; PVO's is fitted by the value alignment loss instead) it also splits what the critic is
+fitted to, the TD target's advantage r + gamma V(s') - V(s) (r the run's scaled
+r-hat, V the checkpoint's), into its parts by the component's sign.
 """
 import argparse
 import json
@@ -37,9 +40,10 @@ def is_checkpoint(path):
     return "q.w0" in load_safetensors(path)
 
 
-def critic_and_policy(path, obs, act, a):
+def critic_and_policy(path, obs, act, nxt, a):
     run = Path(path).parent
     spec = json.loads((run / "policy.json").read_text())
+    cfg = json.loads((run / "config.json").read_text())
     x = (obs - np.asarray(spec["obs_mean"])) / (np.asarray(spec["obs_std"]) + spec["obs_std_eps"])
     w = {k: v.astype(np.float64) for k, v in load_safetensors(path).items()}
 
@@ -57,6 +61,19 @@ def critic_and_policy(path, obs, act, a):
     print(f"{path}: advantage of the dataset's actions {adv.mean():+.3f} ({adv[pos].mean():+.3f} with the component > 0, {adv[~pos].mean():+.3f} with it <= 0); "
           f"Q at {a.high:g} minus at {a.low:g} {dq.mean():+.3f} (> 0 on {100 * np.mean(dq > 0):.1f} % of states); "
           f"the policy's component > 0 on {100 * np.mean(pi[:, a.component] > 0):.1f} % of states")
+    # What the critic is fitted to, split the same way: the TD target's advantage
+    # r + gamma V(s') - V(s), with r the run's scaled r-hat (an MLP reward model only)
+    reward_model = cfg.get("run", {}).get("reward_model")
+    scaling = cfg.get("reward_hat_scaling")
+    if cfg.get("algorithm") != "iql" or not reward_model or not scaling or json.loads(Path(reward_model).with_suffix(".json").read_text()).get("model", "mlp") != "mlp":
+        return
+    wr, meta = read_model(reward_model)
+    r = (reward_hat(wr, meta, obs, act) - scaling["shift"]) / scaling["divisor"]
+    gamma = cfg["agent"]["gamma"]
+    v_next = gamma * forward(sub_network(w, "v"), (nxt - np.asarray(spec["obs_mean"])) / (np.asarray(spec["obs_std"]) + spec["obs_std_eps"]))[0][:, 0]
+    gap = lambda y: y[pos].mean() - y[~pos].mean()
+    print(f"  the data's transitions with the component > 0 minus <= 0: scaled r-hat {gap(r):+.3f}, gamma V(s') {gap(v_next):+.3f}, V(s) {gap(v):+.3f}; "
+          f"TD target's advantage r + gamma V(s') - V(s) {gap(r + v_next - v):+.3f}")
 
 
 def main():
@@ -69,16 +86,16 @@ def main():
     ap.add_argument("--states", type=int, default=20000)
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args()
-    t = pq.read_table(parts_of(a.store)[0], columns=["obs", "action"])
+    t = pq.read_table(parts_of(a.store)[0], columns=["obs", "action", "next_obs"])
     n = t.num_rows
     idx = np.random.default_rng(a.seed).choice(n, min(a.states, n), replace=False)
-    obs = np.asarray(t.column("obs").combine_chunks().flatten()).reshape(n, -1)[idx].astype(np.float64)
-    act = np.asarray(t.column("action").combine_chunks().flatten()).reshape(n, -1)[idx].astype(np.float64)
+    col = lambda c: np.asarray(t.column(c).combine_chunks().flatten()).reshape(n, -1)[idx].astype(np.float64)
+    obs, act, nxt = col("obs"), col("action"), col("next_obs")
     if not 0 <= a.component < act.shape[1]:
         sys.exit(f"error: --component {a.component}: the store's actions have {act.shape[1]} components")
     for m in a.models:
         if is_checkpoint(m):
-            critic_and_policy(m, obs, act, a)
+            critic_and_policy(m, obs, act, nxt, a)
             continue
         w, meta = read_model(m)
         lo, hi = act.copy(), act.copy()
