@@ -9,7 +9,9 @@ dataset's action is kept but for component `--component` (0-based; Meta-World's 
 3), set once to `--low` and once to `--high`; each model's ensemble-mean r-hat (computed in
 numpy as tools/rhat_correlation.py does) is printed for both, with the share of states on
 which `--high` scores higher. It tells whether a reward model, not the agent, favours a value
-of that component (docs/results/feedback-count.md, "success without reward").
+of that component (docs/results/feedback-count.md, "success without reward"). With
+`--obs-components`, observation components are varied instead (to their 10th and 90th
+percentiles in the drawn states), the action kept as recorded.
 
 A MODEL may also be a checkpoint of an IQL or PVO run (RUN_DIR/checkpoint-N.safetensors,
 with RUN_DIR/policy.json for the observation normalisation): then it prints, for the same
@@ -85,6 +87,10 @@ def main():
     ap.add_argument("--high", type=float, default=1.0)
     ap.add_argument("--states", type=int, default=20000)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--obs-components", default=None,
+                    help="comma-separated observation components (e.g. 3,21: Meta-World's finger opening now and a frame ago): "
+                         "vary these instead of the action component, all set to the 10th and then the 90th percentile of the first "
+                         "one's values in the drawn states (reward models only)")
     a = ap.parse_args()
     t = pq.read_table(parts_of(a.store)[0], columns=["obs", "action", "next_obs"])
     n = t.num_rows
@@ -93,6 +99,21 @@ def main():
     obs, act, nxt = col("obs"), col("action"), col("next_obs")
     if not 0 <= a.component < act.shape[1]:
         sys.exit(f"error: --component {a.component}: the store's actions have {act.shape[1]} components")
+    if a.obs_components is not None:
+        comps = [int(c) for c in a.obs_components.split(",")]
+        if not all(0 <= c < obs.shape[1] for c in comps):
+            sys.exit(f"error: --obs-components {a.obs_components}: the store's observations have {obs.shape[1]} components")
+        q_lo, q_hi = np.quantile(obs[:, comps[0]], [0.1, 0.9])
+        for m in a.models:
+            if is_checkpoint(m):
+                sys.exit(f"error: {m}: --obs-components is for reward models")
+            w, meta = read_model(m)
+            lo, hi = obs.copy(), obs.copy()
+            lo[:, comps], hi[:, comps] = q_lo, q_hi
+            r_lo, r_hi = reward_hat(w, meta, lo, act), reward_hat(w, meta, hi, act)
+            print(f"{m}: observation components {comps} at {q_lo:.3f} (10th percentile): mean r-hat {r_lo.mean():+.3f}; at {q_hi:.3f} (90th): "
+                  f"{r_hi.mean():+.3f}; the 90th scores higher on {100 * np.mean(r_hi > r_lo):.1f} % of {len(idx)} states")
+        return
     for m in a.models:
         if is_checkpoint(m):
             critic_and_policy(m, obs, act, nxt, a)
