@@ -48,8 +48,9 @@ fn mutated(src: &Path, f: impl FnOnce(&mut Vec<u8>)) -> (tempfile::TempDir, std:
 fn a_file_that_crashes_libhdf5_is_an_error_like_any_other() {
     // One flipped bit of the Minari fixture's main_data.hdf5 (byte 14983, bit 1), found by the
     // mutation search (tests/cli/mutation.rs with PBRL_MUTANT_SEED=7): libhdf5 1.10.8 follows
-    // a wild pointer reading it and the process died of SIGSEGV, silently, leaving its
-    // temporary output behind. The HDF5 readers now run in a child process.
+    // a wild pointer reading it and the process died of SIGSEGV, silently (had that happened
+    // while writing, no destructor would have removed the temporary output). The HDF5 readers
+    // now run in a child process.
     use sha2::Digest;
     let src = fixture("minari/pendulum-random-v0");
     let main = std::fs::read(src.join("data/main_data.hdf5")).unwrap();

@@ -4,7 +4,8 @@
 //! `hdf5-metno`), which trusts the file's internal addresses and sizes: a mutation search
 //! over the fixtures (`tests/cli/mutation.rs`, `PBRL_MUTANT_SEED=7`) found a Minari file one
 //! flipped bit away from the original on which libhdf5 1.10.8 dereferences a wild pointer
-//! (SIGSEGV, no message, the output's temporary left behind). A signal handler cannot
+//! (SIGSEGV, no message; a death by signal runs no destructor, so a temporary output being
+//! written would stay behind). A signal handler cannot
 //! recover from that, so a binary that reads such files calls [`serve_reader_or_isolate`]
 //! first in `main`: from then on [`crate::open_source`] runs each HDF5 reader in a child,
 //! the same executable started again with [`READER_ENV`] set, and receives its episodes
