@@ -38,16 +38,18 @@ from numpy_nets import forward, load_safetensors, sub_network  # noqa: E402
 from rhat_correlation import parts_of, read_model, reward_hat  # noqa: E402
 
 
-def is_checkpoint(path):
-    return "q.w0" in load_safetensors(path)
+def checkpoint_weights(path):
+    """The tensors of an IQL/PVO checkpoint (it has target critics), else None: read once."""
+    w = load_safetensors(path)
+    return w if "q_target.w0" in w else None
 
 
-def critic_and_policy(path, obs, act, nxt, a):
+def critic_and_policy(path, weights, obs, act, nxt, a):
     run = Path(path).parent
     spec = json.loads((run / "policy.json").read_text())
     cfg = json.loads((run / "config.json").read_text())
     x = (obs - np.asarray(spec["obs_mean"])) / (np.asarray(spec["obs_std"]) + spec["obs_std_eps"])
-    w = {k: v.astype(np.float64) for k, v in load_safetensors(path).items()}
+    w = {k: v.astype(np.float64) for k, v in weights.items()}
 
     def q_min(actions):
         # the advantages that weight AWR are the target critics' (IQL's and PVO's update_pi)
@@ -105,7 +107,7 @@ def main():
             sys.exit(f"error: --obs-components {a.obs_components}: the store's observations have {obs.shape[1]} components")
         q_lo, q_hi = np.quantile(obs[:, comps[0]], [0.1, 0.9])
         for m in a.models:
-            if is_checkpoint(m):
+            if checkpoint_weights(m) is not None:
                 sys.exit(f"error: {m}: --obs-components is for reward models")
             w, meta = read_model(m)
             lo, hi = obs.copy(), obs.copy()
@@ -115,8 +117,9 @@ def main():
                   f"{r_hi.mean():+.3f}; the 90th scores higher on {100 * np.mean(r_hi > r_lo):.1f} % of {len(idx)} states")
         return
     for m in a.models:
-        if is_checkpoint(m):
-            critic_and_policy(m, obs, act, nxt, a)
+        ckpt = checkpoint_weights(m)
+        if ckpt is not None:
+            critic_and_policy(m, ckpt, obs, act, nxt, a)
             continue
         w, meta = read_model(m)
         lo, hi = act.copy(), act.copy()
